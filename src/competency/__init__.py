@@ -1,0 +1,22 @@
+"""competency: how likely is an agent to succeed from this starting state, and what will
+happen on the way? Forecasts with probabilistic world models and the agent in the loop."""
+
+from competency import policies
+from competency.data import collect, load_trajectories, save_trajectories
+from competency.envs import register_envs
+from competency.errors import CompetencyError, FileFormatError, InputError, UnknownNameError
+from competency.evaluate import brier_score, oracle_brier, rollout
+from competency.forecast import forecast
+from competency.models import MODELS, load_model, make_model, train
+from competency.outcomes import Criterion, Outcome, probability, statement, statements
+from competency.tasks import TASKS, Task, get_task
+from competency.types import Forecast, Trajectories
+from competency.version import __version__
+
+register_envs()
+
+__all__ = ["MODELS", "TASKS", "CompetencyError", "Criterion", "FileFormatError", "Forecast",
+           "InputError", "Outcome", "Task", "Trajectories", "UnknownNameError", "__version__",
+           "brier_score", "collect", "forecast", "get_task", "load_model", "load_trajectories",
+           "make_model", "oracle_brier", "policies", "probability", "rollout",
+           "save_trajectories", "statement", "statements", "train"]

@@ -1,0 +1,44 @@
+"""Atomic file writes and path checks shared by every artefact writer."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+from competency.errors import FileFormatError, InputError
+
+
+def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
+    """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it into place.
+
+    A killed process leaves either the old file or the new one, never a torn one.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path} is a directory; give a file name")
+    folder = path.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=path.suffix)
+    except OSError as e:
+        raise InputError(f"cannot write to {folder}: {e.strerror or e}") from None
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def existing_file(path: str | Path, what: str) -> Path:
+    """``path`` as a Path, or a one-line error if it is missing or a directory."""
+    path = Path(path)
+    if path.is_dir():
+        raise FileFormatError(f"{what} {path} is a directory, not a file")
+    if not path.exists():
+        raise FileFormatError(f"{what} {path} does not exist")
+    return path

@@ -1,0 +1,59 @@
+"""``.npz`` save/load of `Trajectories` with a JSON metadata header (no pickles)."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from competency._io import atomic_write, existing_file
+from competency.errors import FileFormatError
+from competency.types import Trajectories
+from competency.version import __version__
+
+FORMAT_VERSION = 1
+"""Bumped whenever the layout of a data file changes; other versions are refused."""
+
+
+def save_trajectories(data: Trajectories, path: str | Path) -> Path:
+    """Write ``data`` to ``path`` (``.npz``) atomically, with its metadata and format version."""
+    meta = {**data.meta, "format": "competency.trajectories", "format_version": FORMAT_VERSION,
+            "package_version": __version__}
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, obs=data.obs, actions=data.actions, lengths=data.lengths,
+                                meta=np.array(json.dumps(meta)))
+
+    return atomic_write(path, write)
+
+
+def load_trajectories(path: str | Path, env_id: str | None = None) -> Trajectories:
+    """Read a data file written by `save_trajectories`.
+
+    Args:
+        path: the ``.npz`` file.
+        env_id: when given, the file must have been collected on this env.
+
+    Raises:
+        FileFormatError: missing, corrupt, of another format version, or for another env.
+    """
+    path = existing_file(path, "data file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            arrays = {k: z[k] for k in ("obs", "actions", "lengths")}
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
+        raise FileFormatError(f"{path} is not a competency data file ({e})") from None
+    if meta.get("format") != "competency.trajectories":
+        raise FileFormatError(f"{path} is not a competency data file")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise FileFormatError(
+            f"{path} has data format version {meta.get('format_version')}, this competency "
+            f"{__version__} reads version {FORMAT_VERSION}; collect it again"
+        )
+    if env_id is not None and meta.get("env_id") != env_id:
+        raise FileFormatError(f"{path} holds data of env {meta.get('env_id')!r}, not {env_id!r}")
+    return Trajectories(arrays["obs"], arrays["actions"], arrays["lengths"], meta)

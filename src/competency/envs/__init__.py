@@ -1,0 +1,140 @@
+"""Real worlds: our Gymnasium environments and one batched way to step any env.
+
+`BatchedEnv` is what `collect` and `rollout` drive. Our envs provide a native vectorised
+twin through ``env.unwrapped.batched(K)``; any other Gymnasium env with Box spaces is
+stepped as K copies (`GymBatch`).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+
+from competency.envs.cartpole import CartPoleBatch, CartPoleContinuousEnv, CartPoleParams
+from competency.errors import InputError, UnknownNameError
+
+__all__ = ["BatchedEnv", "CartPoleBatch", "CartPoleContinuousEnv", "CartPoleParams",
+           "EnvLike", "GymBatch", "as_env", "env_id", "env_config", "make_batched",
+           "register_envs"]
+
+CARTPOLE_ID = "competency/CartPoleContinuous-v0"
+
+EnvLike = str | gym.Env | Callable[[], gym.Env]
+"""A Gymnasium id, an Env instance, or a factory returning one."""
+
+
+def register_envs() -> None:
+    """Register our environments with Gymnasium (idempotent; done on ``import competency``)."""
+    if CARTPOLE_ID not in gym.registry:
+        gym.register(CARTPOLE_ID, entry_point=CartPoleContinuousEnv,
+                     max_episode_steps=CartPoleParams().horizon)
+
+
+class BatchedEnv(Protocol):
+    """K episodes stepped together.
+
+    ``reset(seeds [K], states [K, S] | None) -> obs [K, S]``;
+    ``step(actions [K, A]) -> (obs [K, S], done [K])``. After ``done`` the caller ignores
+    that row.
+    """
+
+    num_envs: int
+    state_dim: int
+    action_dim: int
+
+    def reset(self, seeds: np.ndarray, states: np.ndarray | None = None) -> np.ndarray: ...
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+def _box_dims(env: gym.Env) -> tuple[int, int]:
+    obs, act = env.observation_space, env.action_space
+    if not (isinstance(obs, gym.spaces.Box) and isinstance(act, gym.spaces.Box)
+            and len(obs.shape) == 1 and len(act.shape) == 1):
+        raise InputError(
+            f"competency needs 1-D Box observation and action spaces, got {obs} and {act}"
+        )
+    return obs.shape[0], act.shape[0]
+
+
+class GymBatch:
+    """K copies of any Gymnasium env with 1-D Box spaces, stepped one by one."""
+
+    def __init__(self, factory: Callable[[], gym.Env], num_envs: int):
+        self.envs = [factory() for _ in range(num_envs)]
+        self.num_envs = num_envs
+        self.state_dim, self.action_dim = _box_dims(self.envs[0])
+        self._low = self.envs[0].action_space.low
+        self._high = self.envs[0].action_space.high
+        self._obs = np.zeros((num_envs, self.state_dim), np.float32)
+        self._done = np.zeros(num_envs, bool)
+
+    def reset(self, seeds: np.ndarray, states: np.ndarray | None = None) -> np.ndarray:
+        if states is not None:
+            raise InputError("this env cannot be reset to a given state; use reset seeds")
+        self._obs = np.stack([e.reset(seed=int(s))[0] for e, s in zip(self.envs, seeds,
+                                                                         strict=True)])
+        self._done[:] = False
+        return self._obs.astype(np.float32)
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        actions = np.clip(actions, self._low, self._high)
+        for k, env in enumerate(self.envs):
+            if not self._done[k]:
+                obs, _, terminated, truncated, _ = env.step(actions[k])
+                self._obs[k] = obs
+                self._done[k] = terminated or truncated
+        return self._obs.astype(np.float32), self._done.copy()
+
+
+def as_env(env: EnvLike) -> gym.Env:
+    """An Env instance from an id, an instance or a factory."""
+    if isinstance(env, str):
+        register_envs()
+        try:
+            return gym.make(env)
+        except gym.error.Error as e:
+            raise UnknownNameError(f"unknown Gymnasium env {env!r}: {e}") from None
+    if isinstance(env, gym.Env):
+        return env
+    if callable(env):
+        made = env()
+        if not isinstance(made, gym.Env):
+            raise InputError(f"the env factory returned {type(made).__name__}, not a gym.Env")
+        return made
+    raise InputError(f"expected a Gymnasium id, an Env or a factory, got {type(env).__name__}")
+
+
+def make_batched(env: EnvLike, num_envs: int) -> BatchedEnv:
+    """A `BatchedEnv` of ``num_envs`` episodes of ``env`` (native twin where there is one)."""
+    if num_envs < 1:
+        raise InputError(f"need at least one episode, got {num_envs}")
+    instance = as_env(env)
+    if hasattr(instance.unwrapped, "batched"):
+        return instance.unwrapped.batched(num_envs)
+    if isinstance(env, str):
+        factory: Callable[[], gym.Env] = lambda: gym.make(env)  # noqa: E731
+    elif isinstance(env, gym.Env):
+        factory = (lambda: gym.make(env.spec)) if env.spec is not None else (
+            lambda: copy.deepcopy(env))
+    else:
+        factory = env
+    return GymBatch(factory, num_envs)
+
+
+def env_id(env: EnvLike) -> str:
+    """The Gymnasium id of ``env`` (its class name where it has no spec)."""
+    instance = as_env(env)
+    if instance.spec is not None:
+        return instance.spec.id
+    return type(instance.unwrapped).__name__
+
+
+def env_config(env: EnvLike) -> dict[str, Any]:
+    """The env's recreating configuration where it offers one (ours do), else ``{}``."""
+    unwrapped = as_env(env).unwrapped
+    return unwrapped.config() if hasattr(unwrapped, "config") else {}

@@ -1,0 +1,25 @@
+"""The library's exceptions. The CLI prints their message on one line and exits non-zero."""
+
+
+class CompetencyError(Exception):
+    """Base of every error the library raises on purpose."""
+
+
+class InputError(CompetencyError, ValueError):
+    """Bad input from the user: a wrong shape, a NaN, a non-positive size."""
+
+
+class UnknownNameError(CompetencyError, KeyError):
+    """An env, variant, model or agent name that no registry holds."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+class FileFormatError(CompetencyError, ValueError):
+    """A file that is missing, corrupt, of another format version or for another env."""
+
+
+def unknown(kind: str, name: str, known: object) -> UnknownNameError:
+    """An `UnknownNameError` that lists the names that do exist."""
+    return UnknownNameError(f"unknown {kind} {name!r}; choose one of: {', '.join(sorted(known))}")

@@ -1,0 +1,218 @@
+"""Ground truth from the real environment, and how well forecast probabilities match it
+(paper section IV; DESIGN.md "Evaluation protocol").
+
+An instance is a reset seed: it fixes the starting state and the hidden draws (the noise
+level of a stochastic episode). Per instance: the observed outcome ``o`` from one real
+rollout of that seed; the true probability ``p`` from R further real rollouts from the same
+starting state with fresh hidden draws; the forecast probability ``f`` from N forecasts.
+Brier = mean (f - o)^2; the oracle's Brier, mean p(1 - p) estimated without bias from the R
+rollouts, is the floor no model can beat in expectation.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from sklearn.calibration import calibration_curve
+from sklearn.metrics import brier_score_loss
+
+from competency.data.collect import run_batched
+from competency.envs import EnvLike
+from competency.errors import InputError
+from competency.forecast import forecast
+from competency.models.base import WorldModel
+from competency.outcomes import Criterion, CriterionFn, evaluate_criterion, probability
+from competency.policies.base import Policy, check_actions
+from competency.tasks import Task
+from competency.types import Trajectories
+
+MAX_ROWS = 20_000
+"""Real episodes stepped together at most."""
+
+
+def rollout(
+    env: EnvLike,
+    policy: Policy,
+    seeds: Sequence[int] | np.ndarray,
+    horizon: int,
+    *,
+    states: np.ndarray | None = None,
+    device: str | torch.device = "cpu",
+    task: object = None,
+) -> Trajectories:
+    """Real episodes of ``policy`` in ``env``, all K stepped together.
+
+    Args:
+        env: a Gymnasium id, an Env, or a factory (1-D Box spaces).
+        policy: the agent.
+        seeds: ``[K]`` reset seeds, one per episode (the instances).
+        horizon: ``T``.
+        states: optional ``[K, S]`` exact starting states (envs that support it, like ours).
+        device: where the policy runs.
+        task: passed to ``policy.reset``.
+
+    Returns:
+        `Trajectories` obs ``[K, T+1, S]``, actions ``[K, T, A]``; an episode that ended
+        early is padded with its last observation, ``lengths`` says where.
+    """
+    seeds = np.asarray(list(seeds), dtype=np.int64)
+    carry = None
+
+    def act(t: int, obs: np.ndarray) -> np.ndarray:
+        nonlocal carry
+        x = torch.as_tensor(obs, device=device)
+        if t == 0:
+            carry = policy.reset(x, task)
+        carry, a = policy.act(carry, x)
+        return check_actions(a, len(obs), x, "the policy").cpu().numpy()
+
+    traj = run_batched(env, act, seeds, horizon, states)
+    return traj
+
+
+def oracle_seeds(instance_seeds: np.ndarray, n_real: int) -> np.ndarray:
+    """``[B, R]`` reset seeds for the R re-runs of each instance, none equal to an instance's."""
+    return np.stack([np.random.SeedSequence([int(s), 0x0AC1E]).generate_state(n_real)
+                     for s in instance_seeds]).astype(np.int64)
+
+
+def real_successes(
+    env: EnvLike, policy: Policy, criterion: Criterion | CriterionFn, s0: np.ndarray,
+    instance_seeds: np.ndarray, n_real: int, horizon: int, device: str | torch.device = "cpu",
+) -> np.ndarray:
+    """``[B]`` successes in R real rollouts from each starting state ``s0 [B, S]``, with
+    fresh hidden draws (seeds from `oracle_seeds`)."""
+    B, S = s0.shape
+    seeds = oracle_seeds(instance_seeds, n_real)  # [B, R]
+    per_chunk = max(1, MAX_ROWS // n_real)
+    out = np.zeros(B, np.int64)
+    for i in range(0, B, per_chunk):
+        j = min(B, i + per_chunk)
+        traj = rollout(env, policy, seeds[i:j].reshape(-1), horizon,
+                       states=np.repeat(s0[i:j], n_real, 0), device=device)
+        met = evaluate_criterion(criterion, traj.obs, traj.actions)  # [(j-i) R]
+        out[i:j] = met.reshape(j - i, n_real).sum(1)
+    return out
+
+
+def brier_score(p: np.ndarray, outcomes: np.ndarray) -> float:
+    """Mean squared error of probabilities ``p [B]`` against outcomes ``[B]`` (scikit-learn)."""
+    p, o = np.asarray(p, np.float64), np.asarray(outcomes)
+    if p.shape != o.shape or p.ndim != 1:
+        raise InputError(f"probabilities {list(p.shape)} and outcomes {list(o.shape)} must be "
+                         "two vectors of the same length")
+    if np.any((p < 0) | (p > 1)) or not np.all(np.isfinite(p)):
+        raise InputError("probabilities must lie in [0, 1]")
+    return float(brier_score_loss(o.astype(int), p, pos_label=1))
+
+
+def oracle_brier(k: np.ndarray, n_real: int) -> float:
+    """The oracle's Brier, mean over instances of the unbiased estimate of p(1 - p) from
+    k successes in R rollouts: k (R - k) / (R (R - 1))."""
+    if n_real < 2:
+        raise InputError("the oracle needs at least 2 real rollouts per instance")
+    k = np.asarray(k, np.float64)
+    return float(np.mean(k * (n_real - k) / (n_real * (n_real - 1))))
+
+
+def bootstrap_interval(sq_err: np.ndarray, n_boot: int = 1000, seed: int = 0
+                       ) -> tuple[float, float]:
+    """95% bootstrap interval of the mean of per-instance squared errors ``[B]``."""
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(sq_err), (n_boot, len(sq_err)))
+    means = sq_err[idx].mean(1)
+    return float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))
+
+
+def expected_calibration_error(p: np.ndarray, o: np.ndarray, n_bins: int = 10) -> float:
+    """Bin-weighted mean |observed frequency - mean forecast| over equal-width bins."""
+    bins = np.minimum((p * n_bins).astype(int), n_bins - 1)
+    ece = 0.0
+    for b in np.unique(bins):
+        sel = bins == b
+        ece += sel.mean() * abs(o[sel].mean() - p[sel].mean())
+    return float(ece)
+
+
+@dataclass
+class ModelScore:
+    """One model's scores over the instances."""
+
+    model: str
+    probabilities: np.ndarray
+    brier: float
+    brier_interval: tuple[float, float]
+    ece: float
+    calibration: tuple[np.ndarray, np.ndarray]
+    seconds: float
+
+
+@dataclass
+class Evaluation:
+    """Ground truth and every model's scores on one task variant."""
+
+    task: str
+    agent: str
+    instance_seeds: np.ndarray
+    s0: np.ndarray
+    outcomes: np.ndarray
+    true_successes: np.ndarray
+    n_real: int
+    n_samples: int
+    oracle: float
+    scores: dict[str, ModelScore] = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def true_p(self) -> np.ndarray:
+        return self.true_successes / self.n_real
+
+    def table(self) -> list[dict[str, object]]:
+        """Rows of (model, Brier, 95% interval, ECE), then the oracle's floor."""
+        rows: list[dict[str, object]] = [
+            {"model": s.model, "brier": s.brier, "low": s.brier_interval[0],
+             "high": s.brier_interval[1], "ece": s.ece, "seconds": s.seconds}
+            for s in self.scores.values()]
+        rows.append({"model": "oracle", "brier": self.oracle, "low": None, "high": None,
+                     "ece": None, "seconds": None})
+        return rows
+
+
+def ground_truth(task: Task, policy: Policy, n_instances: int, n_real: int, seed: int = 0,
+                 device: str | torch.device = "cpu") -> Evaluation:
+    """Draw the instances and their real outcomes: one scored rollout each, R for p."""
+    if n_instances < 1:
+        raise InputError(f"n_instances must be >= 1, got {n_instances}")
+    env = task.make_env()
+    t0 = time.perf_counter()
+    seeds = np.arange(n_instances, dtype=np.int64) + 1_000_000 * (seed + 1)
+    real = rollout(env, policy, seeds, task.horizon, device=device)
+    o = task.success(real.obs, real.actions)
+    s0 = real.obs[:, 0]
+    k = real_successes(env, policy, task.success, s0, seeds, n_real, task.horizon, device)
+    ev = Evaluation(task.name, getattr(policy, "name", type(policy).__name__), seeds, s0, o, k,
+                    n_real, 0, oracle_brier(k, n_real))
+    ev.seconds["ground truth"] = time.perf_counter() - t0
+    return ev
+
+
+def score_model(ev: Evaluation, task: Task, model: WorldModel, policy: Policy, n_samples: int,
+                seed: int = 0, device: str | torch.device | None = None,
+                name: str | None = None) -> ModelScore:
+    """Forecast every instance of ``ev`` with ``model`` and score it against the truth."""
+    t0 = time.perf_counter()
+    fc = forecast(model, policy, ev.s0, task.horizon, n_samples, seed, device=device)
+    f = probability(fc, task.success)
+    o = ev.outcomes.astype(np.float64)
+    sq = (f - o) ** 2
+    frac, mean_pred = calibration_curve(o, f, n_bins=10, strategy="uniform")
+    score = ModelScore(name or model.kind, f, brier_score(f, ev.outcomes),
+                       bootstrap_interval(sq, seed=seed), expected_calibration_error(f, o),
+                       (mean_pred, frac), time.perf_counter() - t0)
+    ev.scores[score.model] = score
+    ev.n_samples = n_samples
+    return score

@@ -1,0 +1,109 @@
+"""Algorithm 1 of the paper, batched: forecast N trajectories per starting state with the
+agent's policy in the loop and a world model standing in for the environment.
+
+All B instances x N samples step together as one batch (in chunks of ``chunk_size`` rows,
+as a GRU step is fastest at a few thousand rows on a CPU) on one torch device. Only the real
+starting state is observed; the policy acts on the forecast states; the RVAE's inference
+network is not used (its decoder samples ``z_t`` from the prior).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from competency.errors import InputError
+from competency.models.base import WorldModel, check_states
+from competency.policies.base import Policy, check_actions
+from competency.types import Forecast
+
+DEFAULT_CHUNK = 8192
+
+
+def _bounds(model: WorldModel, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    low = torch.tensor(model.info.action_low, dtype=torch.float32, device=device)
+    high = torch.tensor(model.info.action_high, dtype=torch.float32, device=device)
+    return low, high
+
+
+@torch.inference_mode()
+def forecast_rows(
+    model: WorldModel, policy: Policy, s0: torch.Tensor, horizon: int,
+    generator: torch.Generator | None, task: object = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Roll K independent forecasts forward from ``s0 [K, S]`` (already on the device).
+
+    Returns:
+        obs ``[K, T+1, S]`` and actions ``[K, T, A]`` as tensors on the model's device.
+    """
+    K, S = s0.shape
+    low, high = _bounds(model, s0.device)
+    obs = s0.new_empty(K, horizon + 1, S)
+    actions = s0.new_empty(K, horizon, model.action_dim)
+    obs[:, 0] = s0
+    state, carry, s = model.init_state(s0), policy.reset(s0, task), s0
+    for t in range(horizon):
+        carry, a = policy.act(carry, s)
+        if t == 0:
+            a = check_actions(a, K, s0, "the policy")
+            if a.shape[1] != model.action_dim:
+                raise InputError(f"the policy gives {a.shape[1]} action dims, the model "
+                                 f"expects {model.action_dim}")
+        a = torch.clamp(a, low, high)
+        state, s = model.step(state, a, generator)
+        obs[:, t + 1], actions[:, t] = s, a
+    return obs, actions
+
+
+def forecast(
+    model: WorldModel,
+    policy: Policy,
+    s0: np.ndarray | torch.Tensor,
+    horizon: int,
+    n_samples: int = 100,
+    seed: int = 0,
+    *,
+    device: str | torch.device | None = None,
+    chunk_size: int = DEFAULT_CHUNK,
+    task: object = None,
+) -> Forecast:
+    """Forecast ``n_samples`` trajectories from each starting state (Algorithm 1).
+
+    Args:
+        model: a trained `WorldModel`.
+        policy: the agent (`competency.policies.Policy`), acting on forecast states.
+        s0: ``[B, S]`` real starting states, one per instance.
+        horizon: ``T``, steps to forecast.
+        n_samples: ``N``, forecasts per instance (a deterministic model's are all equal).
+        seed: fixes the model's sampling; same seed, same forecast.
+        device: where to run (default: the model's device).
+        chunk_size: rows stepped together at most.
+        task: passed to ``policy.reset`` (task parameters of the instances).
+
+    Returns:
+        `Forecast` with obs ``[B, N, T+1, S]`` and actions ``[B, N, T, A]`` (numpy).
+    """
+    if horizon < 1:
+        raise InputError(f"horizon must be >= 1, got {horizon}")
+    if n_samples < 1:
+        raise InputError(f"n_samples must be >= 1, got {n_samples}")
+    if chunk_size < 1:
+        raise InputError(f"chunk_size must be >= 1, got {chunk_size}")
+    x0 = check_states(s0, model.state_dim)
+    device = torch.device(device) if device is not None else model.device
+    model.to(device).eval()
+    B, S = x0.shape
+    N = n_samples if model.stochastic else 1
+    rows = x0.to(device).repeat_interleave(N, 0)  # [B*N, S], instance-major
+    generator = torch.Generator(device=device).manual_seed(seed)
+    obs = np.empty((B * N, horizon + 1, S), np.float32)
+    actions = np.empty((B * N, horizon, model.action_dim), np.float32)
+    for i in range(0, B * N, chunk_size):
+        o, a = forecast_rows(model, policy, rows[i:i + chunk_size], horizon, generator, task)
+        obs[i:i + chunk_size], actions[i:i + chunk_size] = o.cpu().numpy(), a.cpu().numpy()
+    obs = obs.reshape(B, N, horizon + 1, S)
+    actions = actions.reshape(B, N, horizon, model.action_dim)
+    if N != n_samples:  # a deterministic model: every sample is the same trajectory
+        obs = np.broadcast_to(obs, (B, n_samples, *obs.shape[2:]))
+        actions = np.broadcast_to(actions, (B, n_samples, *actions.shape[2:]))
+    return Forecast(obs, actions, model.kind)

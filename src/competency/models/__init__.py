@@ -1,0 +1,95 @@
+"""World models behind one protocol (`WorldModel`), an explicit registry, and training."""
+
+from __future__ import annotations
+
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from competency.errors import FileFormatError, InputError, unknown
+from competency.models.base import Batch, ModelInfo, WorldModel, read_checkpoint
+from competency.models.gaussian_mlp import MLPConfig, ProbabilisticMLP
+from competency.models.rnn import DeterministicRNN, RNNConfig
+from competency.models.rvae import RecurrentVAE, RVAEConfig
+from competency.models.train import TrainConfig, TrainResult, train
+from competency.types import Trajectories
+
+MODELS: dict[str, type[WorldModel]] = {
+    "rvae": RecurrentVAE,
+    "rnn": DeterministicRNN,
+    "mlp": ProbabilisticMLP,
+}
+"""Model kinds by name: recurrent VAE, deterministic RNN, probabilistic MLP."""
+
+__all__ = ["MODELS", "Batch", "MLPConfig", "ModelInfo", "RNNConfig", "RVAEConfig",
+           "TrainConfig", "TrainResult", "WorldModel", "load_model", "make_model", "train"]
+
+
+def _model_class(kind: str) -> type[WorldModel]:
+    if kind not in MODELS:
+        raise unknown("model", kind, MODELS)
+    return MODELS[kind]
+
+
+def make_model(kind: str, data: Trajectories, config: Any = None, *, seed: int = 0,
+               **overrides: Any) -> WorldModel:
+    """A new world model of ``kind`` sized for ``data`` and normalised on it.
+
+    Args:
+        kind: ``"rvae"``, ``"rnn"`` or ``"mlp"``.
+        data: training `Trajectories`; the state and action dims and the normalisation
+            statistics come from it.
+        config: the kind's config dataclass (e.g. `RVAEConfig`); defaults where omitted.
+        seed: fixes the initial weights (the global torch stream is left as it was).
+        **overrides: fields of that config to change (``hidden=64``).
+    """
+    cls = _model_class(kind)
+    if not np.all(np.isfinite(data.obs)) or not np.all(np.isfinite(data.actions)):
+        raise InputError("training data contain NaN or inf")
+    config = config or cls.Config()
+    if overrides:
+        names = {f.name for f in fields(config)}
+        bad = sorted(set(overrides) - names)
+        if bad:
+            raise InputError(f"{kind} has no setting {bad[0]!r}; it has {', '.join(sorted(names))}")
+        config = type(config)(**{**{f.name: getattr(config, f.name) for f in fields(config)},
+                                 **overrides})
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        model = cls(ModelInfo.from_data(data), config)
+    model.norm.fit(data)
+    return model
+
+
+def load_model(path: str | Path, device: str | torch.device = "cpu",
+               env_id: str | None = None) -> WorldModel:
+    """Load a checkpoint written by ``model.save``; never unpickles.
+
+    Args:
+        path: the checkpoint file.
+        device: where to put the weights.
+        env_id: when given, the checkpoint must be for this env.
+
+    Raises:
+        FileFormatError: missing, corrupt, of another format, or for another env.
+    """
+    header, tensors = read_checkpoint(path)
+    kind = header.get("kind")
+    if kind not in MODELS:
+        raise FileFormatError(f"{path} holds an unknown model kind {kind!r}")
+    cls = MODELS[kind]
+    try:
+        info_d = header["info"]
+        info = ModelInfo(**{**info_d, "action_low": tuple(info_d["action_low"]),
+                            "action_high": tuple(info_d["action_high"])})
+        model = cls(info, cls.Config(**header["config"]))
+        model.load_state_dict(tensors)
+    except (KeyError, TypeError, RuntimeError) as e:
+        raise FileFormatError(f"{path} does not match a {kind} model: "
+                              f"{str(e).splitlines()[0]}") from None
+    if env_id is not None and info.env_id != env_id:
+        raise FileFormatError(f"{path} is a model of env {info.env_id!r}, not {env_id!r}")
+    return model.to(device).eval()

@@ -1,0 +1,46 @@
+"""Small building blocks shared by the world models."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+LOG_2PI = math.log(2 * math.pi)
+
+
+def mlp(d_in: int, width: int, d_out: int, layers: int = 2) -> nn.Sequential:
+    """``layers`` hidden layers of ``width`` with SiLU, then a linear output."""
+    mods: list[nn.Module] = []
+    for i in range(layers):
+        mods += [nn.Linear(d_in if i == 0 else width, width), nn.SiLU()]
+    mods.append(nn.Linear(width if layers else d_in, d_out))
+    return nn.Sequential(*mods)
+
+
+def gru_step(gru: nn.GRU, x: Tensor, h: Tensor) -> Tensor:
+    """One step of a one-layer ``nn.GRU`` as a cell: ``x [K, I]``, ``h [K, H]`` -> ``[K, H]``.
+
+    Training runs the fused sequence kernel; forecasting steps the same weights one step at
+    a time, exactly as ``nn.GRUCell`` would.
+    """
+    return torch.gru_cell(x, h, gru.weight_ih_l0, gru.weight_hh_l0, gru.bias_ih_l0,
+                          gru.bias_hh_l0)
+
+
+def gaussian_head(raw: Tensor, min_std: float) -> tuple[Tensor, Tensor]:
+    """Split ``[..., 2S]`` into mean and a std bounded below by ``min_std``."""
+    mean, raw_std = raw.chunk(2, -1)
+    return mean, min_std + F.softplus(raw_std)
+
+
+def gaussian_nll(x: Tensor, mean: Tensor, std: Tensor) -> Tensor:
+    """``[...]`` negative log density of a diagonal Gaussian, summed over the last dim."""
+    return (0.5 * ((x - mean) / std) ** 2 + std.log() + 0.5 * LOG_2PI).sum(-1)
+
+
+def masked_mean(x: Tensor, mask: Tensor) -> Tensor:
+    """Mean of ``x [Bt, T]`` over the real steps of ``mask [Bt, T]``."""
+    return (x * mask).sum() / mask.sum().clamp_min(1.0)

@@ -1,0 +1,188 @@
+"""The WorldModel protocol, the shared normalisation, and checkpoints that cannot run code.
+
+A world model is steppable, so that Algorithm 1 can interleave it with the policy:
+``init_state(s0[K, S]) -> state``, ``step(state, a[K, A], generator) -> (state, s_next[K, S])``,
+``loss(batch, anneal) -> (scalar, metrics)``. States in and out are in the env's own units;
+each model normalises inside and predicts the normalised change of state.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, ClassVar, NamedTuple
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from torch import Tensor, nn
+
+from competency._io import atomic_write, existing_file
+from competency.errors import FileFormatError, InputError
+from competency.types import Trajectories
+from competency.version import __version__
+
+CHECKPOINT_FORMAT = 1
+"""Bumped whenever the layout of a checkpoint changes; other versions are refused."""
+
+
+class Batch(NamedTuple):
+    """Training sequences on one device.
+
+    obs ``[Bt, T+1, S]``, actions ``[Bt, T, A]``, mask ``[Bt, T]`` (1 where step t is real).
+    """
+
+    obs: Tensor
+    actions: Tensor
+    mask: Tensor
+
+
+class Normaliser(nn.Module):
+    """Per-dimension mean and std of states, actions and state changes, from training data."""
+
+    def __init__(self, state_dim: int, action_dim: int):
+        super().__init__()
+        for name, dim in (("s", state_dim), ("a", action_dim), ("d", state_dim)):
+            self.register_buffer(f"{name}_mean", torch.zeros(dim))
+            self.register_buffer(f"{name}_std", torch.ones(dim))
+
+    def fit(self, data: Trajectories) -> None:
+        """Statistics over the real (unpadded) steps of ``data``."""
+        E, T1, S = data.obs.shape
+        mask = np.arange(T1 - 1)[None, :] < data.lengths[:, None]  # [E, T]
+        s = data.obs[:, :-1][mask]
+        d = (data.obs[:, 1:] - data.obs[:, :-1])[mask]
+        a = data.actions[mask]
+        for name, x in (("s", s), ("a", a), ("d", d)):
+            mean, std = x.mean(0), x.std(0)
+            getattr(self, f"{name}_mean").copy_(torch.as_tensor(mean))
+            getattr(self, f"{name}_std").copy_(torch.as_tensor(np.maximum(std, 1e-6)))
+
+    def inputs(self, s: Tensor, a: Tensor) -> Tensor:
+        """``[..., S + A]`` normalised state and action."""
+        return torch.cat([(s - self.s_mean) / self.s_std, (a - self.a_mean) / self.a_std], -1)
+
+    def delta(self, s: Tensor, s_next: Tensor) -> Tensor:
+        """``[..., S]`` normalised change of state (the models' target)."""
+        return (s_next - s - self.d_mean) / self.d_std
+
+    def next_state(self, s: Tensor, delta: Tensor) -> Tensor:
+        """``[..., S]`` the state after a normalised change ``delta``."""
+        return s + delta * self.d_std + self.d_mean
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """What a model was trained on; recorded in its checkpoint and checked on use."""
+
+    env_id: str
+    state_dim: int
+    action_dim: int
+    action_low: tuple[float, ...]
+    action_high: tuple[float, ...]
+    variant: str | None = None
+
+    @classmethod
+    def from_data(cls, data: Trajectories) -> ModelInfo:
+        m = data.meta
+        A = data.action_dim
+        return cls(env_id=str(m.get("env_id", "unknown")), state_dim=data.state_dim,
+                   action_dim=A, action_low=tuple(m.get("action_low", [-np.inf] * A)),
+                   action_high=tuple(m.get("action_high", [np.inf] * A)),
+                   variant=m.get("variant"))
+
+
+class WorldModel(nn.Module):
+    """Base of the three world models: normalisation, dims, checkpoints.
+
+    Subclasses set ``kind`` and ``Config`` and implement ``init_state``, ``step`` and
+    ``loss``; they differ only inside their own files.
+    """
+
+    kind: ClassVar[str]
+    Config: ClassVar[type]
+    stochastic: ClassVar[bool] = True
+
+    def __init__(self, info: ModelInfo, config: Any):
+        super().__init__()
+        self.info = info
+        self.config = config
+        self.norm = Normaliser(info.state_dim, info.action_dim)
+
+    @property
+    def state_dim(self) -> int:
+        return self.info.state_dim
+
+    @property
+    def action_dim(self) -> int:
+        return self.info.action_dim
+
+    @property
+    def device(self) -> torch.device:
+        return self.norm.s_mean.device
+
+    def init_state(self, s0: Tensor) -> Any:
+        """The model's state for starting states ``s0 [K, S]``."""
+        raise NotImplementedError
+
+    def step(self, state: Any, a: Tensor, generator: torch.Generator | None) -> tuple[Any, Tensor]:
+        """Advance by actions ``a [K, A]``; returns the new state and ``s_next [K, S]``."""
+        raise NotImplementedError
+
+    def loss(self, batch: Batch, anneal: float = 1.0,
+             generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, float]]:
+        """Training loss on ``batch``; ``anneal`` in [0, 1] is the training progress."""
+        raise NotImplementedError
+
+    def save(self, path: str | Path) -> Path:
+        """Write weights, config, normalisation and provenance to one safetensors file."""
+        header = {"format": "competency.model", "format_version": CHECKPOINT_FORMAT,
+                  "kind": self.kind, "config": asdict(self.config), "info": asdict(self.info),
+                  "package_version": __version__}
+        tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
+        return atomic_write(path, lambda tmp: save_file(
+            tensors, str(tmp), metadata={"competency": json.dumps(header)}))
+
+    @classmethod
+    def load(cls, path: str | Path, device: str | torch.device = "cpu") -> WorldModel:
+        """Same as `competency.models.load_model`."""
+        from competency.models import load_model
+
+        return load_model(path, device=device)
+
+
+def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], dict[str, Tensor]]:
+    """The JSON header and tensors of a checkpoint; never unpickles anything."""
+    path = existing_file(path, "checkpoint")
+    try:
+        tensors = load_file(str(path))
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+        header = json.loads(meta["competency"])
+    except (SafetensorError, OSError, KeyError, ValueError, json.JSONDecodeError) as e:
+        raise FileFormatError(
+            f"{path} is not a competency checkpoint (safetensors with a competency header): "
+            f"{str(e).splitlines()[0] if str(e) else type(e).__name__}"
+        ) from None
+    if header.get("format") != "competency.model":
+        raise FileFormatError(f"{path} is not a competency checkpoint")
+    if header.get("format_version") != CHECKPOINT_FORMAT:
+        raise FileFormatError(
+            f"{path} has checkpoint format {header.get('format_version')}; this competency "
+            f"{__version__} reads format {CHECKPOINT_FORMAT}; retrain it"
+        )
+    return header, tensors
+
+
+def check_states(s: Any, dim: int, what: str = "starting states") -> Tensor:
+    """``[K, dim]`` float32 tensor from ``s``, or a one-line error naming the problem."""
+    t = torch.as_tensor(np.asarray(s, dtype=np.float32) if not isinstance(s, Tensor) else s)
+    if t.ndim != 2 or t.shape[1] != dim:
+        raise InputError(f"{what} must have shape [K, {dim}], got {list(t.shape)}")
+    if not torch.isfinite(t).all():
+        raise InputError(f"{what} contain NaN or inf")
+    return t.float()

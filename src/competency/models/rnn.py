@@ -1,0 +1,56 @@
+"""The deterministic RNN baseline (paper section III-C): one forecast per starting state.
+
+``h_t = GRU([s_t, a_t], h_{t-1})``, ``s_{t+1} = s_t + f(h_t)``, trained by MSE on the
+normalised change of state. Its GRU has the RVAE decoder's depth and width, so the two
+generative networks are of comparable size. It also serves as the MPC agent's planning model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from competency.models._nn import gru_step, masked_mean, mlp
+from competency.models.base import Batch, ModelInfo, WorldModel
+from competency.models.rvae import RecurrentState
+
+
+@dataclass(frozen=True)
+class RNNConfig:
+    """Deterministic RNN sizes."""
+
+    hidden: int = 128
+    """Width of the GRU."""
+    head: int = 128
+    """Width of the two-layer output MLP."""
+
+
+class DeterministicRNN(WorldModel):
+    kind = "rnn"
+    Config = RNNConfig
+    stochastic = False
+
+    def __init__(self, info: ModelInfo, config: RNNConfig | None = None):
+        config = config or RNNConfig()
+        super().__init__(info, config)
+        S, A = info.state_dim, info.action_dim
+        self.gru = nn.GRU(S + A, config.hidden, batch_first=True)
+        self.out = mlp(config.hidden, config.head, S)
+
+    def init_state(self, s0: Tensor) -> RecurrentState:
+        return RecurrentState(s0.new_zeros(len(s0), self.config.hidden), s0)
+
+    def step(self, state: RecurrentState, a: Tensor, generator: torch.Generator | None = None
+             ) -> tuple[RecurrentState, Tensor]:
+        h = gru_step(self.gru, self.norm.inputs(state.s, a), state.h)
+        s_next = self.norm.next_state(state.s, self.out(h))
+        return RecurrentState(h, s_next), s_next
+
+    def loss(self, batch: Batch, anneal: float = 1.0,
+             generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, float]]:
+        s, s_next = batch.obs[:, :-1], batch.obs[:, 1:]
+        h, _ = self.gru(self.norm.inputs(s, batch.actions))
+        mse = masked_mean(((self.out(h) - self.norm.delta(s, s_next)) ** 2).sum(-1), batch.mask)
+        return mse, {"mse": mse.item()}

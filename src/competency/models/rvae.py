@@ -1,0 +1,101 @@
+"""The recurrent conditional VAE world model (paper section III-A, Figures 2-3).
+
+Inference network (training only): ``h_enc_t = GRU_enc([s_t, a_t, s_{t+1} - s_t], h_enc_{t-1})``
+and ``q(z_t | h_enc_t)``. The paper's encoder sees ``s_{0:t}, a_{0:t}``; we also give it the
+target change ``s_{t+1} - s_t``, as a conditional VAE's recognition network must see the
+output it explains, or ``z_t`` carries nothing and the model collapses to its mean.
+
+Generative network: ``z_t ~ N(0, I)`` (the prior), ``h_dec_t = GRU_dec([s_t, a_t, z_t],
+h_dec_{t-1})``, ``p(s_{t+1} | h_dec_t)`` a diagonal Gaussian over the normalised change of
+state. The decoder's std is learned and state dependent, so that ``z`` need only carry what a
+Gaussian per step cannot (modes, noise levels held across an episode); its memory lets it
+infer hidden per-episode factors from the states it generated.
+
+Loss (paper eq. 9): ``sum_t NLL(s_{t+1}) + beta KL(q(z_t) || N(0, I))``, with ``beta``
+annealed linearly from 0 to ``beta_max > 1`` over the first ``warmup`` of training.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+from torch import Tensor, nn
+
+from competency.models._nn import gaussian_head, gaussian_nll, gru_step, masked_mean, mlp
+from competency.models.base import Batch, ModelInfo, WorldModel
+
+
+@dataclass(frozen=True)
+class RVAEConfig:
+    """Recurrent VAE sizes and loss schedule."""
+
+    hidden: int = 128
+    """Width of the encoder and decoder GRUs."""
+    latent: int = 8
+    """Dimension of z_t."""
+    head: int = 128
+    """Width of the decoder's two-layer output MLP."""
+    beta_max: float = 2.0
+    """Final KL weight; the paper anneals from 0 to a value above 1."""
+    warmup: float = 0.3
+    """Fraction of training over which beta ramps from 0 to beta_max."""
+    min_std: float = 1e-3
+    """Floor on the decoder's std, in normalised units."""
+
+
+class RecurrentState(NamedTuple):
+    """A recurrent model's state: GRU hidden ``h [K, H]`` and current state ``s [K, S]``."""
+
+    h: Tensor
+    s: Tensor
+
+
+class RecurrentVAE(WorldModel):
+    kind = "rvae"
+    Config = RVAEConfig
+
+    def __init__(self, info: ModelInfo, config: RVAEConfig | None = None):
+        config = config or RVAEConfig()
+        super().__init__(info, config)
+        S, A, H, Z = info.state_dim, info.action_dim, config.hidden, config.latent
+        self.encoder = nn.GRU(2 * S + A, H, batch_first=True)
+        self.posterior = nn.Linear(H, 2 * Z)
+        self.decoder = nn.GRU(S + A + Z, H, batch_first=True)
+        self.out = mlp(H, config.head, 2 * S)
+
+    def init_state(self, s0: Tensor) -> RecurrentState:
+        return RecurrentState(s0.new_zeros(len(s0), self.config.hidden), s0)
+
+    def step(self, state: RecurrentState, a: Tensor, generator: torch.Generator | None
+             ) -> tuple[RecurrentState, Tensor]:
+        K = len(a)
+        x = self.norm.inputs(state.s, a)  # [K, S+A]
+        z = torch.randn(K, self.config.latent, generator=generator, device=a.device)
+        h = gru_step(self.decoder, torch.cat([x, z], -1), state.h)
+        mean, std = gaussian_head(self.out(h), self.config.min_std)
+        delta = mean + std * torch.randn(mean.shape, generator=generator, device=a.device)
+        s_next = self.norm.next_state(state.s, delta)
+        return RecurrentState(h, s_next), s_next
+
+    def beta(self, anneal: float) -> float:
+        c = self.config
+        return c.beta_max * min(1.0, anneal / c.warmup) if c.warmup > 0 else c.beta_max
+
+    def loss(self, batch: Batch, anneal: float = 1.0,
+             generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, float]]:
+        s, s_next = batch.obs[:, :-1], batch.obs[:, 1:]  # [Bt, T, S]
+        x = self.norm.inputs(s, batch.actions)  # [Bt, T, S+A]
+        target = self.norm.delta(s, s_next)  # [Bt, T, S]
+        h_enc, _ = self.encoder(torch.cat([x, target], -1))
+        mu, log_std = self.posterior(h_enc).chunk(2, -1)  # [Bt, T, Z] each
+        eps = torch.randn(mu.shape, generator=generator, device=mu.device)
+        z = mu + log_std.exp() * eps  # reparameterised
+        h_dec, _ = self.decoder(torch.cat([x, z], -1))
+        mean, std = gaussian_head(self.out(h_dec), self.config.min_std)
+        nll = masked_mean(gaussian_nll(target, mean, std), batch.mask)
+        kl_t = 0.5 * (mu**2 + (2 * log_std).exp() - 1 - 2 * log_std).sum(-1)  # [Bt, T]
+        kl = masked_mean(kl_t, batch.mask)
+        beta = self.beta(anneal)
+        return nll + beta * kl, {"nll": nll.item(), "kl": kl.item(), "beta": beta}

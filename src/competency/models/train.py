@@ -1,0 +1,157 @@
+"""One training loop for every world model: Adam, a validation split, early stopping,
+gradient clipping, and the RVAE's beta schedule through ``anneal``."""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from competency.errors import CompetencyError, InputError
+from competency.models.base import Batch, WorldModel
+from competency.types import Trajectories
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training settings shared by the three models."""
+
+    epochs: int = 50
+    """Passes over the training episodes (early stopping may end sooner)."""
+    batch_size: int = 32
+    """Episodes per gradient step."""
+    lr: float = 2e-3
+    """Adam learning rate."""
+    weight_decay: float = 0.0
+    """Adam weight decay."""
+    val_fraction: float = 0.1
+    """Share of episodes held out for validation and early stopping."""
+    patience: int = 8
+    """Epochs without a better validation loss before stopping (counted after warm-up)."""
+    grad_clip: float = 10.0
+    """Max global gradient norm."""
+
+
+@dataclass
+class TrainResult:
+    """What training did: per-epoch losses, the epoch whose weights were kept."""
+
+    history: list[dict[str, float]] = field(default_factory=list)
+    best_epoch: int = -1
+    best_val: float = math.inf
+
+
+class DivergenceError(CompetencyError):
+    """A loss or gradient became NaN or inf."""
+
+
+def _to_batch(data: Trajectories, device: torch.device) -> Batch:
+    T = data.horizon
+    mask = (np.arange(T)[None, :] < data.lengths[:, None]).astype(np.float32)
+    return Batch(torch.as_tensor(data.obs, device=device),
+                 torch.as_tensor(data.actions, device=device),
+                 torch.as_tensor(mask, device=device))
+
+
+def _rows(batch: Batch, idx: torch.Tensor) -> Batch:
+    return Batch(batch.obs[idx], batch.actions[idx], batch.mask[idx])
+
+
+def train(
+    model: WorldModel,
+    data: Trajectories,
+    config: TrainConfig | None = None,
+    *,
+    epochs: int | None = None,
+    seed: int = 0,
+    device: str | torch.device | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    """Fit ``model`` to ``data`` in place and keep the weights of the best validation epoch.
+
+    Args:
+        model: a `WorldModel` made for this data (`make_model`).
+        data: `Trajectories` ``[E, T+1, S]``; episodes are split into train and validation.
+        config: training settings; ``epochs`` overrides its epoch count.
+        seed: fixes the split, the batches and the model's sampling noise.
+        device: where to train (default: the model's device).
+        progress: show a progress bar with the losses.
+    """
+    config = config or TrainConfig()
+    n_epochs = config.epochs if epochs is None else epochs
+    if n_epochs < 1:
+        raise InputError(f"epochs must be >= 1, got {n_epochs}")
+    if data.state_dim != model.state_dim or data.action_dim != model.action_dim:
+        raise InputError(
+            f"data has state/action dims {data.state_dim}/{data.action_dim}, the model "
+            f"{model.state_dim}/{model.action_dim}"
+        )
+    device = torch.device(device) if device is not None else model.device
+    model.to(device)
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(data.n_episodes)
+    n_val = max(1, int(round(config.val_fraction * data.n_episodes))) if data.n_episodes > 1 else 0
+    val_idx, train_idx = order[:n_val], order[n_val:]
+    if len(train_idx) == 0:
+        raise InputError("need at least two episodes to train (one is held out)")
+    full = _to_batch(data, device)
+    val = _rows(full, torch.as_tensor(val_idx, device=device)) if n_val else None
+    gen = torch.Generator(device=device).manual_seed(seed)  # reparameterisation noise
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    warmup = getattr(model.config, "warmup", 0.0)
+    result = TrainResult()
+    best_state = copy.deepcopy(model.state_dict())
+    stale = 0
+    columns = [TextColumn(f"[bold]{model.kind}[/]"), BarColumn(), TextColumn("{task.completed}/"
+               "{task.total} epochs"), TextColumn("{task.fields[losses]}"), TimeElapsedColumn()]
+    with Progress(*columns, disable=not progress, transient=False) as bar:
+        task = bar.add_task("train", total=n_epochs, losses="")
+        for epoch in range(n_epochs):
+            anneal = (epoch + 1) / n_epochs
+            model.train()
+            sums: dict[str, float] = {}
+            perm = rng.permutation(train_idx)
+            n_batches = 0
+            for i in range(0, len(perm), config.batch_size):
+                batch = _rows(full, torch.as_tensor(perm[i:i + config.batch_size], device=device))
+                loss, metrics = model.loss(batch, anneal, gen)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                norm = torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+                if not (torch.isfinite(loss) and torch.isfinite(norm)):
+                    bad = next((k for k, v in metrics.items() if not math.isfinite(v)), "gradient")
+                    model.load_state_dict(best_state)
+                    raise DivergenceError(f"{model.kind} training diverged at epoch {epoch + 1}: "
+                                          f"{bad} is not finite; kept the last good weights")
+                opt.step()
+                n_batches += 1
+                for k, v in {"loss": loss.item(), **metrics}.items():
+                    sums[k] = sums.get(k, 0.0) + v
+            row = {k: v / n_batches for k, v in sums.items()}
+            row["epoch"] = epoch + 1
+            if val is not None:
+                model.eval()
+                with torch.no_grad():
+                    val_gen = torch.Generator(device=device).manual_seed(seed + 1)
+                    row["val"] = model.loss(val, 1.0, val_gen)[0].item()
+            else:
+                row["val"] = row["loss"]
+            result.history.append(row)
+            past_warmup = anneal >= warmup
+            if past_warmup and row["val"] < result.best_val:
+                result.best_val, result.best_epoch = row["val"], epoch + 1
+                best_state = copy.deepcopy(model.state_dict())
+                stale = 0
+            elif past_warmup:
+                stale += 1
+            shown = "  ".join(f"{k} {v:.3f}" for k, v in row.items() if k not in ("epoch",))
+            bar.update(task, advance=1, losses=shown)
+            if stale >= config.patience:
+                break
+    model.load_state_dict(best_state)
+    model.eval()
+    return result

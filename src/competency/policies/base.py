@@ -1,0 +1,85 @@
+"""The Policy protocol and adapters: any function, a torch module.
+
+A policy acts on a batch of K states at once, as torch tensors on one device:
+``reset(s0[K, S], task) -> carry`` and ``act(carry, obs[K, S]) -> (carry, a[K, A])``.
+The carry holds whatever the policy remembers (an MPC planner's warm start and its planning
+model's hidden state); stateless policies carry ``None``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from competency.errors import InputError
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """An agent acting on K states at once."""
+
+    def reset(self, s0: Tensor, task: Any = None) -> Any:
+        """The carry for K episodes starting at ``s0 [K, S]``."""
+        ...
+
+    def act(self, carry: Any, obs: Tensor) -> tuple[Any, Tensor]:
+        """Actions ``[K, A]`` for observations ``obs [K, S]``, and the next carry."""
+        ...
+
+
+def check_actions(a: Any, K: int, like: Tensor, source: str) -> Tensor:
+    """``a`` as a float32 tensor ``[K, A]`` on ``like``'s device, or a one-line error."""
+    t = torch.as_tensor(np.asarray(a, dtype=np.float32) if not isinstance(a, Tensor) else a)
+    if t.ndim == 1 and len(t) == K:
+        t = t[:, None]
+    if t.ndim != 2 or t.shape[0] != K:
+        raise InputError(f"{source} returned actions of shape {list(t.shape)}; expected [{K}, A]")
+    if not torch.isfinite(t).all():
+        raise InputError(f"{source} returned NaN or inf actions")
+    return t.to(like.device, torch.float32)
+
+
+class CallablePolicy:
+    """A stateless policy from a numpy function ``fn(obs[K, S]) -> actions[K, A]``."""
+
+    def __init__(self, fn: Callable[[np.ndarray], Any], name: str | None = None):
+        if not callable(fn):
+            raise InputError(f"from_callable needs a function, got {type(fn).__name__}")
+        self.fn = fn
+        self.name = name or getattr(fn, "__name__", "callable")
+
+    def reset(self, s0: Tensor, task: Any = None) -> None:
+        return None
+
+    def act(self, carry: None, obs: Tensor) -> tuple[None, Tensor]:
+        a = self.fn(obs.detach().cpu().numpy())
+        return None, check_actions(a, len(obs), obs, f"policy {self.name!r}")
+
+
+class TorchPolicy:
+    """A stateless policy from a torch module ``obs[K, S] -> actions[K, A]`` (no grad)."""
+
+    def __init__(self, module: torch.nn.Module):
+        self.module = module.eval()
+
+    def reset(self, s0: Tensor, task: Any = None) -> None:
+        return None
+
+    def act(self, carry: None, obs: Tensor) -> tuple[None, Tensor]:
+        with torch.no_grad():
+            a = self.module(obs)
+        return None, check_actions(a, len(obs), obs, "torch policy")
+
+
+def from_callable(fn: Callable[[np.ndarray], Any], name: str | None = None) -> CallablePolicy:
+    """Wrap any function from observations ``[K, S]`` to actions ``[K, A]`` (numpy)."""
+    return CallablePolicy(fn, name)
+
+
+def from_torch(module: torch.nn.Module) -> TorchPolicy:
+    """Wrap a torch module mapping observations ``[K, S]`` to actions ``[K, A]``."""
+    return TorchPolicy(module)

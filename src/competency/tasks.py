@@ -1,0 +1,105 @@
+"""Tasks: an env variant, its starting-state distribution and horizon, the success
+criterion and other outcomes, and the agents that can attempt it.
+
+Thresholds come from the env's `Params`; nothing here restates a constant.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from competency.envs import CARTPOLE_ID, register_envs
+from competency.envs.cartpole import CartPoleParams, within_bounds
+from competency.errors import unknown
+from competency.outcomes import Criterion, Outcome
+from competency.policies import CartPoleLQR, Policy
+
+
+@dataclass(frozen=True)
+class Task:
+    """What the agent is asked to do, and how its outcomes are judged.
+
+    Attributes:
+        name: the variant's id (``"cartpole-stochastic"``).
+        env_id: the Gymnasium id.
+        env_kwargs: keyword arguments of ``gym.make`` for this variant.
+        horizon: ``T``, steps of an episode.
+        success: the criterion whose probability the evaluation scores (Brier).
+        outcomes: numeric outcomes users can ask about.
+        agents: agent name -> factory ``task -> Policy``; the first is the default.
+        summary: one line for help texts.
+    """
+
+    name: str
+    env_id: str
+    env_kwargs: dict[str, Any]
+    horizon: int
+    success: Criterion
+    outcomes: tuple[Outcome, ...]
+    agents: dict[str, Callable[[Task], Policy]] = field(default_factory=dict)
+    summary: str = ""
+
+    def make_env(self) -> gym.Env:
+        """A fresh env of this variant."""
+        register_envs()
+        return gym.make(self.env_id, **self.env_kwargs)
+
+    def make_agent(self, name: str | None = None) -> Policy:
+        """The agent ``name`` (default: the task's first agent)."""
+        name = name or next(iter(self.agents))
+        if name not in self.agents:
+            raise unknown(f"agent for {self.name}", name, self.agents)
+        return self.agents[name](self)
+
+    @property
+    def outcome_map(self) -> dict[str, Outcome]:
+        return {o.name: o for o in self.outcomes}
+
+
+def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -> Task:
+    p = CartPoleParams()
+    seconds = p.horizon * p.tau
+
+    def upright(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """``[...]`` every state of ``obs [..., T+1, 4]`` within the thresholds."""
+        return within_bounds(obs, p).all(-1)
+
+    def time_upright(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """``[...]`` seconds until the first state outside the thresholds (T*tau if none)."""
+        inside = within_bounds(obs, p)  # [..., T+1]
+        first_out = np.where(inside.all(-1), inside.shape[-1] - 1, np.argmin(inside, -1))
+        return first_out * p.tau
+
+    return Task(
+        name=name,
+        env_id=CARTPOLE_ID,
+        env_kwargs={"action_noise": action_noise, "terminate": False},
+        horizon=p.horizon,
+        success=Criterion("upright", upright,
+                          f"the pole stays upright (and the cart on the track) for {seconds:.1f} s"),
+        outcomes=(Outcome("time_upright", time_upright, "s", "time the pole stays upright"),),
+        agents={"lqr": lambda task: CartPoleLQR(p)},
+        summary=summary,
+    )
+
+
+TASKS: dict[str, Task] = {
+    t.name: t for t in (
+        _cartpole_task("cartpole-deterministic", (0.0, 0.0), "CartPole, no noise"),
+        _cartpole_task("cartpole-stochastic", (0.0, 0.2),
+                       "CartPole, action noise std 0-20% of the action range per episode"),
+    )
+}
+"""Task variants by name."""
+
+
+def get_task(name: str) -> Task:
+    """The task variant ``name``, or an error listing the variants."""
+    if name not in TASKS:
+        raise unknown("variant", name, TASKS)
+    return TASKS[name]
