@@ -117,15 +117,17 @@ def interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
     return float(ci.low), float(ci.high)
 
 
-def statement(k: int, n: int, description: str, confidence: float = 0.95) -> Statement:
-    """"87% confidence (95% interval 80-92%) that <description>" from k of n forecasts."""
+def statement(k: int, n: int, description: str, confidence: float = 0.95,
+              runs: str = "forecasts") -> Statement:
+    """"87% confidence (95% interval 80-92%, 100 forecasts) that <description>" from k of n
+    trajectories (``runs`` names them)."""
     if n < 1:
         raise InputError("a statement needs at least one forecast")
     p = k / n
     lo, hi = interval(k, n, confidence)
     level = f"{100 * confidence:.0f}%"
     text = (f"{100 * p:.0f}% confidence ({level} interval {100 * lo:.0f}-{100 * hi:.0f}%, "
-            f"{n} forecasts) that {description}")
+            f"{n} {runs}) that {description}")
     return Statement(p, lo, hi, n, text)
 
 

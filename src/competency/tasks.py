@@ -81,7 +81,7 @@ def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -
         env_kwargs={"action_noise": action_noise, "terminate": False},
         horizon=p.horizon,
         success=Criterion("upright", upright,
-                          f"the pole stays upright (and the cart on the track) for {seconds:.1f} s"),
+                          f"the pole stays up and the cart on the track for {seconds:.1f} s"),
         outcomes=(Outcome("time_upright", time_upright, "s", "time the pole stays upright"),),
         agents={"lqr": lambda task: CartPoleLQR(p)},
         summary=summary,

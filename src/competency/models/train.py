@@ -34,6 +34,8 @@ class TrainConfig:
     """Epochs without a better validation loss before stopping (counted after warm-up)."""
     grad_clip: float = 10.0
     """Max global gradient norm."""
+    lr_final: float = 0.05
+    """Learning rate at the end of a cosine decay, as a fraction of ``lr`` (1: constant)."""
 
 
 @dataclass
@@ -102,6 +104,10 @@ def train(
     val = _rows(full, torch.as_tensor(val_idx, device=device)) if n_val else None
     gen = torch.Generator(device=device).manual_seed(seed)  # reparameterisation noise
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    steps_per_epoch = math.ceil(len(train_idx) / config.batch_size)
+    total_steps = max(1, n_epochs * steps_per_epoch)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: config.lr_final + (
+        1 - config.lr_final) * 0.5 * (1 + math.cos(math.pi * min(k, total_steps) / total_steps)))
     warmup = getattr(model.config, "warmup", 0.0)
     result = TrainResult()
     best_state = copy.deepcopy(model.state_dict())
@@ -128,6 +134,7 @@ def train(
                     raise DivergenceError(f"{model.kind} training diverged at epoch {epoch + 1}: "
                                           f"{bad} is not finite; kept the last good weights")
                 opt.step()
+                sched.step()
                 n_batches += 1
                 for k, v in {"loss": loss.item(), **metrics}.items():
                     sums[k] = sums.get(k, 0.0) + v

@@ -1,0 +1,261 @@
+"""The ``competency`` command line (typer). The only place that touches global seeds, the
+layout of files on disk, and logging. Every error of the library reaches the user as one
+line on stderr and a non-zero exit, never a traceback."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import torch
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from competency.data import collect as collect_data
+from competency.data import load_trajectories, save_trajectories
+from competency.errors import CompetencyError, InputError, unknown
+from competency.evaluate import Evaluation
+from competency.forecast import forecast
+from competency.models import MODELS, WorldModel, load_model, make_model, train
+from competency.outcomes import statement, statements
+from competency.pipeline import run_experiment
+from competency.presets import PRESETS, get_preset
+from competency.report import MODEL_NAMES, write_report
+from competency.tasks import TASKS, Task, get_task
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Competency assessment of autonomous agents with probabilistic world "
+                       "models.")
+console = Console()
+err = Console(stderr=True)
+
+Variant = Annotated[str, typer.Option(help=f"Task variant: {', '.join(TASKS)}.")]
+PresetOpt = Annotated[str, typer.Option(help=f"Sizes of the run: {', '.join(PRESETS)}.")]
+Seed = Annotated[int, typer.Option(help="Seed of every random stream.")]
+Device = Annotated[str, typer.Option(help="Torch device for models and forecasts.")]
+
+
+def _seed_everything(seed: int) -> None:
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def _device(name: str) -> torch.device:
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise InputError(f"unknown device {name!r}; use cpu or cuda") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise InputError("device cuda requested but no CUDA GPU is available")
+    return device
+
+
+def _parse_state(text: str, dim: int) -> np.ndarray:
+    try:
+        values = [float(v) for v in text.replace(",", " ").split()]
+    except ValueError:
+        raise InputError(f"--state must be {dim} numbers separated by commas, got {text!r}"
+                         ) from None
+    s = np.array(values, np.float32)
+    if s.shape != (dim,):
+        raise InputError(f"--state needs {dim} numbers for this model, got {len(values)}")
+    if not np.all(np.isfinite(s)):
+        raise InputError("--state contains NaN or inf")
+    return s
+
+
+def _print_table(ev: Evaluation) -> None:
+    table = Table(title=f"Brier score on {ev.task} ({len(ev.outcomes)} instances, "
+                        f"{ev.n_samples} forecasts, {ev.n_real} real rollouts each)")
+    for col in ("model", "Brier", "95% interval", "ECE", "forecast s"):
+        table.add_column(col, justify="left" if col == "model" else "right")
+    for r in ev.table():
+        name = MODEL_NAMES.get(str(r["model"]), str(r["model"]))
+        if r["low"] is None:
+            table.add_row(name, f"{r['brier']:.4f}", "", "", "")
+        else:
+            table.add_row(name, f"{r['brier']:.4f}", f"{r['low']:.4f}-{r['high']:.4f}",
+                          f"{r['ece']:.3f}", f"{r['seconds']:.1f}")
+    console.print(table)
+
+
+def _instance_statements(ev: Evaluation, task: Task, models: dict[str, WorldModel],
+                         which: list[int], n_samples: int, seed: int) -> list[str]:
+    """Statements of each model for instances ``which``, next to what really happened."""
+    lines = []
+    policy = task.make_agent()
+    for i in which:
+        s0 = ev.s0[i]
+        lines.append(f"Starting state {i} (x, x_dot, theta, theta_dot) = "
+                     f"({', '.join(f'{v:.3f}' for v in s0)}):")
+        for kind, model in models.items():
+            fc = forecast(model, policy, s0[None], task.horizon, n_samples, seed)
+            lines.append(f"  {MODEL_NAMES.get(kind, kind)}: {statements(fc, task.success)[0]}")
+        k = int(ev.true_successes[i])
+        real = statement(k, ev.n_real, task.success.description, runs="real runs")
+        lines.append(f"  Real environment: {real.text.replace('confidence', 'of runs')}; "
+                     f"the scored run {'succeeded' if ev.outcomes[i] else 'failed'}")
+    return lines
+
+
+@app.command()
+def collect(
+    variant: Variant = "cartpole-stochastic",
+    out: Annotated[Path, typer.Option(help="Data file to write (.npz).")] = Path("data.npz"),
+    preset: PresetOpt = "quick",
+    episodes: Annotated[int | None, typer.Option(help="Episodes (default: preset's).")] = None,
+    horizon: Annotated[int | None, typer.Option(help="Steps per episode.")] = None,
+    seed: Seed = 0,
+) -> None:
+    """Collect random-action episodes (task-independent training data)."""
+    _seed_everything(seed)
+    task, p = get_task(variant), get_preset(preset)
+    t0 = time.perf_counter()
+    data = collect_data(task.make_env(), episodes or p.n_episodes, horizon or p.collect_horizon,
+                        seed, task.name)
+    save_trajectories(data, out)
+    console.print(f"collected {data.n_episodes} episodes x {data.horizon} steps of {variant} "
+                  f"in {time.perf_counter() - t0:.1f} s -> {out}")
+
+
+@app.command("train")
+def train_cmd(
+    data: Annotated[Path, typer.Argument(help="Data file from `competency collect`.")],
+    model: Annotated[str, typer.Option(help=f"Model kind: {', '.join(MODELS)}.")] = "rvae",
+    out: Annotated[Path | None, typer.Option(help="Checkpoint to write.")] = None,
+    preset: PresetOpt = "quick",
+    epochs: Annotated[int | None, typer.Option(help="Epochs (default: preset's).")] = None,
+    seed: Seed = 0,
+    device: Device = "cpu",
+) -> None:
+    """Train one world model on a data file and save its checkpoint."""
+    _seed_everything(seed)
+    p = get_preset(preset)
+    if model not in MODELS:
+        raise unknown("model", model, MODELS)
+    trajectories = load_trajectories(data)
+    m = make_model(model, trajectories, p.model_config(model), seed=seed)
+    t0 = time.perf_counter()
+    result = train(m, trajectories, p.train, epochs=epochs, seed=seed, device=_device(device))
+    path = m.save(out or Path(f"{model}.pt"))
+    console.print(f"trained {model} for {len(result.history)} epochs in "
+                  f"{time.perf_counter() - t0:.1f} s (best validation loss {result.best_val:.4f}"
+                  f" at epoch {result.best_epoch}) -> {path}")
+
+
+@app.command()
+def assess(
+    model: Annotated[Path, typer.Argument(help="Checkpoint from `competency train`.")],
+    state: Annotated[str | None, typer.Option(help="Starting state, comma separated.")] = None,
+    instance: Annotated[int | None, typer.Option(help="Or: a reset seed of the task.")] = None,
+    variant: Annotated[str | None, typer.Option(help="Task (default: the model's).")] = None,
+    agent: Annotated[str | None, typer.Option(help="Agent (default: the task's).")] = None,
+    samples: Annotated[int, typer.Option(help="Forecasts (N).")] = 100,
+    seed: Seed = 0,
+    device: Device = "cpu",
+) -> None:
+    """Competency statements for one starting state."""
+    _seed_everything(seed)
+    m = load_model(model, device=_device(device))
+    task = get_task(variant or m.info.variant or "cartpole-stochastic")
+    if m.info.env_id != task.env_id:
+        raise InputError(f"{model} is a model of {m.info.env_id}, task {task.name} runs "
+                         f"{task.env_id}")
+    if state is not None:
+        s0 = _parse_state(state, m.state_dim)
+    else:
+        s0 = task.make_env().reset(seed=instance or 0)[0]
+    policy = task.make_agent(agent)
+    fc = forecast(m, policy, s0[None], task.horizon, samples, seed, device=_device(device))
+    console.print(f"{MODEL_NAMES.get(m.kind, m.kind)} forecasts of {task.name} from "
+                  f"({', '.join(f'{v:.3f}' for v in s0)}) with agent "
+                  f"{agent or next(iter(task.agents))}:")
+    console.print(f"  {statements(fc, task.success)[0]}", soft_wrap=True, highlight=False)
+    for outcome in task.outcomes:
+        values = outcome(fc.obs, fc.actions)[0]
+        console.print(f"  {outcome.description}: median {np.median(values):.2f} {outcome.unit}, "
+                      f"5-95% {np.quantile(values, 0.05):.2f}-{np.quantile(values, 0.95):.2f} "
+                      f"{outcome.unit}")
+
+
+def _evaluate(variant: str, preset: str, seed: int, device: str, out: Path | None,
+              model_paths: list[Path] | None, n_statements: int) -> Evaluation:
+    _seed_everything(seed)
+    task, p = get_task(variant), get_preset(preset)
+    dev = _device(device)
+    t0 = time.perf_counter()
+    models = None
+    if model_paths:
+        models = {}
+        for path in model_paths:
+            m = load_model(path, device=dev, env_id=task.env_id)
+            models[m.kind if m.kind not in models else f"{m.kind}:{path.name}"] = m
+    exp = run_experiment(task, p, seed=seed, device=dev, models=models)
+    ev = exp.evaluation
+    wall = time.perf_counter() - t0
+    _print_table(ev)
+    p_true = ev.true_p
+    console.print(f"real success rate {ev.outcomes.mean():.1%}; true probabilities strictly "
+                  f"between 5% and 95% for {np.mean((p_true > .05) & (p_true < .95)):.0%} of "
+                  f"instances; wall time {wall:.0f} s on {dev}")
+    lines: list[str] = []
+    if n_statements:
+        # the instances whose true probability is closest to a half: the interesting ones
+        which = [int(i) for i in np.argsort(np.abs(p_true - 0.5), kind="stable")[:n_statements]]
+        lines = _instance_statements(ev, task, exp.models, which, p.n_samples, seed)
+        for line in lines:
+            console.print(line, soft_wrap=True, highlight=False)
+    if out is not None:
+        header = (f"Command: `competency {' '.join(sys.argv[1:])}`; preset `{preset}`, seed "
+                  f"{seed}, device {dev}, wall time {wall:.0f} s.")
+        extra = "## Competency statements\n\n```\n" + "\n".join(lines) + "\n```" if lines else ""
+        path = write_report(ev, out, header, extra)
+        console.print(f"report -> {path}")
+    return ev
+
+
+@app.command()
+def evaluate(
+    variant: Variant = "cartpole-stochastic",
+    preset: PresetOpt = "quick",
+    model: Annotated[list[Path] | None, typer.Option(
+        help="Checkpoints to score (repeatable); default: train all three.")] = None,
+    out: Annotated[Path | None, typer.Option(help="Report folder.")] = None,
+    seed: Seed = 0,
+    device: Device = "cpu",
+) -> None:
+    """The Brier table of the three world models on one task variant."""
+    _evaluate(variant, preset, seed, device, out, model, n_statements=2)
+
+
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option(help="Report folder.")] = Path("demo-report"),
+    preset: PresetOpt = "demo",
+    seed: Seed = 0,
+    device: Device = "cpu",
+) -> None:
+    """The README's main job: train the three models on cartpole-stochastic, print the Brier
+    table with the oracle, statements for two starting states, and write a report."""
+    _evaluate("cartpole-stochastic", preset, seed, device, out, None, n_statements=2)
+
+
+def main() -> None:
+    """Entry point: library errors become one line and exit code 1."""
+    try:
+        app()
+    except CompetencyError as e:
+        err.print(f"[red]error:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        err.print("interrupted")
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,71 @@
+"""Named presets that size every stage: ``tiny`` (tests, seconds), ``demo`` (the README's
+main job, minutes), ``quick`` (CPU, about 15 minutes), ``paper`` (the paper's scale, GPU).
+
+A preset holds each component's own config; library functions take only their component's.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from competency.errors import unknown
+from competency.models import MLPConfig, RNNConfig, RVAEConfig, TrainConfig
+
+
+@dataclass(frozen=True)
+class Preset:
+    """Sizes of one end-to-end run."""
+
+    name: str
+    """The preset's id."""
+    n_episodes: int
+    """Random-action episodes collected for training."""
+    collect_horizon: int
+    """Steps per random-action episode (short: a random CartPole topples within ~1 s)."""
+    train: TrainConfig
+    """Training settings shared by the three models."""
+    rvae: RVAEConfig = field(default_factory=RVAEConfig)
+    """Recurrent VAE sizes."""
+    rnn: RNNConfig = field(default_factory=RNNConfig)
+    """Deterministic RNN sizes."""
+    mlp: MLPConfig = field(default_factory=MLPConfig)
+    """Probabilistic MLP sizes."""
+    n_instances: int = 200
+    """Starting conditions scored (B)."""
+    n_samples: int = 100
+    """Forecasts per instance (N)."""
+    n_real: int = 100
+    """Real rollouts per instance for the true probability and the oracle (R)."""
+
+    def model_config(self, kind: str) -> object:
+        """The config of model ``kind`` in this preset."""
+        return {"rvae": self.rvae, "rnn": self.rnn, "mlp": self.mlp}[kind]
+
+
+PRESETS: dict[str, Preset] = {
+    p.name: p for p in (
+        Preset("tiny", n_episodes=48, collect_horizon=20,
+               train=TrainConfig(epochs=2, batch_size=16, patience=2),
+               rvae=RVAEConfig(hidden=16, latent=2, head=16), rnn=RNNConfig(hidden=16, head=16),
+               mlp=MLPConfig(hidden=16, layers=2), n_instances=6, n_samples=8, n_real=6),
+        Preset("demo", n_episodes=1000, collect_horizon=50,
+               train=TrainConfig(epochs=12, batch_size=32),
+               rvae=RVAEConfig(hidden=64, head=64), rnn=RNNConfig(hidden=64, head=64),
+               mlp=MLPConfig(hidden=128), n_instances=200, n_samples=100, n_real=100),
+        Preset("quick", n_episodes=2000, collect_horizon=50,
+               train=TrainConfig(epochs=30, batch_size=32),
+               rvae=RVAEConfig(hidden=64, head=64), rnn=RNNConfig(hidden=64, head=64),
+               mlp=MLPConfig(hidden=128), n_instances=300, n_samples=100, n_real=100),
+        Preset("paper", n_episodes=5000, collect_horizon=50,
+               train=TrainConfig(epochs=100, batch_size=64),
+               n_instances=1000, n_samples=100, n_real=100),
+    )
+}
+"""Presets by name."""
+
+
+def get_preset(name: str) -> Preset:
+    """The preset ``name``, or an error listing the presets."""
+    if name not in PRESETS:
+        raise unknown("preset", name, PRESETS)
+    return PRESETS[name]

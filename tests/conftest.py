@@ -1,0 +1,69 @@
+"""Shared fixtures: the tiny preset's data and trained models, made once per session."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import competency as cp
+from competency.models.base import ModelInfo, WorldModel
+from competency.presets import get_preset
+
+torch.set_num_threads(1)
+
+KINDS = ["rvae", "rnn", "mlp"]
+
+
+@pytest.fixture(scope="session")
+def tiny():
+    return get_preset("tiny")
+
+
+@pytest.fixture(scope="session")
+def task():
+    return cp.get_task("cartpole-stochastic")
+
+
+@pytest.fixture(scope="session")
+def data(task, tiny):
+    return cp.collect(task.make_env(), tiny.n_episodes, tiny.collect_horizon, seed=0,
+                      variant=task.name)
+
+
+@pytest.fixture(scope="session")
+def trained(data, tiny):
+    """One tiny trained model of each kind."""
+    models = {}
+    for kind in KINDS:
+        m = cp.make_model(kind, data, tiny.model_config(kind), seed=0)
+        cp.train(m, data, tiny.train, seed=0, progress=False)
+        models[kind] = m
+    return models
+
+
+class TrueCartPole(WorldModel):
+    """The real deterministic physics behind the WorldModel protocol: a perfect forecaster."""
+
+    kind = "true"
+    stochastic = False
+
+    def __init__(self):
+        super().__init__(ModelInfo("competency/CartPoleContinuous-v0", 4, 1, (-1.0,), (1.0,)),
+                         None)
+        self.params = cp.envs.CartPoleParams()
+
+    def init_state(self, s0):
+        return s0
+
+    def step(self, state, a, generator=None):
+        nxt = cp.envs.cartpole.cartpole_step(state.double().numpy(),
+                                             self.params.force_mag * a[:, 0].double().numpy(),
+                                             self.params)
+        s = torch.as_tensor(nxt.astype(np.float32))
+        return s, s
+
+
+@pytest.fixture
+def true_model():
+    return TrueCartPole()

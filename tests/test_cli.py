@@ -1,0 +1,80 @@
+"""The command line on the tiny preset, in subprocesses, as a user runs it."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+
+def run(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "competency.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli")
+    r = run("collect", "--variant", "cartpole-stochastic", "--preset", "tiny", "--out",
+            "data.npz", cwd=d)
+    assert r.returncode == 0, r.stderr
+    for kind in ("rvae", "rnn", "mlp"):
+        r = run("train", "data.npz", "--model", kind, "--preset", "tiny", "--out",
+                f"{kind}.pt", cwd=d)
+        assert r.returncode == 0, r.stderr
+        assert "trained" in r.stdout
+    return d
+
+
+def test_collect_train_assess(workdir):
+    assert (workdir / "data.npz").exists() and (workdir / "rvae.pt").exists()
+    r = run("assess", "rvae.pt", "--state", "0.1,0,0.05,0", "--samples", "20", cwd=workdir)
+    assert r.returncode == 0, r.stderr
+    assert "% confidence (95% interval" in r.stdout and "20 forecasts" in r.stdout
+    assert "time the pole stays upright: median" in r.stdout
+
+
+def test_evaluate_scores_given_checkpoints_and_writes_a_report(workdir):
+    r = run("evaluate", "--preset", "tiny", "--model", "rvae.pt", "--model", "rnn.pt",
+            "--model", "mlp.pt", "--out", "report", cwd=workdir)
+    assert r.returncode == 0, r.stderr
+    for name in ("Recurrent VAE", "Deterministic RNN", "Probabilistic MLP", "Oracle"):
+        assert name in r.stdout
+    results = json.loads((workdir / "report" / "results.json").read_text())
+    assert set(results["models"]) == {"rvae", "rnn", "mlp"}
+    assert 0 <= results["oracle"] <= 0.25
+    png = (workdir / "report" / "calibration.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| Oracle (floor) |" in (workdir / "report" / "report.md").read_text()
+
+
+def test_demo_runs_end_to_end_on_the_tiny_preset(tmp_path):
+    r = run("demo", "--preset", "tiny", "--out", "rep", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count("Starting state") == 2 and "Real environment" in r.stdout
+    assert (tmp_path / "rep" / "calibration.png").exists()
+
+
+@pytest.mark.parametrize("args,message", [
+    (["evaluate", "--variant", "cartpole-windy", "--preset", "tiny"], "unknown variant"),
+    (["evaluate", "--preset", "huge"], "unknown preset 'huge'"),
+    (["train", "data.npz", "--model", "gan"], "unknown model 'gan'"),
+    (["train", "missing.npz"], "does not exist"),
+    (["train", "."], "is a directory"),
+    (["train", "rvae.pt"], "not a competency data file"),
+    (["assess", "data.npz"], "not a competency checkpoint"),
+    (["assess", "rvae.pt", "--state", "0.1,0"], "needs 4 numbers"),
+    (["assess", "rvae.pt", "--state", "0,nan,0,0"], "NaN"),
+    (["assess", "rvae.pt", "--state", "a,b,c,d"], "separated by commas"),
+    (["assess", "rvae.pt", "--samples", "0"], "n_samples must be >= 1"),
+    (["assess", "rvae.pt", "--agent", "ppo"], "unknown agent"),
+    (["assess", "rvae.pt", "--device", "cuda:7"], "cuda"),
+    (["train", "data.npz", "--preset", "tiny", "--epochs", "0"], "epochs must be >= 1"),
+])
+def test_bad_input_gives_one_line_and_no_traceback(workdir, args, message):
+    r = run(*args, cwd=workdir)
+    assert r.returncode != 0
+    assert message in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr + r.stdout
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr

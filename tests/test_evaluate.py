@@ -1,0 +1,80 @@
+"""Ground truth from real rollouts, the oracle's floor, and scoring a model."""
+
+import numpy as np
+import pytest
+
+import competency as cp
+from competency.evaluate import ground_truth, oracle_seeds, real_successes, score_model
+
+
+def test_rollout_is_batched_reproducible_and_pads_early_ends(task):
+    agent = task.make_agent()
+    a = cp.rollout(task.make_env(), agent, seeds=range(5), horizon=40)
+    b = cp.rollout(task.make_env(), agent, seeds=range(5), horizon=40)
+    np.testing.assert_array_equal(a.obs, b.obs)
+    assert a.obs.shape == (5, 41, 4) and np.all(a.lengths == 40)
+    first = task.make_env().reset(seed=3)[0]
+    np.testing.assert_array_equal(a.obs[3, 0], first)  # an instance is its reset seed
+    env = cp.get_task("cartpole-deterministic").make_env()
+    ended = cp.rollout(lambda: env.unwrapped.__class__(terminate=True),
+                       cp.policies.from_callable(lambda o: np.ones((len(o), 1))),
+                       seeds=range(3), horizon=200)
+    assert np.all(ended.lengths < 200)
+
+
+def test_rollout_runs_any_gymnasium_env():
+    policy = cp.policies.from_callable(lambda o: np.zeros((len(o), 1)))
+    real = cp.rollout("Pendulum-v1", policy, seeds=[0, 1], horizon=10)
+    assert real.obs.shape == (2, 11, 3)
+
+
+def test_deterministic_variant_has_certain_outcomes_and_a_zero_oracle():
+    task = cp.get_task("cartpole-deterministic")
+    ev = ground_truth(task, task.make_agent(), n_instances=40, n_real=4)
+    assert set(np.unique(ev.true_successes)) <= {0, 4}
+    np.testing.assert_array_equal(ev.true_successes == 4, ev.outcomes)
+    assert ev.oracle == 0.0
+
+
+def test_oracle_reruns_use_fresh_hidden_draws(task):
+    seeds = np.array([10, 11])
+    rerun = oracle_seeds(seeds, 5)
+    assert rerun.shape == (2, 5) and not np.isin(rerun, seeds).any()
+    assert len(np.unique(rerun)) == 10
+    env = task.make_env()
+    s0 = np.stack([env.reset(seed=int(s))[0] for s in seeds])
+    k = real_successes(env, task.make_agent(), task.success, s0, seeds, 5, 30)
+    assert k.shape == (2,) and np.all((k >= 0) & (k <= 5))
+
+
+def test_perfect_model_scores_zero_on_the_deterministic_variant(true_model):
+    task = cp.get_task("cartpole-deterministic")
+    agent = task.make_agent()
+    ev = ground_truth(task, agent, n_instances=30, n_real=2)
+    assert 0 < ev.outcomes.mean() < 1
+    score = score_model(ev, task, true_model, agent, n_samples=3)
+    assert score.brier == 0.0 and score.ece == 0.0
+
+
+def test_stochastic_variant_spreads_the_true_probabilities(task):
+    """The task's starting distribution is chosen so that the LQR agent's success
+    probability is spread over (0, 1), not piled at 0 and 1 (README, "The task")."""
+    ev = ground_truth(task, task.make_agent(), n_instances=150, n_real=20)
+    p = ev.true_p
+    assert 0.5 < ev.outcomes.mean() < 0.9
+    assert np.mean((p > 0.05) & (p < 0.95)) > 0.1
+    assert 0.01 < ev.oracle < 0.1
+
+
+def test_trained_models_are_scored_against_the_truth(trained, task):
+    ev = ground_truth(task, task.make_agent(), n_instances=6, n_real=4)
+    for m in trained.values():
+        s = score_model(ev, task, m, task.make_agent(), n_samples=4)
+        assert 0.0 <= s.brier <= 1.0 and s.probabilities.shape == (6,)
+        assert s.brier_interval[0] <= s.brier <= s.brier_interval[1]
+    assert [r["model"] for r in ev.table()] == ["rvae", "rnn", "mlp", "oracle"]
+
+
+def test_bad_instance_counts_are_refused(task):
+    with pytest.raises(cp.InputError, match="n_instances"):
+        ground_truth(task, task.make_agent(), n_instances=0, n_real=4)

@@ -1,0 +1,96 @@
+"""Algorithm 1, batched: shapes, the policy on forecast states, seeds, chunks, bad input."""
+
+import numpy as np
+import pytest
+import torch
+
+import competency as cp
+from conftest import KINDS
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_forecast_shapes_and_starting_state(kind, trained, task, data):
+    s0 = data.obs[:3, 0]
+    fc = cp.forecast(trained[kind], task.make_agent(), s0, horizon=12, n_samples=5, seed=0)
+    assert fc.obs.shape == (3, 5, 13, 4) and fc.actions.shape == (3, 5, 12, 1)
+    np.testing.assert_array_equal(fc.obs[:, :, 0], np.repeat(s0[:, None], 5, 1))
+    assert np.all(np.isfinite(fc.obs)) and np.all(np.abs(fc.actions) <= 1)
+
+
+def test_deterministic_rnn_gives_one_trajectory_stochastic_models_many(trained, task, data):
+    s0 = data.obs[:2, 0]
+    fcs = {k: cp.forecast(m, task.make_agent(), s0, 10, 6, seed=0) for k, m in trained.items()}
+    assert np.all(fcs["rnn"].obs == fcs["rnn"].obs[:, :1])
+    for kind in ("rvae", "mlp"):
+        assert fcs[kind].obs[:, :, -1].std(1).min() > 0
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_same_seed_same_forecast(kind, trained, task, data):
+    s0 = data.obs[:4, 0]
+    a = cp.forecast(trained[kind], task.make_agent(), s0, 10, 4, seed=7)
+    b = cp.forecast(trained[kind], task.make_agent(), s0, 10, 4, seed=7)
+    np.testing.assert_array_equal(a.obs, b.obs)
+    if kind != "rnn":
+        c = cp.forecast(trained[kind], task.make_agent(), s0, 10, 4, seed=8)
+        assert not np.allclose(a.obs, c.obs)
+
+
+def test_chunking_does_not_change_a_deterministic_forecast(trained, task, data):
+    s0 = data.obs[:5, 0]
+    whole = cp.forecast(trained["rnn"], task.make_agent(), s0, 15, 3, chunk_size=10_000)
+    pieces = cp.forecast(trained["rnn"], task.make_agent(), s0, 15, 3, chunk_size=2)
+    np.testing.assert_allclose(whole.obs, pieces.obs, rtol=0, atol=1e-6)
+
+
+def test_the_policy_acts_on_the_forecast_states(trained, data):
+    seen = []
+
+    def fn(obs):
+        seen.append(obs.copy())
+        return np.full((len(obs), 1), 0.5)
+
+    fc = cp.forecast(trained["mlp"], cp.policies.from_callable(fn), data.obs[:2, 0], 6, 3)
+    seen = np.stack(seen, 1)  # [B*N, T, S]
+    np.testing.assert_allclose(seen, fc.obs[:, :, :-1].reshape(6, 6, 4), rtol=0, atol=1e-6)
+    assert np.all(fc.actions == 0.5)
+
+
+def test_perfect_model_reproduces_the_real_deterministic_rollout(true_model):
+    task = cp.get_task("cartpole-deterministic")
+    real = cp.rollout(task.make_env(), task.make_agent(), seeds=range(6), horizon=task.horizon)
+    fc = cp.forecast(true_model, task.make_agent(), real.obs[:, 0], task.horizon, 2)
+    np.testing.assert_allclose(fc.obs[:, 0], real.obs, atol=1e-4)
+    np.testing.assert_array_equal(task.success(fc.obs, fc.actions)[:, 0],
+                                  task.success(real.obs, real.actions))
+
+
+@pytest.mark.parametrize("s0,match", [
+    (np.zeros((2, 3)), r"shape \[K, 4\]"),
+    (np.zeros(4), r"shape \[K, 4\]"),
+    (np.array([[0.0, np.nan, 0, 0]]), "NaN"),
+    (np.array([[0.0, np.inf, 0, 0]]), "NaN or inf"),
+])
+def test_bad_starting_states_are_named(trained, task, s0, match):
+    with pytest.raises(cp.InputError, match=match):
+        cp.forecast(trained["rnn"], task.make_agent(), s0, 5, 2)
+
+
+@pytest.mark.parametrize("horizon,n", [(0, 2), (-3, 2), (5, 0), (5, -1)])
+def test_non_positive_sizes_are_refused(trained, task, horizon, n):
+    with pytest.raises(cp.InputError, match="must be >= 1"):
+        cp.forecast(trained["rnn"], task.make_agent(), np.zeros((1, 4)), horizon, n)
+
+
+def test_policy_with_wrong_action_shape_is_named(trained):
+    bad = cp.policies.from_callable(lambda obs: np.zeros((len(obs), 3)), name="bad")
+    with pytest.raises(cp.InputError, match="3 action dims"):
+        cp.forecast(trained["rnn"], bad, np.zeros((2, 4)), 5, 2)
+    worse = cp.policies.from_callable(lambda obs: np.zeros(1), name="worse")
+    with pytest.raises(cp.InputError, match="policy 'worse' returned actions of shape"):
+        cp.forecast(trained["rnn"], worse, np.zeros((2, 4)), 5, 2)
+
+
+def test_forecast_accepts_torch_input_and_returns_numpy(trained, task):
+    fc = cp.forecast(trained["mlp"], task.make_agent(), torch.zeros(2, 4), 4, 2)
+    assert isinstance(fc.obs, np.ndarray) and fc.model == "mlp"

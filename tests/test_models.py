@@ -1,0 +1,141 @@
+"""The three world models behind one protocol: shapes, training, checkpoints."""
+
+import json
+import pathlib
+
+import numpy as np
+import pytest
+import torch
+
+import competency as cp
+from competency.models.base import Batch
+from conftest import KINDS
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_step_shapes_and_dims_from_data(kind, data, tiny):
+    m = cp.make_model(kind, data, tiny.model_config(kind))
+    assert (m.state_dim, m.action_dim) == (4, 1)
+    s0 = torch.as_tensor(data.obs[:7, 0])
+    state = m.init_state(s0)
+    state, s1 = m.step(state, torch.zeros(7, 1), torch.Generator().manual_seed(0))
+    assert s1.shape == (7, 4) and torch.isfinite(s1).all()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_training_lowers_validation_loss_and_keeps_the_best(kind, data, tiny):
+    m = cp.make_model(kind, data, tiny.model_config(kind), seed=0)
+    result = cp.train(m, data, tiny.train, epochs=4, seed=0, progress=False)
+    vals = [row["val"] for row in result.history]
+    assert vals[-1] < vals[0]
+    assert result.best_val == pytest.approx(min(v for r, v in zip(result.history, vals,
+                                                                 strict=True)
+                                                if r["epoch"] >= result.best_epoch))
+    batch = Batch(torch.as_tensor(data.obs), torch.as_tensor(data.actions),
+                  torch.ones(data.n_episodes, data.horizon))
+    loss, metrics = m.loss(batch, 1.0, torch.Generator().manual_seed(0))
+    assert torch.isfinite(loss) and all(np.isfinite(v) for v in metrics.values())
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_same_seed_gives_identical_training(kind, data, tiny):
+    def run():
+        m = cp.make_model(kind, data, tiny.model_config(kind), seed=3)
+        cp.train(m, data, tiny.train, epochs=2, seed=3, progress=False)
+        return torch.cat([p.flatten() for p in m.parameters()])
+
+    torch.testing.assert_close(run(), run(), rtol=0, atol=0)
+
+
+def test_rvae_kl_weight_anneals_from_zero_to_above_one(trained):
+    m = trained["rvae"]
+    assert m.beta(0.0) == 0.0
+    assert m.beta(1.0) == m.config.beta_max > 1.0
+    assert 0 < m.beta(m.config.warmup / 2) < m.config.beta_max
+
+
+def test_mlp_recovers_a_linear_system():
+    """s' = A s + B a with A, B known: a trained MLP's mean step recovers them."""
+    rng = np.random.default_rng(0)
+    A = np.array([[1.0, 0.05], [-0.1, 0.95]])
+    B = np.array([[0.0], [0.1]])
+    E, T = 200, 20
+    obs = np.zeros((E, T + 1, 2))
+    obs[:, 0] = rng.uniform(-1, 1, (E, 2))
+    acts = rng.uniform(-1, 1, (E, T, 1))
+    for t in range(T):
+        obs[:, t + 1] = obs[:, t] @ A.T + acts[:, t] @ B.T
+    data = cp.Trajectories(obs.astype(np.float32), acts.astype(np.float32),
+                           np.full(E, T), {"env_id": "linear"})
+    m = cp.make_model("mlp", data, hidden=64, layers=2)
+    cp.train(m, data, epochs=40, seed=0, progress=False)
+    s = torch.tensor([[0.5, -0.5], [-0.3, 0.8]])
+    a = torch.tensor([[1.0], [-0.5]])
+    with torch.no_grad():
+        mean_next = m.norm.next_state(s, m.net(m.norm.inputs(s, a)).chunk(2, -1)[0])
+    expected = s.numpy() @ A.T + a.numpy() @ B.T
+    np.testing.assert_allclose(mean_next.numpy(), expected, atol=0.02)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_save_load_roundtrip_steps_identically(kind, trained, tmp_path):
+    m = trained[kind]
+    path = m.save(tmp_path / f"{kind}.pt")
+    back = cp.load_model(path, env_id="competency/CartPoleContinuous-v0")
+    assert back.kind == kind and back.config == m.config and back.info == m.info
+    s0 = torch.zeros(3, 4)
+    a = torch.full((3, 1), 0.3)
+    _, x = m.step(m.init_state(s0), a, torch.Generator().manual_seed(1))
+    _, y = back.step(back.init_state(s0), a, torch.Generator().manual_seed(1))
+    torch.testing.assert_close(x, y, rtol=0, atol=0)
+
+
+def test_checkpoint_of_another_env_is_refused(trained, tmp_path):
+    path = trained["rnn"].save(tmp_path / "m.pt")
+    with pytest.raises(cp.FileFormatError, match="not 'Pendulum-v1'"):
+        cp.load_model(path, env_id="Pendulum-v1")
+
+
+class _Exploit:
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (pathlib.Path.touch, (self.marker,))
+
+
+def test_crafted_pickle_checkpoint_is_refused_and_runs_nothing(tmp_path):
+    marker = tmp_path / "pwned"
+    path = tmp_path / "evil.pt"
+    torch.save({"weights": _Exploit(marker)}, path)
+    with pytest.raises(cp.FileFormatError, match="not a competency checkpoint"):
+        cp.load_model(path)
+    assert not marker.exists()
+
+
+def test_checkpoint_of_another_format_version_is_refused(trained, tmp_path):
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    path = trained["mlp"].save(tmp_path / "m.pt")
+    with safe_open(str(path), framework="pt") as f:
+        header = json.loads(f.metadata()["competency"])
+        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
+    header["format_version"] = 0
+    save_file(tensors, str(tmp_path / "old.pt"), metadata={"competency": json.dumps(header)})
+    with pytest.raises(cp.FileFormatError, match="checkpoint format 0"):
+        cp.load_model(tmp_path / "old.pt")
+
+
+def test_unknown_kind_and_setting_are_named(data):
+    with pytest.raises(cp.UnknownNameError, match="unknown model 'gan'.*mlp, rnn, rvae"):
+        cp.make_model("gan", data)
+    with pytest.raises(cp.InputError, match="no setting 'width'"):
+        cp.make_model("rnn", data, width=3)
+
+
+def test_nan_in_training_data_is_refused(data):
+    obs = data.obs.copy()
+    obs[0, 3, 1] = np.nan
+    with pytest.raises(cp.InputError, match="NaN"):
+        cp.make_model("rnn", cp.Trajectories(obs, data.actions, data.lengths, data.meta))
