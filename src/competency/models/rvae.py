@@ -13,6 +13,14 @@ infer hidden per-episode factors from the states it generated.
 
 Loss (paper eq. 9): ``sum_t NLL(s_{t+1}) + beta KL(q(z_t) || N(0, I))``, with ``beta``
 annealed linearly from 0 to ``beta_max > 1`` over the first ``warmup`` of training.
+
+Why ``beta_max`` is 1.5 and not larger: where one random input (say an actuator's noise)
+moves several state dims at once, ``z_t`` can carry it, and each nat of precision it carries
+costs ``beta`` nats of KL but saves one nat of NLL in every dim it moves. On CartPole the
+force noise moves both velocities, so ``z`` pays only while ``beta < 2``; at ``beta = 2``
+the KL collapsed (0.002 nats a step), ``z`` went unused, and the decoder's diagonal
+Gaussian forecast the two velocities' noise as independent. At 1.25-1.5 ``z`` carries
+about 3 nats a step and the forecasts reproduce the correlated noise.
 """
 
 from __future__ import annotations
@@ -37,8 +45,8 @@ class RVAEConfig:
     """Dimension of z_t."""
     head: int = 128
     """Width of the decoder's two-layer output MLP."""
-    beta_max: float = 2.0
-    """Final KL weight; the paper anneals from 0 to a value above 1."""
+    beta_max: float = 1.5
+    """Final KL weight; the paper anneals from 0 to a value above 1 (see the module doc)."""
     warmup: float = 0.3
     """Fraction of training over which beta ramps from 0 to beta_max."""
     min_std: float = 1e-3
