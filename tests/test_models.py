@@ -139,3 +139,20 @@ def test_nan_in_training_data_is_refused(data):
     obs[0, 3, 1] = np.nan
     with pytest.raises(cp.InputError, match="NaN"):
         cp.make_model("rnn", cp.Trajectories(obs, data.actions, data.lengths, data.meta))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_step_without_a_generator_is_the_deterministic_mean(kind, trained):
+    m = trained[kind]
+    s0, a = torch.zeros(4, 4), torch.full((4, 1), 0.2)
+    _, x = m.step(m.init_state(s0), a, None)
+    _, y = m.step(m.init_state(s0), a, None)
+    torch.testing.assert_close(x, y, rtol=0, atol=0)
+    samples = torch.stack([m.step(m.init_state(s0), a, torch.Generator().manual_seed(i))[1]
+                           for i in range(200)])
+    if m.stochastic:
+        assert samples.std(0).max() > 0
+        # the mean prediction lies within the spread of the samples
+        assert ((x - samples.mean(0)).abs() <= 4 * samples.std(0) + 1e-6).all()
+    else:
+        torch.testing.assert_close(samples[0], x)

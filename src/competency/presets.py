@@ -1,5 +1,6 @@
 """Named presets that size every stage: ``tiny`` (tests, seconds), ``demo`` (the README's
-main job, minutes), ``quick`` (CPU, about 15 minutes), ``paper`` (the paper's scale, GPU).
+main job, about two minutes), ``quick`` (CPU, under 15 minutes, the paper's 1000
+instances), ``paper`` (more data and epochs, GPU).
 
 A preset holds each component's own config; library functions take only their component's.
 """
@@ -21,7 +22,9 @@ class Preset:
     n_episodes: int
     """Random-action episodes collected for training."""
     collect_horizon: int
-    """Steps per random-action episode (short: a random CartPole topples within ~1 s)."""
+    """Steps per random-action episode (short: a randomly pushed pole soon lies far from
+    upright, and data of a fallen or spinning pole teaches nothing about the regime the agent
+    keeps; 20 steps beat 30, 50 and 80, see the README)."""
     train: TrainConfig
     """Training settings shared by the three models."""
     rvae: RVAEConfig = field(default_factory=RVAEConfig)
@@ -48,15 +51,14 @@ PRESETS: dict[str, Preset] = {
                train=TrainConfig(epochs=2, batch_size=16, patience=2),
                rvae=RVAEConfig(hidden=16, latent=2, head=16), rnn=RNNConfig(hidden=16, head=16),
                mlp=MLPConfig(hidden=16, layers=2), n_instances=6, n_samples=8, n_real=6),
-        Preset("demo", n_episodes=1000, collect_horizon=50,
-               train=TrainConfig(epochs=12, batch_size=32),
+        Preset("demo", n_episodes=5000, collect_horizon=20,
+               train=TrainConfig(epochs=20, batch_size=32),
                rvae=RVAEConfig(hidden=64, head=64), rnn=RNNConfig(hidden=64, head=64),
-               mlp=MLPConfig(hidden=128), n_instances=200, n_samples=100, n_real=100),
-        Preset("quick", n_episodes=2000, collect_horizon=50,
+               mlp=MLPConfig(hidden=64), n_instances=200, n_samples=100, n_real=100),
+        Preset("quick", n_episodes=10000, collect_horizon=20,
                train=TrainConfig(epochs=30, batch_size=32),
-               rvae=RVAEConfig(hidden=64, head=64), rnn=RNNConfig(hidden=64, head=64),
-               mlp=MLPConfig(hidden=128), n_instances=300, n_samples=100, n_real=100),
-        Preset("paper", n_episodes=5000, collect_horizon=50,
+               n_instances=1000, n_samples=100, n_real=100),
+        Preset("paper", n_episodes=20000, collect_horizon=20,
                train=TrainConfig(epochs=100, batch_size=64),
                n_instances=1000, n_samples=100, n_real=100),
     )

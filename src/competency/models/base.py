@@ -2,8 +2,10 @@
 
 A world model is steppable, so that Algorithm 1 can interleave it with the policy:
 ``init_state(s0[K, S]) -> state``, ``step(state, a[K, A], generator) -> (state, s_next[K, S])``,
-``loss(batch, anneal) -> (scalar, metrics)``. States in and out are in the env's own units;
-each model normalises inside and predicts the normalised change of state.
+``loss(batch, anneal, generator) -> (scalar, metrics)``. States in and out are in the env's
+own units; each model normalises inside and predicts the normalised change of state.
+``step`` with ``generator=None`` is the model's deterministic mode (its mean prediction,
+the latent at the prior's mode), which is how a planner uses any model.
 """
 
 from __future__ import annotations
@@ -128,7 +130,10 @@ class WorldModel(nn.Module):
         raise NotImplementedError
 
     def step(self, state: Any, a: Tensor, generator: torch.Generator | None) -> tuple[Any, Tensor]:
-        """Advance by actions ``a [K, A]``; returns the new state and ``s_next [K, S]``."""
+        """Advance by actions ``a [K, A]``; returns the new state and ``s_next [K, S]``.
+
+        Samples with ``generator``; ``None`` gives the deterministic (mean) prediction.
+        """
         raise NotImplementedError
 
     def loss(self, batch: Batch, anneal: float = 1.0,

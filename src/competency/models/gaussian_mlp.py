@@ -43,8 +43,9 @@ class ProbabilisticMLP(WorldModel):
     def step(self, state: Tensor, a: Tensor, generator: torch.Generator | None
              ) -> tuple[Tensor, Tensor]:
         mean, std = gaussian_head(self.net(self.norm.inputs(state, a)), self.config.min_std)
-        delta = mean + std * torch.randn(mean.shape, generator=generator, device=a.device)
-        s_next = self.norm.next_state(state, delta)
+        if generator is not None:  # None: deterministic mode, the mean
+            mean = mean + std * torch.randn(mean.shape, generator=generator, device=a.device)
+        s_next = self.norm.next_state(state, mean)
         return s_next, s_next
 
     def loss(self, batch: Batch, anneal: float = 1.0,

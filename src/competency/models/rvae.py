@@ -7,9 +7,12 @@ output it explains, or ``z_t`` carries nothing and the model collapses to its me
 
 Generative network: ``z_t ~ N(0, I)`` (the prior), ``h_dec_t = GRU_dec([s_t, a_t, z_t],
 h_dec_{t-1})``, ``p(s_{t+1} | h_dec_t)`` a diagonal Gaussian over the normalised change of
-state. The decoder's std is learned and state dependent, so that ``z`` need only carry what a
-Gaussian per step cannot (modes, noise levels held across an episode); its memory lets it
-infer hidden per-episode factors from the states it generated.
+state. By default the decoder's std is one learned value per state dim, not a function of
+``h_dec``: a state-dependent std can absorb the noise itself, and then ``z`` is left unused
+(posterior collapse; on CartPole it happened at one of two head widths, Brier 0.25 against
+0.04), whereas with a global std the noise that varies with the state or the episode must go
+through ``z``, where the decoder can also correlate it across dims. The decoder's memory
+lets it infer hidden per-episode factors (a noise level) from the states it generated.
 
 Loss (paper eq. 9): ``sum_t NLL(s_{t+1}) + beta KL(q(z_t) || N(0, I))``, with ``beta``
 annealed linearly from 0 to ``beta_max > 1`` over the first ``warmup`` of training.
@@ -20,7 +23,7 @@ costs ``beta`` nats of KL but saves one nat of NLL in every dim it moves. On Car
 force noise moves both velocities, so ``z`` pays only while ``beta < 2``; at ``beta = 2``
 the KL collapsed (0.002 nats a step), ``z`` went unused, and the decoder's diagonal
 Gaussian forecast the two velocities' noise as independent. At 1.25-1.5 ``z`` carries
-about 3 nats a step and the forecasts reproduce the correlated noise.
+1-3 nats a step and the forecasts reproduce the correlated noise.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from competency.models._nn import gaussian_head, gaussian_nll, gru_step, masked_mean, mlp
 from competency.models.base import Batch, ModelInfo, WorldModel
@@ -51,6 +55,8 @@ class RVAEConfig:
     """Fraction of training over which beta ramps from 0 to beta_max."""
     min_std: float = 1e-3
     """Floor on the decoder's std, in normalised units."""
+    state_std: bool = False
+    """Decoder std computed from ``h_dec`` (True) or one learned std per state dim (False)."""
 
 
 class RecurrentState(NamedTuple):
@@ -71,7 +77,8 @@ class RecurrentVAE(WorldModel):
         self.encoder = nn.GRU(2 * S + A, H, batch_first=True)
         self.posterior = nn.Linear(H, 2 * Z)
         self.decoder = nn.GRU(S + A + Z, H, batch_first=True)
-        self.out = mlp(H, config.head, 2 * S)
+        self.out = mlp(H, config.head, 2 * S if config.state_std else S)
+        self.log_std = nn.Parameter(torch.zeros(S)) if not config.state_std else None
 
     def init_state(self, s0: Tensor) -> RecurrentState:
         return RecurrentState(s0.new_zeros(len(s0), self.config.hidden), s0)
@@ -80,12 +87,23 @@ class RecurrentVAE(WorldModel):
              ) -> tuple[RecurrentState, Tensor]:
         K = len(a)
         x = self.norm.inputs(state.s, a)  # [K, S+A]
-        z = torch.randn(K, self.config.latent, generator=generator, device=a.device)
+        if generator is None:  # deterministic mode: the prior's mode and the decoder's mean
+            z = x.new_zeros(K, self.config.latent)
+        else:
+            z = torch.randn(K, self.config.latent, generator=generator, device=a.device)
         h = gru_step(self.decoder, torch.cat([x, z], -1), state.h)
-        mean, std = gaussian_head(self.out(h), self.config.min_std)
-        delta = mean + std * torch.randn(mean.shape, generator=generator, device=a.device)
+        mean, std = self._head(h)
+        delta = mean if generator is None else mean + std * torch.randn(
+            mean.shape, generator=generator, device=a.device)
         s_next = self.norm.next_state(state.s, delta)
         return RecurrentState(h, s_next), s_next
+
+    def _head(self, h: Tensor) -> tuple[Tensor, Tensor]:
+        """Mean and std of the normalised change of state from ``h_dec [..., H]``."""
+        if self.log_std is None:
+            return gaussian_head(self.out(h), self.config.min_std)
+        mean = self.out(h)
+        return mean, (self.config.min_std + F.softplus(self.log_std)).expand_as(mean)
 
     def beta(self, anneal: float) -> float:
         c = self.config
@@ -101,7 +119,7 @@ class RecurrentVAE(WorldModel):
         eps = torch.randn(mu.shape, generator=generator, device=mu.device)
         z = mu + log_std.exp() * eps  # reparameterised
         h_dec, _ = self.decoder(torch.cat([x, z], -1))
-        mean, std = gaussian_head(self.out(h_dec), self.config.min_std)
+        mean, std = self._head(h_dec)
         nll = masked_mean(gaussian_nll(target, mean, std), batch.mask)
         kl_t = 0.5 * (mu**2 + (2 * log_std).exp() - 1 - 2 * log_std).sum(-1)  # [Bt, T]
         kl = masked_mean(kl_t, batch.mask)

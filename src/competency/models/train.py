@@ -1,5 +1,6 @@
-"""One training loop for every world model: Adam, a validation split, early stopping,
-gradient clipping, and the RVAE's beta schedule through ``anneal``."""
+"""One training loop for every world model: Adam with a cosine learning-rate decay, a
+validation split, early stopping, gradient clipping, and the RVAE's beta schedule through
+``anneal``."""
 
 from __future__ import annotations
 

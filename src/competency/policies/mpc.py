@@ -1,0 +1,158 @@
+"""The paper's agent: model-predictive control with PDDM's filtering and reward-weighted
+refinement (Nagabandi et al. 2019; paper section III-B), batched over K planning problems.
+
+Per step and problem: shift the previous mean one step (warm start); sample
+``eps ~ N(0, sigma^2)`` of shape ``[M, H, A]``; filter the *actions*, as PDDM's public code
+does, ``a_0 = beta (mu_0 + eps_0) + (1 - beta) a_prev`` and
+``a_i = beta (mu_i + eps_i) + (1 - beta) a_{i-1}``; clip; score each candidate by its return
+under the planning model; the new mean is the ``exp(gamma (R_k - max R))``-weighted average
+of the candidates; execute its first action. (PDDM's paper filters the noise instead,
+``n_i = beta u_i + (1 - beta) n_{i-1}``, ``a_i = mu_i + n_i``; filtering the actions also
+smooths the executed sequence against the previous action, which the code's authors chose
+and DESIGN.md specifies.)
+
+The planning model is a `WorldModel` stepped in its deterministic mode (``generator=None``):
+the deterministic RNN of the paper, or any other model's mean. Its recurrent state follows
+the real (or forecast) trajectory: the carry holds it, and the planner advances it with the
+action actually taken from the state actually observed. Everything stays on the model's
+device; nothing goes to numpy inside the loop.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import torch
+from torch import Tensor
+
+from competency.errors import InputError
+from competency.models.base import WorldModel
+
+Reward = Callable[[Tensor, Tensor], Tensor]
+"""``reward(states[..., H, S], actions[..., H, A]) -> [..., H]`` per-step rewards."""
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """PDDM planner settings (its task defaults in brackets)."""
+
+    horizon: int = 15
+    """H, planning horizon in steps [7-20]."""
+    candidates: int = 500
+    """M, action sequences sampled per problem and step [500-1000]."""
+    gamma: float = 10.0
+    """Reward-weighting temperature [0.5-20]; larger trusts the best candidate more."""
+    sigma: float = 0.9
+    """Std of the sampling noise, in action units [0.8-0.9]."""
+    beta: float = 0.7
+    """Filter coefficient in (0, 1] [0.6-0.9]; 1 disables the smoothing."""
+    max_rows: int = 16384
+    """Model rows rolled out at once (problems x candidates are chunked to this)."""
+
+    def __post_init__(self) -> None:
+        if self.horizon < 1:
+            raise InputError(f"MPC horizon must be >= 1, got {self.horizon}")
+        if self.candidates < 1:
+            raise InputError(f"MPC candidates M must be >= 1, got {self.candidates}")
+        if not 0.0 < self.beta <= 1.0:
+            raise InputError(f"MPC beta must lie in (0, 1], got {self.beta}")
+        if not self.sigma >= 0.0 or not self.gamma >= 0.0:
+            raise InputError(f"MPC sigma and gamma must be >= 0, got {self.sigma}, {self.gamma}")
+        if self.max_rows < 1:
+            raise InputError(f"MPC max_rows must be >= 1, got {self.max_rows}")
+
+
+class MPCCarry(NamedTuple):
+    """What the planner remembers per problem.
+
+    mean ``[K, H, A]`` warm start; prev ``[K, A]`` last executed action; model_state the
+    planning model's state after the real history (its ``s`` is replaced by each new obs).
+    """
+
+    mean: Tensor
+    prev: Tensor
+    model_state: Any
+
+
+def map_state(fn: Callable[[Tensor], Tensor], state: Any) -> Any:
+    """Apply ``fn`` to every tensor of a model state (a tensor or a NamedTuple of them)."""
+    if isinstance(state, Tensor):
+        return fn(state)
+    return type(state)(*(map_state(fn, x) for x in state))
+
+
+def observe(state: Any, obs: Tensor) -> Any:
+    """The model state with its current state ``s`` replaced by the observation."""
+    if isinstance(state, Tensor):
+        return obs
+    return state._replace(s=obs)
+
+
+class MPCPolicy:
+    """PDDM's planner over K problems at once; a `competency.policies.Policy`."""
+
+    name = "mpc"
+
+    def __init__(self, model: WorldModel, reward: Reward, config: MPCConfig | None = None,
+                 generator: torch.Generator | None = None):
+        self.model = model.eval()
+        self.reward = reward
+        self.config = config or MPCConfig()
+        self.generator = generator
+        self.low = torch.tensor(model.info.action_low, dtype=torch.float32)
+        self.high = torch.tensor(model.info.action_high, dtype=torch.float32)
+
+    def reset(self, s0: Tensor, task: Any = None) -> MPCCarry:
+        K = len(s0)
+        H, A = self.config.horizon, self.model.action_dim
+        device = s0.device
+        self.low, self.high = self.low.to(device), self.high.to(device)
+        if self.generator is None or self.generator.device != device:
+            self.generator = torch.Generator(device=device).manual_seed(0)
+        zeros = s0.new_zeros(K, A)
+        return MPCCarry(s0.new_zeros(K, H, A), zeros, self.model.init_state(s0))
+
+    @torch.inference_mode()
+    def act(self, carry: MPCCarry, obs: Tensor) -> tuple[MPCCarry, Tensor]:
+        c = self.config
+        K, S = obs.shape
+        state = observe(carry.model_state, obs)
+        # warm start: shift the previous mean one step, repeat its last action
+        mean = torch.cat([carry.mean[:, 1:], carry.mean[:, -1:]], 1)  # [K, H, A]
+        per_chunk = max(1, c.max_rows // c.candidates)
+        new_mean = torch.empty_like(mean)
+        for i in range(0, K, per_chunk):
+            j = min(K, i + per_chunk)
+            new_mean[i:j] = self._refine(mean[i:j], carry.prev[i:j],
+                                         map_state(lambda x, i=i, j=j: x[i:j], state))
+        a = new_mean[:, 0]
+        next_state, _ = self.model.step(state, a, None)  # follow the real history
+        return MPCCarry(new_mean, a, next_state), a
+
+    def _refine(self, mean: Tensor, prev: Tensor, state: Any) -> Tensor:
+        """One PDDM refinement for k problems: ``mean [k, H, A]`` -> new mean."""
+        c = self.config
+        k, H, A = mean.shape
+        M = c.candidates
+        eps = c.sigma * torch.randn(k, M, H, A, generator=self.generator, device=mean.device)
+        cand = torch.empty_like(eps)
+        last = prev[:, None].expand(k, M, A)
+        for t in range(H):  # the action filter of PDDM's code
+            last = c.beta * (mean[:, None, t] + eps[:, :, t]) + (1 - c.beta) * last
+            cand[:, :, t] = last
+        cand = torch.maximum(torch.minimum(cand, self.high), self.low)
+        rows = map_state(lambda x: x.repeat_interleave(M, 0), state)
+        states = mean.new_empty(k * M, H, self.model.state_dim)
+        flat = cand.reshape(k * M, H, A)
+        for t in range(H):
+            rows, s = self.model.step(rows, flat[:, t], None)
+            states[:, t] = s
+        r = self.reward(states.reshape(k, M, H, -1), cand)
+        if r.shape != (k, M, H):
+            raise InputError(f"the task reward returned shape {list(r.shape)}; expected "
+                             f"per-step rewards [{k}, {M}, {H}]")
+        ret = r.sum(-1)  # [k, M]
+        w = torch.softmax(c.gamma * (ret - ret.max(1, keepdim=True).values), 1)  # [k, M]
+        return torch.einsum("km,kmha->kha", w, cand)
