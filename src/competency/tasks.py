@@ -12,12 +12,16 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
+from torch import Tensor
 
 from competency.envs import CARTPOLE_ID, register_envs
 from competency.envs.cartpole import CartPoleParams, within_bounds
-from competency.errors import unknown
+from competency.errors import InputError, unknown
+from competency.models.base import WorldModel
 from competency.outcomes import Criterion, Outcome
 from competency.policies import CartPoleLQR, Policy
+from competency.policies.mpc import MPCPolicy, Reward
 
 
 @dataclass(frozen=True)
@@ -31,7 +35,10 @@ class Task:
         horizon: ``T``, steps of an episode.
         success: the criterion whose probability the evaluation scores (Brier).
         outcomes: numeric outcomes users can ask about.
-        agents: agent name -> factory ``task -> Policy``; the first is the default.
+        agents: agent name -> factory ``(task, planner) -> Policy``; the first is the
+            default. ``planner`` is a planning `WorldModel` for agents that need one (MPC).
+        reward: ``reward(states[..., H, S], actions[..., H, A]) -> [..., H]`` torch per-step
+            rewards for a planner.
         summary: one line for help texts.
     """
 
@@ -41,7 +48,8 @@ class Task:
     horizon: int
     success: Criterion
     outcomes: tuple[Outcome, ...]
-    agents: dict[str, Callable[[Task], Policy]] = field(default_factory=dict)
+    agents: dict[str, Callable[[Task, WorldModel | None], Policy]] = field(default_factory=dict)
+    reward: Reward | None = None
     summary: str = ""
 
     def make_env(self) -> gym.Env:
@@ -49,21 +57,45 @@ class Task:
         register_envs()
         return gym.make(self.env_id, **self.env_kwargs)
 
-    def make_agent(self, name: str | None = None) -> Policy:
-        """The agent ``name`` (default: the task's first agent)."""
+    def make_agent(self, name: str | None = None, planner: WorldModel | None = None) -> Policy:
+        """The agent ``name`` (default: the task's first agent).
+
+        Args:
+            name: a key of ``agents``.
+            planner: the planning model of agents that plan (``"mpc"``).
+        """
         name = name or next(iter(self.agents))
         if name not in self.agents:
             raise unknown(f"agent for {self.name}", name, self.agents)
-        return self.agents[name](self)
+        return self.agents[name](self, planner)
 
     @property
     def outcome_map(self) -> dict[str, Outcome]:
         return {o.name: o for o in self.outcomes}
 
 
+def _mpc_agent(task: Task, planner: WorldModel | None) -> MPCPolicy:
+    if planner is None:
+        raise InputError("the mpc agent needs a planning model (a trained rnn: --planner)")
+    if planner.info.env_id != task.env_id:
+        raise InputError(f"the planning model is of {planner.info.env_id}, the task runs "
+                         f"{task.env_id}")
+    assert task.reward is not None
+    return MPCPolicy(planner, task.reward)
+
+
 def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -> Task:
     p = CartPoleParams()
     seconds = p.horizon * p.tau
+
+    def upright_reward(states: Tensor, actions: Tensor) -> Tensor:
+        """``[..., H]`` per-step reward of ``states [..., H, 4]``: upright and centred while
+        inside the thresholds, 0 from the first step outside (the episode has failed)."""
+        x, theta = states[..., 0], states[..., 2]
+        inside = (x.abs() <= p.x_threshold) & (theta.abs() <= p.theta_threshold)
+        alive = torch.cumprod(inside.to(states.dtype), -1)
+        return alive * (1 - 0.5 * (theta / p.theta_threshold) ** 2
+                        - 0.1 * (x / p.x_threshold) ** 2)
 
     def upright(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """``[...]`` every state of ``obs [..., T+1, 4]`` within the thresholds."""
@@ -83,7 +115,8 @@ def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -
         success=Criterion("upright", upright,
                           f"the pole stays up and the cart on the track for {seconds:.1f} s"),
         outcomes=(Outcome("time_upright", time_upright, "s", "time the pole stays upright"),),
-        agents={"lqr": lambda task: CartPoleLQR(p)},
+        agents={"lqr": lambda task, planner: CartPoleLQR(p), "mpc": _mpc_agent},
+        reward=upright_reward,
         summary=summary,
     )
 

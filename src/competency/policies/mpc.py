@@ -20,6 +20,7 @@ device; nothing goes to numpy inside the loop.
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
@@ -96,11 +97,12 @@ class MPCPolicy:
     name = "mpc"
 
     def __init__(self, model: WorldModel, reward: Reward, config: MPCConfig | None = None,
-                 generator: torch.Generator | None = None):
+                 seed: int = 0):
         self.model = model.eval()
         self.reward = reward
         self.config = config or MPCConfig()
-        self.generator = generator
+        self.seed = seed
+        self.generator: torch.Generator | None = None
         self.low = torch.tensor(model.info.action_low, dtype=torch.float32)
         self.high = torch.tensor(model.info.action_high, dtype=torch.float32)
 
@@ -109,8 +111,10 @@ class MPCPolicy:
         H, A = self.config.horizon, self.model.action_dim
         device = s0.device
         self.low, self.high = self.low.to(device), self.high.to(device)
-        if self.generator is None or self.generator.device != device:
-            self.generator = torch.Generator(device=device).manual_seed(0)
+        # the sampling stream is fixed by the seed and the starting states, so that the same
+        # call plans the same, and chunks of one forecast draw different noise
+        key = zlib.crc32(s0.detach().cpu().numpy().tobytes())
+        self.generator = torch.Generator(device=device).manual_seed(self.seed * 2**32 + key)
         zeros = s0.new_zeros(K, A)
         return MPCCarry(s0.new_zeros(K, H, A), zeros, self.model.init_state(s0))
 

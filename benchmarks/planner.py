@@ -1,0 +1,88 @@
+"""MPC planner throughput: model-steps per second vs a raw GRUCell at the same batch, and
+seconds per action for K = 1, 100 and 3,200 planning problems, with peak memory.
+
+One planner action for K problems rolls K x M candidates H steps through the planning
+model (a deterministic RNN). The last line is JSON. Run: ``python benchmarks/planner.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import time
+
+import torch
+
+import competency as cp
+from competency.policies.mpc import MPCConfig, MPCPolicy
+from competency.presets import get_preset
+
+
+def peak_rss_gib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="quick", help="planning-model size from this preset")
+    ap.add_argument("--candidates", type=int, default=MPCConfig.candidates, help="M")
+    ap.add_argument("--horizon", type=int, default=MPCConfig.horizon, help="H")
+    ap.add_argument("--problems", type=int, nargs="+", default=[1, 100, 3200], help="K values")
+    ap.add_argument("--device", default="cpu")
+    args = ap.parse_args()
+    device = torch.device(args.device)
+    task = cp.get_task("cartpole-stochastic")
+    data = cp.collect(task.make_env(), 64, 20, seed=0)  # sizes and normalisation only
+    model = cp.make_model("rnn", data, get_preset(args.preset).rnn).to(device).eval()
+    config = MPCConfig(horizon=args.horizon, candidates=args.candidates)
+    agent = MPCPolicy(model, task.reward, config)
+    H, M = config.horizon, config.candidates
+
+    def sync() -> None:
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+
+    results = {}
+    for K in args.problems:
+        obs = torch.as_tensor(data.obs[:, 0]).repeat(K // 64 + 1, 1)[:K].to(device)
+        carry = agent.reset(obs)
+        carry, _ = agent.act(carry, obs)  # warm up
+        sync()
+        if device.type == "cuda":
+            torch.cuda.reset_peak_memory_stats()
+        t0 = time.perf_counter()
+        n = 3 if K <= 100 else 1
+        for _ in range(n):
+            carry, _ = agent.act(carry, obs)
+        sync()
+        sec = (time.perf_counter() - t0) / n
+        mem = (torch.cuda.max_memory_allocated() / 2**30 if device.type == "cuda"
+               else peak_rss_gib())
+        results[K] = {"seconds_per_action": sec, "model_steps_per_s": K * M * H / sec,
+                      "peak_gib": mem}
+        print(f"K = {K:5d}: {sec:8.3f} s per action, {K * M * H / sec:12,.0f} model-steps/s, "
+              f"peak {'GPU' if device.type == 'cuda' else 'RSS'} {mem:.2f} GiB")
+    rows = min(config.max_rows, max(args.problems) * M)
+    cell = torch.nn.GRUCell(model.state_dim + model.action_dim, model.config.hidden).to(device)
+    x = torch.randn(rows, model.state_dim + model.action_dim, device=device)
+    with torch.inference_mode():
+        h = torch.zeros(rows, model.config.hidden, device=device)
+        cell(x, h)
+        sync()
+        t0 = time.perf_counter()
+        for _ in range(H):
+            h = cell(x, h)
+        sync()
+        gru = rows * H / (time.perf_counter() - t0)
+    best_k = max(args.problems)
+    print(f"raw GRUCell at {rows} rows: {gru:12,.0f} cell-steps/s")
+    print(json.dumps({"device": str(device), "M": M, "H": H,
+                      "seconds_per_action": {str(k): round(v["seconds_per_action"], 4)
+                                             for k, v in results.items()},
+                      "peak_gib": round(max(v["peak_gib"] for v in results.values()), 2),
+                      "vs_gru_roofline": round(results[best_k]["model_steps_per_s"] / gru, 2)}))
+
+
+if __name__ == "__main__":
+    main()

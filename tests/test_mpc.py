@@ -1,0 +1,64 @@
+"""The PDDM planner: its settings, its reward contract, and control with a perfect model."""
+
+import numpy as np
+import pytest
+import torch
+
+import competency as cp
+from competency.policies.mpc import MPCConfig, MPCPolicy
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"candidates": 0}, "candidates M must be >= 1"),
+    ({"horizon": 0}, "horizon must be >= 1"),
+    ({"beta": 0.0}, r"beta must lie in \(0, 1\]"),
+    ({"beta": 1.5}, r"beta must lie in \(0, 1\]"),
+    ({"sigma": -1.0}, "sigma and gamma"),
+])
+def test_bad_planner_settings_are_named(kwargs, match):
+    with pytest.raises(cp.InputError, match=match):
+        MPCConfig(**kwargs)
+
+
+def test_a_reward_of_the_wrong_shape_is_named(true_model):
+    policy = MPCPolicy(true_model, lambda s, a: s.sum(-1).sum(-1), MPCConfig(candidates=8))
+    carry = policy.reset(torch.zeros(2, 4))
+    with pytest.raises(cp.InputError, match=r"per-step rewards \[2, 8, 15\]"):
+        policy.act(carry, torch.zeros(2, 4))
+
+
+def test_the_mpc_agent_needs_a_planning_model(task):
+    with pytest.raises(cp.InputError, match="planning model"):
+        task.make_agent("mpc")
+
+
+def test_planner_with_a_perfect_model_balances_the_pole(true_model):
+    task = cp.get_task("cartpole-deterministic")
+    agent = MPCPolicy(true_model, task.reward, MPCConfig(horizon=10, candidates=64))
+    s0 = np.random.default_rng(0).uniform(-0.05, 0.05, (8, 4))
+    real = cp.rollout(task.make_env(), agent, seeds=range(8), horizon=100, states=s0)
+    assert task.success(real.obs, real.actions).all()
+    assert np.abs(real.obs[:, -1, 2]).max() < 0.1
+
+
+def test_same_seed_same_plan(true_model, task):
+    obs = torch.tensor([[0.1, 0.0, 0.05, -0.1], [0.0, 0.3, -0.02, 0.0]])
+
+    def plan(seed):
+        agent = MPCPolicy(true_model, task.reward, MPCConfig(horizon=5, candidates=16),
+                          seed=seed)
+        return agent.act(agent.reset(obs), obs)[1]
+
+    torch.testing.assert_close(plan(0), plan(0), rtol=0, atol=0)
+    assert not torch.allclose(plan(0), plan(1))
+
+
+def test_the_carry_follows_the_real_history(trained, task):
+    agent = task.make_agent("mpc", trained["rnn"])
+    agent.config = MPCConfig(horizon=4, candidates=8)
+    obs = torch.zeros(3, 4)
+    carry = agent.reset(obs)
+    carry, a = agent.act(carry, obs)
+    assert carry.mean.shape == (3, 4, 1) and torch.equal(carry.prev, a)
+    assert carry.model_state.h.abs().sum() > 0  # the planner's GRU has seen one step
+    assert a.abs().max() <= 1
