@@ -66,15 +66,17 @@ def main() -> None:
     rows = min(config.max_rows, max(args.problems) * M)
     cell = torch.nn.GRUCell(model.state_dim + model.action_dim, model.config.hidden).to(device)
     x = torch.randn(rows, model.state_dim + model.action_dim, device=device)
+    gru = 0.0
     with torch.inference_mode():
         h = torch.zeros(rows, model.config.hidden, device=device)
         cell(x, h)
-        sync()
-        t0 = time.perf_counter()
-        for _ in range(H):
-            h = cell(x, h)
-        sync()
-        gru = rows * H / (time.perf_counter() - t0)
+        for _ in range(3):  # best of three
+            sync()
+            t0 = time.perf_counter()
+            for _ in range(H):
+                h = cell(x, h)
+            sync()
+            gru = max(gru, rows * H / (time.perf_counter() - t0))
     best_k = max(args.problems)
     print(f"raw GRUCell at {rows} rows: {gru:12,.0f} cell-steps/s")
     print(json.dumps({"device": str(device), "M": M, "H": H,

@@ -78,3 +78,22 @@ def test_bad_input_gives_one_line_and_no_traceback(workdir, args, message):
     assert message in r.stderr, r.stderr
     assert "Traceback" not in r.stderr + r.stdout
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_evaluate_with_the_mpc_agent_trains_its_planner(workdir):
+    r = run("evaluate", "--preset", "tiny", "--agent", "mpc", "--instances", "3",
+            "--samples", "2", "--real", "2", "--model", "rnn.pt", cwd=workdir)
+    assert r.returncode == 0, r.stderr
+    assert "Deterministic RNN" in r.stdout and "Oracle" in r.stdout
+
+
+@pytest.mark.parametrize("args,message", [
+    (["assess", "rvae.pt", "--agent", "mpc"], "needs a planning model"),
+    (["assess", "rvae.pt", "--agent", "mpc", "--planner", "data.npz"], "not a competency"),
+    (["evaluate", "--preset", "tiny", "--instances", "0"], "--instances must be >= 1"),
+    (["evaluate", "--preset", "tiny", "--real", "1"], "--real must be >= 2"),
+])
+def test_bad_agent_input_gives_one_line(workdir, args, message):
+    r = run(*args, cwd=workdir)
+    assert r.returncode != 0 and message in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1

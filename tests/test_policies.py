@@ -49,3 +49,23 @@ def test_bad_policies_are_named():
         nan.act(None, torch.zeros(2, 4))
     with pytest.raises(cp.UnknownNameError, match="unknown agent.*lqr"):
         cp.get_task("cartpole-stochastic").make_agent("ppo")
+
+
+def test_a_stable_baselines3_agent_is_assessed_end_to_end(trained):
+    sb3 = pytest.importorskip("stable_baselines3")
+    task = cp.get_task("cartpole-stochastic")
+    agent = sb3.PPO("MlpPolicy", task.make_env(), n_steps=128, batch_size=64, seed=0,
+                    device="cpu", policy_kwargs={"net_arch": [16, 16]})
+    agent.learn(256)
+    policy = cp.policies.from_sb3(agent)
+    real = cp.rollout(task.make_env(), policy, seeds=range(6), horizon=30)
+    expected, _ = agent.predict(real.obs[:, 5], deterministic=True)
+    np.testing.assert_allclose(real.actions[:, 5], np.clip(expected, -1, 1), atol=1e-6)
+    fc = cp.forecast(trained["rvae"], policy, real.obs[:, 0], horizon=30, n_samples=4)
+    p = cp.probability(fc, task.success)
+    assert p.shape == (6,) and 0 <= cp.brier_score(p, task.success(real.obs, real.actions)) <= 1
+
+
+def test_from_sb3_refuses_what_is_not_a_model():
+    with pytest.raises(cp.InputError, match="predict"):
+        cp.policies.from_sb3(object())

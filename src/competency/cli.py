@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -24,6 +25,7 @@ from competency.forecast import forecast
 from competency.models import MODELS, WorldModel, load_model, make_model, train
 from competency.outcomes import statement, statements
 from competency.pipeline import run_experiment
+from competency.policies import Policy
 from competency.presets import PRESETS, get_preset
 from competency.report import MODEL_NAMES, write_report
 from competency.tasks import TASKS, Task, get_task
@@ -38,6 +40,10 @@ Variant = Annotated[str, typer.Option(help=f"Task variant: {', '.join(TASKS)}.")
 PresetOpt = Annotated[str, typer.Option(help=f"Sizes of the run: {', '.join(PRESETS)}.")]
 Seed = Annotated[int, typer.Option(help="Seed of every random stream.")]
 Device = Annotated[str, typer.Option(help="Torch device for models and forecasts.")]
+Agent = Annotated[str | None, typer.Option(
+    help="Agent to assess: lqr | mpc (default: the preset's, else the task's first).")]
+Planner = Annotated[Path | None, typer.Option(
+    help="Planning model (an rnn checkpoint) for --agent mpc; default: train one.")]
 
 
 def _seed_everything(seed: int) -> None:
@@ -85,16 +91,17 @@ def _print_table(ev: Evaluation) -> None:
 
 
 def _instance_statements(ev: Evaluation, task: Task, models: dict[str, WorldModel],
-                         which: list[int], n_samples: int, seed: int) -> list[str]:
+                         policy: Policy, which: list[int], n_samples: int, seed: int
+                         ) -> list[str]:
     """Statements of each model for instances ``which``, next to what really happened."""
     lines = []
-    policy = task.make_agent()
     for i in which:
         s0 = ev.s0[i]
         lines.append(f"Starting state {i} (x, x_dot, theta, theta_dot) = "
                      f"({', '.join(f'{v:.3f}' for v in s0)}):")
         for kind, model in models.items():
-            fc = forecast(model, policy, s0[None], task.horizon, n_samples, seed)
+            fc = forecast(model, policy, s0[None], task.horizon, n_samples, seed,
+                          device=model.device)
             lines.append(f"  {MODEL_NAMES.get(kind, kind)}: {statements(fc, task.success)[0]}")
         k = int(ev.true_successes[i])
         real = statement(k, ev.n_real, task.success.description, runs="real runs")
@@ -154,7 +161,8 @@ def assess(
     state: Annotated[str | None, typer.Option(help="Starting state, comma separated.")] = None,
     instance: Annotated[int | None, typer.Option(help="Or: a reset seed of the task.")] = None,
     variant: Annotated[str | None, typer.Option(help="Task (default: the model's).")] = None,
-    agent: Annotated[str | None, typer.Option(help="Agent (default: the task's).")] = None,
+    agent: Agent = None,
+    planner: Planner = None,
     samples: Annotated[int, typer.Option(help="Forecasts (N).")] = 100,
     seed: Seed = 0,
     device: Device = "cpu",
@@ -170,7 +178,8 @@ def assess(
         s0 = _parse_state(state, m.state_dim)
     else:
         s0 = task.make_env().reset(seed=instance or 0)[0]
-    policy = task.make_agent(agent)
+    plan = load_model(planner, device=_device(device)) if planner is not None else None
+    policy = task.make_agent(agent, plan)
     fc = forecast(m, policy, s0[None], task.horizon, samples, seed, device=_device(device))
     console.print(f"{MODEL_NAMES.get(m.kind, m.kind)} forecasts of {task.name} from "
                   f"({', '.join(f'{v:.3f}' for v in s0)}) with agent "
@@ -184,9 +193,16 @@ def assess(
 
 
 def _evaluate(variant: str, preset: str, seed: int, device: str, out: Path | None,
-              model_paths: list[Path] | None, n_statements: int) -> Evaluation:
+              model_paths: list[Path] | None, n_statements: int, agent: str | None = None,
+              planner: Path | None = None, **sizes: int | None) -> Evaluation:
     _seed_everything(seed)
     task, p = get_task(variant), get_preset(preset)
+    overrides = {k: v for k, v in sizes.items() if v is not None}
+    bad = [k for k, v in overrides.items() if v < (2 if k == "n_real" else 1)]
+    if bad:
+        raise InputError(f"--{bad[0].removeprefix('n_')} must be >= "
+                         f"{2 if bad[0] == 'n_real' else 1}, got {overrides[bad[0]]}")
+    p = replace(p, **overrides)
     dev = _device(device)
     t0 = time.perf_counter()
     models = None
@@ -195,7 +211,8 @@ def _evaluate(variant: str, preset: str, seed: int, device: str, out: Path | Non
         for path in model_paths:
             m = load_model(path, device=dev, env_id=task.env_id)
             models[m.kind if m.kind not in models else f"{m.kind}:{path.name}"] = m
-    exp = run_experiment(task, p, seed=seed, device=dev, models=models)
+    plan = load_model(planner, device=dev, env_id=task.env_id) if planner is not None else None
+    exp = run_experiment(task, p, agent, seed=seed, device=dev, models=models, planner=plan)
     ev = exp.evaluation
     wall = time.perf_counter() - t0
     _print_table(ev)
@@ -207,7 +224,7 @@ def _evaluate(variant: str, preset: str, seed: int, device: str, out: Path | Non
     if n_statements:
         # the instances whose true probability is closest to a half: the interesting ones
         which = [int(i) for i in np.argsort(np.abs(p_true - 0.5), kind="stable")[:n_statements]]
-        lines = _instance_statements(ev, task, exp.models, which, p.n_samples, seed)
+        lines = _instance_statements(ev, task, exp.models, exp.agent, which, p.n_samples, seed)
         for line in lines:
             console.print(line, soft_wrap=True, highlight=False)
     if out is not None:
@@ -226,23 +243,31 @@ def evaluate(
     model: Annotated[list[Path] | None, typer.Option(
         help="Checkpoints to score (repeatable); default: train all three.")] = None,
     out: Annotated[Path | None, typer.Option(help="Report folder.")] = None,
+    agent: Agent = None,
+    planner: Planner = None,
+    instances: Annotated[int | None, typer.Option(help="Instances B (default: preset's).")
+                         ] = None,
+    samples: Annotated[int | None, typer.Option(help="Forecasts per instance N.")] = None,
+    real: Annotated[int | None, typer.Option(help="Real rollouts per instance R.")] = None,
     seed: Seed = 0,
     device: Device = "cpu",
 ) -> None:
     """The Brier table of the three world models on one task variant."""
-    _evaluate(variant, preset, seed, device, out, model, n_statements=2)
+    _evaluate(variant, preset, seed, device, out, model, 2, agent, planner,
+              n_instances=instances, n_samples=samples, n_real=real)
 
 
 @app.command()
 def demo(
     out: Annotated[Path, typer.Option(help="Report folder.")] = Path("demo-report"),
     preset: PresetOpt = "demo",
+    agent: Agent = None,
     seed: Seed = 0,
     device: Device = "cpu",
 ) -> None:
     """The README's main job: train the three models on cartpole-stochastic, print the Brier
     table with the oracle, statements for two starting states, and write a report."""
-    _evaluate("cartpole-stochastic", preset, seed, device, out, None, n_statements=2)
+    _evaluate("cartpole-stochastic", preset, seed, device, out, None, 2, agent)
 
 
 def main() -> None:

@@ -13,17 +13,20 @@ from competency.evaluate import Evaluation, ground_truth, score_model
 from competency.models import MODELS, WorldModel, make_model, train
 from competency.policies import Policy
 from competency.presets import Preset
-from competency.tasks import Task
+from competency.tasks import PLANNING_AGENTS, Task
 from competency.types import Trajectories
 
 
 @dataclass
 class Experiment:
-    """What `run_experiment` made: the data, trained models and their evaluation."""
+    """What `run_experiment` made: the data, trained models, their evaluation, and the
+    planning model of a planning agent."""
 
     data: Trajectories | None
     models: dict[str, WorldModel]
     evaluation: Evaluation
+    agent: Policy
+    planner: WorldModel | None = None
 
 
 def train_models(data: Trajectories, preset: Preset, kinds: Sequence[str] = tuple(MODELS),
@@ -39,25 +42,45 @@ def train_models(data: Trajectories, preset: Preset, kinds: Sequence[str] = tupl
     return models, seconds
 
 
-def run_experiment(task: Task, preset: Preset, policy: Policy | None = None, seed: int = 0,
+def run_experiment(task: Task, preset: Preset, agent: str | None = None, seed: int = 0,
                    device: str | torch.device = "cpu", progress: bool = True,
-                   models: dict[str, WorldModel] | None = None) -> Experiment:
-    """Collect random-action data, train the three models (unless given), draw the
-    instances and their real outcomes, and score every model on them."""
-    policy = policy or task.make_agent()
+                   models: dict[str, WorldModel] | None = None,
+                   planner: WorldModel | None = None) -> Experiment:
+    """Collect random-action data, train the three models (unless given) and, for a
+    planning agent, its planning RNN (unless given); draw the instances and their real
+    outcomes with that agent, and score every model on them.
+
+    Args:
+        task: the task variant.
+        preset: sizes of data, models, agent and evaluation.
+        agent: the task's agent to assess (default: the preset's, else the task's first).
+        seed: fixes every random stream.
+        device: where models, planner and forecasts run.
+        progress: show training progress bars.
+        models: trained world models to score instead of training new ones.
+        planner: a trained planning model for a planning agent (``"mpc"``).
+    """
+    agent = agent or preset.agent or next(iter(task.agents))
     seconds: dict[str, float] = {}
     data = None
-    if models is None:
+    if models is None or (agent in PLANNING_AGENTS and planner is None):
         t0 = time.perf_counter()
         data = collect(task.make_env(), preset.n_episodes, preset.collect_horizon, seed,
                        task.name)
         seconds["collect"] = time.perf_counter() - t0
+    if models is None:
         models, train_s = train_models(data, preset, seed=seed, device=device, progress=progress)
         seconds.update({f"train {k}": v for k, v in train_s.items()})
-    ev = ground_truth(task, policy, preset.n_instances, preset.n_real, seed=seed)
+    if agent in PLANNING_AGENTS and planner is None:
+        # the planning model is its own deterministic RNN, trained on the same random-action
+        # data as the PWMs with another seed (paper section III-B)
+        planners, train_s = train_models(data, preset, ("rnn",), seed + 1, device, progress)
+        planner, seconds["train planner"] = planners["rnn"], train_s["rnn"]
+    policy = task.make_agent(agent, planner, preset.mpc if agent in PLANNING_AGENTS else None)
+    ev = ground_truth(task, policy, preset.n_instances, preset.n_real, seed=seed, device=device)
     ev.seconds = {**seconds, **ev.seconds}
     for kind, model in models.items():
         score = score_model(ev, task, model, policy, preset.n_samples, seed=seed, device=device,
                             name=kind)
         ev.seconds[f"forecast {kind}"] = score.seconds
-    return Experiment(data, models, ev)
+    return Experiment(data, models, ev, policy, planner)

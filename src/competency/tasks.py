@@ -21,7 +21,7 @@ from competency.errors import InputError, unknown
 from competency.models.base import WorldModel
 from competency.outcomes import Criterion, Outcome
 from competency.policies import CartPoleLQR, Policy
-from competency.policies.mpc import MPCPolicy, Reward
+from competency.policies.mpc import MPCConfig, MPCPolicy, Reward
 
 
 @dataclass(frozen=True)
@@ -35,8 +35,9 @@ class Task:
         horizon: ``T``, steps of an episode.
         success: the criterion whose probability the evaluation scores (Brier).
         outcomes: numeric outcomes users can ask about.
-        agents: agent name -> factory ``(task, planner) -> Policy``; the first is the
-            default. ``planner`` is a planning `WorldModel` for agents that need one (MPC).
+        agents: agent name -> factory ``(task, planner, options) -> Policy``; the first is
+            the default. ``planner`` is a planning `WorldModel` for agents that need one
+            (MPC), ``options`` the agent's config (an `MPCConfig`) or None for its defaults.
         reward: ``reward(states[..., H, S], actions[..., H, A]) -> [..., H]`` torch per-step
             rewards for a planner.
         summary: one line for help texts.
@@ -48,7 +49,8 @@ class Task:
     horizon: int
     success: Criterion
     outcomes: tuple[Outcome, ...]
-    agents: dict[str, Callable[[Task, WorldModel | None], Policy]] = field(default_factory=dict)
+    agents: dict[str, Callable[[Task, WorldModel | None, Any], Policy]] = field(
+        default_factory=dict)
     reward: Reward | None = None
     summary: str = ""
 
@@ -57,31 +59,38 @@ class Task:
         register_envs()
         return gym.make(self.env_id, **self.env_kwargs)
 
-    def make_agent(self, name: str | None = None, planner: WorldModel | None = None) -> Policy:
+    def make_agent(self, name: str | None = None, planner: WorldModel | None = None,
+                   options: Any = None) -> Policy:
         """The agent ``name`` (default: the task's first agent).
 
         Args:
             name: a key of ``agents``.
             planner: the planning model of agents that plan (``"mpc"``).
+            options: the agent's config (`MPCConfig` for ``"mpc"``); None for defaults.
         """
         name = name or next(iter(self.agents))
         if name not in self.agents:
             raise unknown(f"agent for {self.name}", name, self.agents)
-        return self.agents[name](self, planner)
+        return self.agents[name](self, planner, options)
 
     @property
     def outcome_map(self) -> dict[str, Outcome]:
         return {o.name: o for o in self.outcomes}
 
 
-def _mpc_agent(task: Task, planner: WorldModel | None) -> MPCPolicy:
+PLANNING_AGENTS = frozenset({"mpc"})
+"""Agents that need a planning model."""
+
+
+def _mpc_agent(task: Task, planner: WorldModel | None, options: MPCConfig | None
+               ) -> MPCPolicy:
     if planner is None:
         raise InputError("the mpc agent needs a planning model (a trained rnn: --planner)")
     if planner.info.env_id != task.env_id:
         raise InputError(f"the planning model is of {planner.info.env_id}, the task runs "
                          f"{task.env_id}")
     assert task.reward is not None
-    return MPCPolicy(planner, task.reward)
+    return MPCPolicy(planner, task.reward, options)
 
 
 def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -> Task:
@@ -115,7 +124,8 @@ def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -
         success=Criterion("upright", upright,
                           f"the pole stays up and the cart on the track for {seconds:.1f} s"),
         outcomes=(Outcome("time_upright", time_upright, "s", "time the pole stays upright"),),
-        agents={"lqr": lambda task, planner: CartPoleLQR(p), "mpc": _mpc_agent},
+        agents={"lqr": lambda task, planner, options: CartPoleLQR(p, options),
+                "mpc": _mpc_agent},
         reward=upright_reward,
         summary=summary,
     )

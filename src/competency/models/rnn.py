@@ -24,7 +24,9 @@ class RNNConfig:
     hidden: int = 128
     """Width of the GRU."""
     head: int = 128
-    """Width of the two-layer output MLP."""
+    """Width of the output MLP's hidden layers."""
+    head_layers: int = 1
+    """Hidden layers of the output MLP (one keeps a planner step close to a bare GRU step)."""
 
 
 class DeterministicRNN(WorldModel):
@@ -37,7 +39,7 @@ class DeterministicRNN(WorldModel):
         super().__init__(info, config)
         S, A = info.state_dim, info.action_dim
         self.gru = nn.GRU(S + A, config.hidden, batch_first=True)
-        self.out = mlp(config.hidden, config.head, S)
+        self.out = mlp(config.hidden, config.head, S, config.head_layers)
 
     def init_state(self, s0: Tensor) -> RecurrentState:
         return RecurrentState(s0.new_zeros(len(s0), self.config.hidden), s0)

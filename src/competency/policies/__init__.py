@@ -3,12 +3,16 @@
 from competency.policies.base import (
     CallablePolicy,
     Policy,
+    SB3Policy,
     TorchPolicy,
     check_actions,
     from_callable,
+    from_sb3,
     from_torch,
 )
 from competency.policies.lqr import CartPoleLQR, LQRConfig
+from competency.policies.mpc import MPCConfig, MPCPolicy
 
-__all__ = ["CallablePolicy", "CartPoleLQR", "LQRConfig", "Policy", "TorchPolicy",
-           "check_actions", "from_callable", "from_torch"]
+__all__ = ["CallablePolicy", "CartPoleLQR", "LQRConfig", "MPCConfig", "MPCPolicy", "Policy",
+           "SB3Policy", "TorchPolicy", "check_actions", "from_callable", "from_sb3",
+           "from_torch"]

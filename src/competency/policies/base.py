@@ -75,9 +75,40 @@ class TorchPolicy:
         return None, check_actions(a, len(obs), obs, "torch policy")
 
 
+class SB3Policy:
+    """A Stable-Baselines3 model (``model.predict``) as a batched policy.
+
+    SB3 is not imported here: any object with SB3's ``predict(obs, state, episode_start,
+    deterministic)`` works. A recurrent model's hidden state travels in the carry.
+    """
+
+    def __init__(self, model: Any, deterministic: bool = True):
+        if not callable(getattr(model, "predict", None)):
+            raise InputError(f"from_sb3 needs a Stable-Baselines3 model with .predict, got "
+                             f"{type(model).__name__}")
+        self.model = model
+        self.deterministic = deterministic
+        self.name = type(model).__name__
+
+    def reset(self, s0: Tensor, task: Any = None) -> tuple[Any, np.ndarray]:
+        return None, np.ones(len(s0), bool)
+
+    def act(self, carry: tuple[Any, np.ndarray], obs: Tensor) -> tuple[Any, Tensor]:
+        state, start = carry
+        a, state = self.model.predict(obs.detach().cpu().numpy(), state=state,
+                                      episode_start=start, deterministic=self.deterministic)
+        return (state, np.zeros(len(obs), bool)), check_actions(a, len(obs), obs,
+                                                                 f"SB3 {self.name}")
+
+
 def from_callable(fn: Callable[[np.ndarray], Any], name: str | None = None) -> CallablePolicy:
     """Wrap any function from observations ``[K, S]`` to actions ``[K, A]`` (numpy)."""
     return CallablePolicy(fn, name)
+
+
+def from_sb3(model: Any, deterministic: bool = True) -> SB3Policy:
+    """Wrap a Stable-Baselines3 model (PPO, SAC, TD3, ...; ``pip install competency[sb3]``)."""
+    return SB3Policy(model, deterministic)
 
 
 def from_torch(module: torch.nn.Module) -> TorchPolicy:

@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -114,7 +115,8 @@ class MPCPolicy:
         # the sampling stream is fixed by the seed and the starting states, so that the same
         # call plans the same, and chunks of one forecast draw different noise
         key = zlib.crc32(s0.detach().cpu().numpy().tobytes())
-        self.generator = torch.Generator(device=device).manual_seed(self.seed * 2**32 + key)
+        stream = int(np.random.SeedSequence([self.seed, key]).generate_state(1)[0])
+        self.generator = torch.Generator(device=device).manual_seed(stream)
         zeros = s0.new_zeros(K, A)
         return MPCCarry(s0.new_zeros(K, H, A), zeros, self.model.init_state(s0))
 
