@@ -94,3 +94,10 @@ def test_policy_with_wrong_action_shape_is_named(trained):
 def test_forecast_accepts_torch_input_and_returns_numpy(trained, task):
     fc = cp.forecast(trained["mlp"], task.make_agent(), torch.zeros(2, 4), 4, 2)
     assert isinstance(fc.obs, np.ndarray) and fc.model == "mlp"
+
+
+def test_a_sampling_policy_gets_n_forecasts_even_from_a_deterministic_model(trained, data):
+    rng = np.random.default_rng(0)
+    noisy = cp.policies.from_callable(lambda o: rng.uniform(-1, 1, (len(o), 1)), name="noisy")
+    fc = cp.forecast(trained["rnn"], noisy, data.obs[:2, 0], 8, 5)
+    assert fc.obs[:, :, -1].std(1).min() > 0  # the policy's randomness is forecast

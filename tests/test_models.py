@@ -123,7 +123,7 @@ def test_checkpoint_of_another_format_version_is_refused(trained, tmp_path):
         tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
     header["format_version"] = 0
     save_file(tensors, str(tmp_path / "old.pt"), metadata={"competency": json.dumps(header)})
-    with pytest.raises(cp.FileFormatError, match="checkpoint format 0"):
+    with pytest.raises(cp.FileFormatError, match="checkpoint format version 0"):
         cp.load_model(tmp_path / "old.pt")
 
 

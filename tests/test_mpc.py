@@ -62,3 +62,19 @@ def test_the_carry_follows_the_real_history(trained, task):
     assert carry.mean.shape == (3, 4, 1) and torch.equal(carry.prev, a)
     assert carry.model_state.h.abs().sum() > 0  # the planner's GRU has seen one step
     assert a.abs().max() <= 1
+
+
+@pytest.mark.slow
+def test_mpc_with_a_trained_planning_rnn_keeps_the_pole_up():
+    """Issue 3's bar: from Gymnasium's starting states, at least 95 of 100 episodes."""
+    from competency.presets import get_preset
+
+    task = cp.get_task("cartpole-deterministic")
+    demo = get_preset("demo")
+    data = cp.collect(task.make_env(), demo.n_episodes, demo.collect_horizon, seed=0)
+    planner = cp.make_model("rnn", data, demo.rnn, seed=1)
+    cp.train(planner, data, demo.train, seed=1, progress=False)
+    agent = task.make_agent("mpc", planner, demo.mpc)
+    s0 = np.random.default_rng(0).uniform(-0.05, 0.05, (100, 4))
+    real = cp.rollout(task.make_env(), agent, seeds=range(100), horizon=task.horizon, states=s0)
+    assert task.success(real.obs, real.actions).sum() >= 95

@@ -34,6 +34,20 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     return path
 
 
+def check_header(header: dict, path: Path, kind: str, version: int, what: str,
+                 remedy: str) -> None:
+    """Refuse a file whose JSON header is not ``kind`` at format ``version``."""
+    from competency.version import __version__
+
+    if header.get("format") != kind:
+        raise FileFormatError(f"{path} is not a competency {what}")
+    if header.get("format_version") != version:
+        raise FileFormatError(
+            f"{path} has {what} format version {header.get('format_version')}; this "
+            f"competency {__version__} reads version {version}; {remedy}"
+        )
+
+
 def existing_file(path: str | Path, what: str) -> Path:
     """``path`` as a Path, or a one-line error if it is missing or a directory."""
     path = Path(path)

@@ -74,7 +74,8 @@ def forecast(
         policy: the agent (`competency.policies.Policy`), acting on forecast states.
         s0: ``[B, S]`` real starting states, one per instance.
         horizon: ``T``, steps to forecast.
-        n_samples: ``N``, forecasts per instance (a deterministic model's are all equal).
+        n_samples: ``N``, forecasts per instance (computed once when both the model and
+            the policy are deterministic: a policy says so with ``deterministic = True``).
         seed: fixes the model's sampling; same seed, same forecast.
         device: where to run (default: the model's device).
         chunk_size: rows stepped together at most.
@@ -93,7 +94,10 @@ def forecast(
     device = torch.device(device) if device is not None else model.device
     model.to(device).eval()
     B, S = x0.shape
-    N = n_samples if model.stochastic else 1
+    # a deterministic model under a deterministic policy makes one trajectory per instance;
+    # a policy that samples (the MPC planner) needs all N even with a deterministic model
+    one = not model.stochastic and getattr(policy, "deterministic", False)
+    N = 1 if one else n_samples
     rows = x0.to(device).repeat_interleave(N, 0)  # [B*N, S], instance-major
     generator = torch.Generator(device=device).manual_seed(seed)
     obs = np.empty((B * N, horizon + 1, S), np.float32)
@@ -103,7 +107,7 @@ def forecast(
         obs[i:i + chunk_size], actions[i:i + chunk_size] = o.cpu().numpy(), a.cpu().numpy()
     obs = obs.reshape(B, N, horizon + 1, S)
     actions = actions.reshape(B, N, horizon, model.action_dim)
-    if N != n_samples:  # a deterministic model: every sample is the same trajectory
+    if N != n_samples:  # deterministic model and policy: every sample is the same trajectory
         obs = np.broadcast_to(obs, (B, n_samples, *obs.shape[2:]))
         actions = np.broadcast_to(actions, (B, n_samples, *actions.shape[2:]))
     return Forecast(obs, actions, model.kind)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from competency._io import atomic_write, existing_file
+from competency._io import atomic_write, check_header, existing_file
 from competency.errors import FileFormatError
 from competency.types import Trajectories
 from competency.version import __version__
@@ -47,13 +47,8 @@ def load_trajectories(path: str | Path, env_id: str | None = None) -> Trajectori
             arrays = {k: z[k] for k in ("obs", "actions", "lengths")}
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
         raise FileFormatError(f"{path} is not a competency data file ({e})") from None
-    if meta.get("format") != "competency.trajectories":
-        raise FileFormatError(f"{path} is not a competency data file")
-    if meta.get("format_version") != FORMAT_VERSION:
-        raise FileFormatError(
-            f"{path} has data format version {meta.get('format_version')}, this competency "
-            f"{__version__} reads version {FORMAT_VERSION}; collect it again"
-        )
+    check_header(meta, path, "competency.trajectories", FORMAT_VERSION, "data file",
+                 "collect it again")
     if env_id is not None and meta.get("env_id") != env_id:
         raise FileFormatError(f"{path} holds data of env {meta.get('env_id')!r}, not {env_id!r}")
     return Trajectories(arrays["obs"], arrays["actions"], arrays["lengths"], meta)

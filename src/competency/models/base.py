@@ -21,7 +21,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
-from competency._io import atomic_write, existing_file
+from competency._io import atomic_write, check_header, existing_file
 from competency.errors import FileFormatError, InputError
 from competency.types import Trajectories
 from competency.version import __version__
@@ -173,13 +173,8 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], dict[str, Tensor]
             f"{path} is not a competency checkpoint (safetensors with a competency header): "
             f"{str(e).splitlines()[0] if str(e) else type(e).__name__}"
         ) from None
-    if header.get("format") != "competency.model":
-        raise FileFormatError(f"{path} is not a competency checkpoint")
-    if header.get("format_version") != CHECKPOINT_FORMAT:
-        raise FileFormatError(
-            f"{path} has checkpoint format {header.get('format_version')}; this competency "
-            f"{__version__} reads format {CHECKPOINT_FORMAT}; retrain it"
-        )
+    check_header(header, path, "competency.model", CHECKPOINT_FORMAT, "checkpoint",
+                 "retrain it")
     return header, tensors
 
 

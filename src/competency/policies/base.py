@@ -3,7 +3,9 @@
 A policy acts on a batch of K states at once, as torch tensors on one device:
 ``reset(s0[K, S], task) -> carry`` and ``act(carry, obs[K, S]) -> (carry, a[K, A])``.
 The carry holds whatever the policy remembers (an MPC planner's warm start and its planning
-model's hidden state); stateless policies carry ``None``.
+model's hidden state); stateless policies carry ``None``. A policy whose actions are a
+fixed function of its inputs may say so with ``deterministic = True``; forecasting then
+steps a deterministic model once per instance instead of N times.
 """
 
 from __future__ import annotations
@@ -87,7 +89,7 @@ class SB3Policy:
             raise InputError(f"from_sb3 needs a Stable-Baselines3 model with .predict, got "
                              f"{type(model).__name__}")
         self.model = model
-        self.deterministic = deterministic
+        self.deterministic = deterministic  # SB3's deterministic predict: a fixed function
         self.name = type(model).__name__
 
     def reset(self, s0: Tensor, task: Any = None) -> tuple[Any, np.ndarray]:

@@ -45,6 +45,7 @@ class CartPoleLQR:
     """``a = clip(-K s, -1, 1)`` with the infinite-horizon discrete LQR gain K."""
 
     name = "lqr"
+    deterministic = True
 
     def __init__(self, params: CartPoleParams | None = None, config: LQRConfig | None = None):
         self.params = params or CartPoleParams()
