@@ -97,3 +97,33 @@ def test_bad_agent_input_gives_one_line(workdir, args, message):
     r = run(*args, cwd=workdir)
     assert r.returncode != 0 and message in r.stderr, r.stderr
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_killed_training_resumes_and_ends_as_an_unbroken_run(tmp_path):
+    import os
+    import signal
+    import time
+
+    import torch
+    from safetensors.torch import load_file
+
+    r = run("collect", "--preset", "tiny", "--episodes", "600", "--out", "d.npz", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    args = ["train", "d.npz", "--model", "rnn", "--preset", "tiny", "--epochs", "40"]
+    assert run(*args, "--out", "whole.pt", cwd=tmp_path).returncode == 0
+    state = tmp_path / "cut.pt.train-state"
+    proc = subprocess.Popen([sys.executable, "-m", "competency.cli", *args, "--out", "cut.pt"],
+                            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while not state.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    time.sleep(0.3)  # a few more epochs, then kill it mid-run
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert state.exists() and not (tmp_path / "cut.pt").exists()
+    r = run(*args, "--out", "cut.pt", "--resume", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert not state.exists()
+    whole, cut = load_file(tmp_path / "whole.pt"), load_file(tmp_path / "cut.pt")
+    for k in whole:
+        torch.testing.assert_close(whole[k], cut[k], rtol=0, atol=0)

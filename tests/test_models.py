@@ -1,7 +1,9 @@
 """The three world models behind one protocol: shapes, training, checkpoints."""
 
+import importlib
 import json
 import pathlib
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -156,3 +158,46 @@ def test_step_without_a_generator_is_the_deterministic_mean(kind, trained):
         assert ((x - samples.mean(0)).abs() <= 4 * samples.std(0) + 1e-6).all()
     else:
         torch.testing.assert_close(samples[0], x)
+
+
+def test_resumed_training_equals_an_unbroken_run(data, tiny, tmp_path, monkeypatch):
+    train_module = importlib.import_module("competency.models.train")
+
+    def fresh():
+        return cp.make_model("rvae", data, tiny.model_config("rvae"), seed=0)
+
+    config = replace(tiny.train, patience=10)
+    unbroken = fresh()
+    full = cp.train(unbroken, data, config, epochs=4, seed=0, progress=False)
+    state = tmp_path / "state"
+    save, saves = train_module._save_state, []
+
+    def save_then_die(path, payload):  # killed right after the second epoch's state
+        save(path, payload)
+        saves.append(path)
+        if len(saves) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_module, "_save_state", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        cp.train(fresh(), data, config, epochs=4, seed=0, progress=False, state_path=state)
+    monkeypatch.setattr(train_module, "_save_state", save)
+    resumed = fresh()
+    again = cp.train(resumed, data, config, epochs=4, seed=0, progress=False,
+                     state_path=state, resume=True)
+    assert [r["val"] for r in again.history] == [r["val"] for r in full.history]
+    for a, b in zip(unbroken.parameters(), resumed.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_resume_refuses_another_runs_state_and_a_torn_file(data, tiny, tmp_path):
+    state = tmp_path / "state"
+    cp.train(cp.make_model("mlp", data, tiny.mlp), data, tiny.train, epochs=1,
+             progress=False, state_path=state)
+    with pytest.raises(cp.InputError, match="another training run"):
+        cp.train(cp.make_model("mlp", data, tiny.mlp), data, tiny.train, epochs=1, seed=5,
+                 progress=False, state_path=state, resume=True)
+    (tmp_path / "torn").write_bytes(state.read_bytes()[:100])
+    with pytest.raises(cp.FileFormatError, match="not a competency training state"):
+        cp.train(cp.make_model("mlp", data, tiny.mlp), data, tiny.train, epochs=1,
+                 progress=False, state_path=tmp_path / "torn", resume=True)

@@ -137,19 +137,30 @@ def train_cmd(
     out: Annotated[Path | None, typer.Option(help="Checkpoint to write.")] = None,
     preset: PresetOpt = "quick",
     epochs: Annotated[int | None, typer.Option(help="Epochs (default: preset's).")] = None,
+    resume: Annotated[bool, typer.Option(
+        help="Continue a killed run from its training state (OUT.train-state).")] = False,
     seed: Seed = 0,
     device: Device = "cpu",
 ) -> None:
-    """Train one world model on a data file and save its checkpoint."""
+    """Train one world model on a data file and save its checkpoint.
+
+    The full training state is written to OUT.train-state after every epoch, so that
+    --resume continues a killed run; it is removed when training finishes."""
     _seed_everything(seed)
     p = get_preset(preset)
     if model not in MODELS:
         raise unknown("model", model, MODELS)
     trajectories = load_trajectories(data)
     m = make_model(model, trajectories, p.model_config(model), seed=seed)
+    out = out or Path(f"{model}.pt")
+    state = out.with_name(out.name + ".train-state")
+    if resume and not state.exists():
+        raise InputError(f"nothing to resume: {state} does not exist")
     t0 = time.perf_counter()
-    result = train(m, trajectories, p.train, epochs=epochs, seed=seed, device=_device(device))
-    path = m.save(out or Path(f"{model}.pt"))
+    result = train(m, trajectories, p.train, epochs=epochs, seed=seed, device=_device(device),
+                   state_path=state, resume=resume)
+    path = m.save(out)
+    state.unlink(missing_ok=True)
     console.print(f"trained {model} for {len(result.history)} epochs in "
                   f"{time.perf_counter() - t0:.1f} s (best validation loss {result.best_val:.4f}"
                   f" at epoch {result.best_epoch}) -> {path}")

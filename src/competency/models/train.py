@@ -5,14 +5,17 @@ validation split, early stopping, gradient clipping, and the RVAE's beta schedul
 from __future__ import annotations
 
 import copy
+import json
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from competency.errors import CompetencyError, InputError
+from competency._io import atomic_write, existing_file
+from competency.errors import CompetencyError, FileFormatError, InputError
 from competency.models.base import Batch, WorldModel
 from competency.types import Trajectories
 
@@ -60,6 +63,22 @@ def _to_batch(data: Trajectories, device: torch.device) -> Batch:
                  torch.as_tensor(mask, device=device))
 
 
+def _save_state(path: Path, payload: dict) -> None:
+    atomic_write(path, lambda tmp: torch.save(payload, tmp))
+
+
+def _load_state(path: Path, device: torch.device) -> dict:
+    """A training state written by `_save_state`; loaded without unpickling objects."""
+    existing_file(path, "training state")
+    try:
+        saved = torch.load(path, map_location=device, weights_only=True)
+        saved["header"] = json.loads(saved["header"])
+    except Exception as e:  # torch raises many types for a torn or foreign file
+        raise FileFormatError(f"{path} is not a competency training state "
+                              f"({str(e).splitlines()[0][:120]})") from None
+    return saved
+
+
 def _rows(batch: Batch, idx: torch.Tensor) -> Batch:
     return Batch(batch.obs[idx], batch.actions[idx], batch.mask[idx])
 
@@ -73,6 +92,8 @@ def train(
     seed: int = 0,
     device: str | torch.device | None = None,
     progress: bool = True,
+    state_path: str | Path | None = None,
+    resume: bool = False,
 ) -> TrainResult:
     """Fit ``model`` to ``data`` in place and keep the weights of the best validation epoch.
 
@@ -83,6 +104,14 @@ def train(
         seed: fixes the split, the batches and the model's sampling noise.
         device: where to train (default: the model's device).
         progress: show a progress bar with the losses.
+        state_path: where to write the full training state after every epoch (weights,
+            optimiser, schedule, random streams, history), atomically.
+        resume: continue from ``state_path`` as if the run had never stopped; a run killed
+            mid-epoch loses only that epoch.
+
+    Raises:
+        DivergenceError: a loss or gradient became NaN or inf (the state file keeps the
+            last good epoch).
     """
     config = config or TrainConfig()
     n_epochs = config.epochs if epochs is None else epochs
@@ -112,12 +141,31 @@ def train(
     warmup = getattr(model.config, "warmup", 0.0)
     result = TrainResult()
     best_state = copy.deepcopy(model.state_dict())
-    stale = 0
+    stale, start = 0, 0
+    run_id = {"kind": model.kind, "config": repr(model.config), "train": repr(config),
+              "epochs": n_epochs, "seed": seed, "data": list(data.obs.shape)}
+    if resume:
+        if state_path is None:
+            raise InputError("resume needs the training state file (state_path)")
+        saved = _load_state(Path(state_path), device)
+        if saved["header"]["run"] != run_id:
+            raise InputError(f"{state_path} is the state of another training run (model, "
+                             "settings, seed or data differ)")
+        model.load_state_dict(saved["model"])
+        opt.load_state_dict(saved["opt"])
+        sched.load_state_dict(saved["sched"])
+        gen.set_state(saved["gen"].cpu() if device.type == "cpu" else saved["gen"])
+        best_state = saved["best"]
+        h = saved["header"]
+        rng.bit_generator.state = h["rng"]
+        result.history, result.best_val, result.best_epoch = h["history"], h["best_val"], h[
+            "best_epoch"]
+        stale, start = h["stale"], h["epoch"]
     columns = [TextColumn(f"[bold]{model.kind}[/]"), BarColumn(), TextColumn("{task.completed}/"
                "{task.total} epochs"), TextColumn("{task.fields[losses]}"), TimeElapsedColumn()]
     with Progress(*columns, disable=not progress, transient=False) as bar:
-        task = bar.add_task("train", total=n_epochs, losses="")
-        for epoch in range(n_epochs):
+        task = bar.add_task("train", total=n_epochs, losses="", completed=start)
+        for epoch in range(start, n_epochs if stale < config.patience else start):
             anneal = (epoch + 1) / n_epochs
             model.train()
             sums: dict[str, float] = {}
@@ -156,6 +204,14 @@ def train(
                 stale = 0
             elif past_warmup:
                 stale += 1
+            if state_path is not None:
+                header = {"run": run_id, "epoch": epoch + 1, "rng": rng.bit_generator.state,
+                          "history": result.history, "best_val": result.best_val,
+                          "best_epoch": result.best_epoch, "stale": stale}
+                _save_state(Path(state_path), {
+                    "model": model.state_dict(), "best": best_state, "opt": opt.state_dict(),
+                    "sched": sched.state_dict(), "gen": gen.get_state(),
+                    "header": json.dumps(header)})
             shown = "  ".join(f"{k} {v:.3f}" for k, v in row.items() if k not in ("epoch",))
             bar.update(task, advance=1, losses=shown)
             if stale >= config.patience:
