@@ -201,3 +201,27 @@ def test_resume_refuses_another_runs_state_and_a_torn_file(data, tiny, tmp_path)
     with pytest.raises(cp.FileFormatError, match="not a competency training state"):
         cp.train(cp.make_model("mlp", data, tiny.mlp), data, tiny.train, epochs=1,
                  progress=False, state_path=tmp_path / "torn", resume=True)
+
+
+def test_divergence_stops_with_the_epoch_and_term_and_keeps_the_last_good_state(
+        data, tiny, tmp_path, monkeypatch):
+    model = cp.make_model("rvae", data, tiny.rvae, seed=0)
+    real_loss, calls = model.loss, []
+
+    def loss(batch, anneal=1.0, generator=None):
+        value, metrics = real_loss(batch, anneal, generator)
+        if model.training:
+            calls.append(anneal)
+            if anneal > 0.5:  # the second of two epochs blows up
+                return value * float("nan"), {**metrics, "kl": float("nan")}
+        return value, metrics
+
+    monkeypatch.setattr(model, "loss", loss)
+    state = tmp_path / "state"
+    with pytest.raises(cp.DivergenceError,
+                       match=r"rvae training diverged at epoch 2: kl is not finite"):
+        cp.train(model, data, replace(tiny.train, patience=10), epochs=2, seed=0,
+                 progress=False, state_path=state)
+    saved = torch.load(state, weights_only=True)
+    assert json.loads(saved["header"])["epoch"] == 1  # the last good epoch is on disk
+    assert all(torch.isfinite(p).all() for p in model.parameters())

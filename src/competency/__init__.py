@@ -7,7 +7,7 @@ from competency.envs import register_envs
 from competency.errors import CompetencyError, FileFormatError, InputError, UnknownNameError
 from competency.evaluate import brier_score, oracle_brier, rollout
 from competency.forecast import forecast
-from competency.models import MODELS, load_model, make_model, train
+from competency.models import MODELS, DivergenceError, load_model, make_model, train
 from competency.outcomes import Criterion, Outcome, probability, statement, statements
 from competency.tasks import TASKS, Task, get_task
 from competency.types import Forecast, Trajectories
@@ -15,8 +15,33 @@ from competency.version import __version__
 
 register_envs()
 
-__all__ = ["MODELS", "TASKS", "CompetencyError", "Criterion", "FileFormatError", "Forecast",
-           "InputError", "Outcome", "Task", "Trajectories", "UnknownNameError", "__version__",
-           "brier_score", "collect", "forecast", "get_task", "load_model", "load_trajectories",
-           "make_model", "oracle_brier", "policies", "probability", "rollout",
-           "save_trajectories", "statement", "statements", "train"]
+__all__ = [
+    "MODELS",
+    "TASKS",
+    "CompetencyError",
+    "Criterion",
+    "DivergenceError",
+    "FileFormatError",
+    "Forecast",
+    "InputError",
+    "Outcome",
+    "Task",
+    "Trajectories",
+    "UnknownNameError",
+    "__version__",
+    "brier_score",
+    "collect",
+    "forecast",
+    "get_task",
+    "load_model",
+    "load_trajectories",
+    "make_model",
+    "oracle_brier",
+    "policies",
+    "probability",
+    "rollout",
+    "save_trajectories",
+    "statement",
+    "statements",
+    "train",
+]

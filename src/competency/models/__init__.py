@@ -14,7 +14,7 @@ from competency.models.base import Batch, ModelInfo, WorldModel, read_checkpoint
 from competency.models.gaussian_mlp import MLPConfig, ProbabilisticMLP
 from competency.models.rnn import DeterministicRNN, RNNConfig
 from competency.models.rvae import RecurrentVAE, RVAEConfig
-from competency.models.train import TrainConfig, TrainResult, train
+from competency.models.train import DivergenceError, TrainConfig, TrainResult, train
 from competency.types import Trajectories
 
 MODELS: dict[str, type[WorldModel]] = {
@@ -24,8 +24,21 @@ MODELS: dict[str, type[WorldModel]] = {
 }
 """Model kinds by name: recurrent VAE, deterministic RNN, probabilistic MLP."""
 
-__all__ = ["MODELS", "Batch", "MLPConfig", "ModelInfo", "RNNConfig", "RVAEConfig",
-           "TrainConfig", "TrainResult", "WorldModel", "load_model", "make_model", "train"]
+__all__ = [
+    "MODELS",
+    "Batch",
+    "DivergenceError",
+    "MLPConfig",
+    "ModelInfo",
+    "RNNConfig",
+    "RVAEConfig",
+    "TrainConfig",
+    "TrainResult",
+    "WorldModel",
+    "load_model",
+    "make_model",
+    "train",
+]
 
 
 def _model_class(kind: str) -> type[WorldModel]:
@@ -34,8 +47,9 @@ def _model_class(kind: str) -> type[WorldModel]:
     return MODELS[kind]
 
 
-def make_model(kind: str, data: Trajectories, config: Any = None, *, seed: int = 0,
-               **overrides: Any) -> WorldModel:
+def make_model(
+    kind: str, data: Trajectories, config: Any = None, *, seed: int = 0, **overrides: Any
+) -> WorldModel:
     """A new world model of ``kind`` sized for ``data`` and normalised on it.
 
     Args:
@@ -55,8 +69,9 @@ def make_model(kind: str, data: Trajectories, config: Any = None, *, seed: int =
         bad = sorted(set(overrides) - names)
         if bad:
             raise InputError(f"{kind} has no setting {bad[0]!r}; it has {', '.join(sorted(names))}")
-        config = type(config)(**{**{f.name: getattr(config, f.name) for f in fields(config)},
-                                 **overrides})
+        config = type(config)(
+            **{**{f.name: getattr(config, f.name) for f in fields(config)}, **overrides}
+        )
     with torch.random.fork_rng():
         torch.manual_seed(seed)
         model = cls(ModelInfo.from_data(data), config)
@@ -64,8 +79,9 @@ def make_model(kind: str, data: Trajectories, config: Any = None, *, seed: int =
     return model
 
 
-def load_model(path: str | Path, device: str | torch.device = "cpu",
-               env_id: str | None = None) -> WorldModel:
+def load_model(
+    path: str | Path, device: str | torch.device = "cpu", env_id: str | None = None
+) -> WorldModel:
     """Load a checkpoint written by ``model.save``; never unpickles.
 
     Args:
@@ -83,13 +99,19 @@ def load_model(path: str | Path, device: str | torch.device = "cpu",
     cls = MODELS[kind]
     try:
         info_d = header["info"]
-        info = ModelInfo(**{**info_d, "action_low": tuple(info_d["action_low"]),
-                            "action_high": tuple(info_d["action_high"])})
+        info = ModelInfo(
+            **{
+                **info_d,
+                "action_low": tuple(info_d["action_low"]),
+                "action_high": tuple(info_d["action_high"]),
+            }
+        )
         model = cls(info, cls.Config(**header["config"]))
         model.load_state_dict(tensors)
     except (KeyError, TypeError, RuntimeError) as e:
-        raise FileFormatError(f"{path} does not match a {kind} model: "
-                              f"{str(e).splitlines()[0]}") from None
+        raise FileFormatError(
+            f"{path} does not match a {kind} model: {str(e).splitlines()[0]}"
+        ) from None
     if env_id is not None and info.env_id != env_id:
         raise FileFormatError(f"{path} is a model of env {info.env_id!r}, not {env_id!r}")
     return model.to(device).eval()
