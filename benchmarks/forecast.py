@@ -82,7 +82,9 @@ def main() -> None:
         sync()
 
     batched()  # warm up
-    r_batched = rate(batched, B * N * T)
+    # a deterministic model under a deterministic agent steps one row per instance
+    rows = B if not model.stochastic and getattr(agent, "deterministic", False) else B * N
+    r_batched = rate(batched, rows * T)
     r_loop = rate(loop, n_loop * T, repeat=2)
     r_gru = rate(roofline, B * N * T)
     print(f"{args.model} (hidden {hidden}) on {device}, {torch.get_num_threads()} threads, "

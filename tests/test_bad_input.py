@@ -168,3 +168,17 @@ def test_a_write_that_dies_midway_leaves_the_old_file(files, data, monkeypatch):
         cp.save_trajectories(data, path)
     assert path.read_bytes() == before
     assert not [p for p in files.iterdir() if p.name.startswith(".keep.npz")]
+
+
+@pytest.mark.parametrize("call,message", [
+    (lambda: cp.brier_score(np.array([0.5, 0.5]), np.array([0.6, 1.0])), "outcomes must be 0/1"),
+    (lambda: cp.oracle_brier(np.array([5]), 4), r"successes must lie in \[0, 4\]"),
+    (lambda: cp.statement(5, 3, "x"), "0 <= k <= n"),
+    (lambda: cp.models.TrainConfig(batch_size=0), "bad training settings"),
+    (lambda: cp.collect("MountainCarContinuous-v0", 2, 5, seed=-1), r"seed must lie in"),
+    (lambda: cp.rollout("MountainCarContinuous-v0", cp.policies.from_callable(
+        lambda o: np.zeros((len(o), 3))), seeds=range(2), horizon=3), "actions of shape"),
+])
+def test_more_bad_input(call, message):
+    with pytest.raises(cp.InputError, match=message):
+        call()

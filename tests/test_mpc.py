@@ -78,3 +78,23 @@ def test_mpc_with_a_trained_planning_rnn_keeps_the_pole_up():
     s0 = np.random.default_rng(0).uniform(-0.05, 0.05, (100, 4))
     real = cp.rollout(task.make_env(), agent, seeds=range(100), horizon=task.horizon, states=s0)
     assert task.success(real.obs, real.actions).sum() >= 95
+
+
+def test_forecasts_and_real_rollouts_plan_with_independent_streams(true_model, task):
+    """The same starting rows in a forecast and in the oracle's re-runs must not share the
+    planner's noise; the forecast's seed must reach the planner."""
+    from competency.forecast import forecast_rows
+
+    agent = MPCPolicy(true_model, task.reward, MPCConfig(horizon=3, candidates=8))
+    s0 = torch.zeros(4, 4) + torch.tensor([0.0, 0.0, 0.05, 0.0])
+
+    def first_actions(generator):
+        return forecast_rows(true_model, agent, s0, 3, generator)[1][:, 0]
+
+    a = first_actions(torch.Generator().manual_seed(1))
+    b = first_actions(torch.Generator().manual_seed(2))
+    assert not torch.allclose(a, b)  # the forecast seed reaches the planner
+    real = cp.rollout(task.make_env(), agent, seeds=range(4), horizon=3, states=s0.numpy())
+    assert not np.allclose(real.actions[:, 0], a.numpy())
+    again = cp.rollout(task.make_env(), agent, seeds=range(4), horizon=3, states=s0.numpy())
+    np.testing.assert_array_equal(real.actions, again.actions)  # the seeds fix the agent

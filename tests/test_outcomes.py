@@ -66,15 +66,17 @@ def test_criterion_of_the_wrong_shape_or_type_is_named():
 
 def test_cartpole_outcomes_on_known_trajectories(task):
     p = cp.envs.CartPoleParams()
-    obs = np.zeros((3, task.horizon + 1, 4), np.float32)
+    obs = np.zeros((4, task.horizon + 1, 4), np.float32)
     obs[1, 50:, 2] = p.theta_threshold + 0.01  # falls at step 50
     obs[2, 120:, 0] = -p.x_threshold - 0.1  # leaves the track at step 120
-    acts = np.zeros((3, task.horizon, 1), np.float32)
-    np.testing.assert_array_equal(task.success(obs, acts), [True, False, False])
+    obs[3, -1, 2] = -p.theta_threshold - 0.01  # falls at the very last step
+    acts = np.zeros((4, task.horizon, 1), np.float32)
+    np.testing.assert_array_equal(task.success(obs, acts), [True, False, False, False])
     np.testing.assert_allclose(task.outcome_map["time_upright"](obs, acts),
-                               [task.horizon * p.tau, 50 * p.tau, 120 * p.tau])
+                               [task.horizon * p.tau, 49 * p.tau, 119 * p.tau,
+                                (task.horizon - 1) * p.tau])
     crit = task.outcome_map["time_upright"].at_least(2.0, "the pole stays up for 2 s")
-    np.testing.assert_array_equal(crit(obs, acts), [True, False, True])
+    np.testing.assert_array_equal(crit(obs, acts), [True, False, True, True])
 
 
 def test_calibration_error_and_bootstrap():

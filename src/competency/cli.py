@@ -47,6 +47,8 @@ Planner = Annotated[Path | None, typer.Option(
 
 
 def _seed_everything(seed: int) -> None:
+    if not 0 <= seed < 2**32:
+        raise InputError(f"--seed must lie in [0, 2^32), got {seed}")
     np.random.seed(seed)
     torch.manual_seed(seed)
 
@@ -123,8 +125,8 @@ def collect(
     _seed_everything(seed)
     task, p = get_task(variant), get_preset(preset)
     t0 = time.perf_counter()
-    data = collect_data(task.make_env(), episodes or p.n_episodes, horizon or p.collect_horizon,
-                        seed, task.name)
+    data = collect_data(task.make_env(), p.n_episodes if episodes is None else episodes,
+                        p.collect_horizon if horizon is None else horizon, seed, task.name)
     save_trajectories(data, out)
     console.print(f"collected {data.n_episodes} episodes x {data.horizon} steps of {variant} "
                   f"in {time.perf_counter() - t0:.1f} s -> {out}")
@@ -174,6 +176,7 @@ def assess(
     variant: Annotated[str | None, typer.Option(help="Task (default: the model's).")] = None,
     agent: Agent = None,
     planner: Planner = None,
+    preset: PresetOpt = "quick",
     samples: Annotated[int, typer.Option(help="Forecasts (N).")] = 100,
     seed: Seed = 0,
     device: Device = "cpu",
@@ -188,9 +191,12 @@ def assess(
     if state is not None:
         s0 = _parse_state(state, m.state_dim)
     else:
+        if not 0 <= (instance or 0) < 2**32:
+            raise InputError(f"--instance is a reset seed in [0, 2^32), got {instance}")
         s0 = task.make_env().reset(seed=instance or 0)[0]
-    plan = load_model(planner, device=_device(device)) if planner is not None else None
-    policy = task.make_agent(agent, plan)
+    plan = (load_model(planner, device=_device(device), env_id=task.env_id)
+            if planner is not None else None)
+    policy = task.make_agent(agent, plan, get_preset(preset).mpc if agent == "mpc" else None)
     fc = forecast(m, policy, s0[None], task.horizon, samples, seed, device=_device(device))
     console.print(f"{MODEL_NAMES.get(m.kind, m.kind)} forecasts of {task.name} from "
                   f"({', '.join(f'{v:.3f}' for v in s0)}) with agent "

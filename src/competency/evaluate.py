@@ -26,7 +26,7 @@ from competency.errors import InputError
 from competency.forecast import forecast
 from competency.models.base import WorldModel
 from competency.outcomes import Criterion, CriterionFn, evaluate_criterion, probability
-from competency.policies.base import Policy, check_actions
+from competency.policies.base import Policy, check_actions, reset_policy
 from competency.tasks import Task
 from competency.types import Trajectories
 
@@ -61,12 +61,15 @@ def rollout(
     """
     seeds = np.asarray(list(seeds), dtype=np.int64)
     carry = None
+    # the agent's own sampling (an MPC planner) is fixed by the episodes' seeds
+    stream = int(np.random.SeedSequence([*seeds.tolist(), 0xA6E]).generate_state(1)[0])
+    generator = torch.Generator(device=device).manual_seed(stream)
 
     def act(t: int, obs: np.ndarray) -> np.ndarray:
         nonlocal carry
         x = torch.as_tensor(obs, device=device)
         if t == 0:
-            carry = policy.reset(x, task)
+            carry = reset_policy(policy, x, task, generator)
         carry, a = policy.act(carry, x)
         return check_actions(a, len(obs), x, "the policy").cpu().numpy()
 
@@ -105,6 +108,8 @@ def brier_score(p: np.ndarray, outcomes: np.ndarray) -> float:
     if p.shape != o.shape or p.ndim != 1:
         raise InputError(f"probabilities {list(p.shape)} and outcomes {list(o.shape)} must be "
                          "two vectors of the same length")
+    if not np.all(np.isin(o, (0, 1))):
+        raise InputError("outcomes must be 0/1 (or booleans)")
     if np.any((p < 0) | (p > 1)) or not np.all(np.isfinite(p)):
         raise InputError("probabilities must lie in [0, 1]")
     return float(brier_score_loss(o.astype(int), p, pos_label=1))
@@ -116,6 +121,8 @@ def oracle_brier(k: np.ndarray, n_real: int) -> float:
     if n_real < 2:
         raise InputError("the oracle needs at least 2 real rollouts per instance")
     k = np.asarray(k, np.float64)
+    if np.any((k < 0) | (k > n_real)):
+        raise InputError(f"successes must lie in [0, {n_real}]")
     return float(np.mean(k * (n_real - k) / (n_real * (n_real - 1))))
 
 
@@ -187,6 +194,8 @@ def ground_truth(task: Task, policy: Policy, n_instances: int, n_real: int, seed
     """Draw the instances and their real outcomes: one scored rollout each, R for p."""
     if n_instances < 1:
         raise InputError(f"n_instances must be >= 1, got {n_instances}")
+    if n_real < 2:
+        raise InputError(f"n_real must be >= 2 (the oracle needs two rollouts), got {n_real}")
     env = task.make_env()
     t0 = time.perf_counter()
     seeds = np.arange(n_instances, dtype=np.int64) + 1_000_000 * (seed + 1)

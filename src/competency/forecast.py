@@ -13,17 +13,13 @@ import numpy as np
 import torch
 
 from competency.errors import InputError
-from competency.models.base import WorldModel, check_states
-from competency.policies.base import Policy, check_actions
+from competency.models.base import WorldModel, action_bounds, check_states
+from competency.policies.base import Policy, check_actions, reset_policy
 from competency.types import Forecast
 
-DEFAULT_CHUNK = 8192
-
-
-def _bounds(model: WorldModel, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
-    low = torch.tensor(model.info.action_low, dtype=torch.float32, device=device)
-    high = torch.tensor(model.info.action_high, dtype=torch.float32, device=device)
-    return low, high
+CPU_CHUNK, GPU_CHUNK = 8192, 65536
+"""Rows stepped together by default: a GRU step is fastest at a few thousand rows on a CPU;
+a GPU wants many more."""
 
 
 @torch.inference_mode()
@@ -37,18 +33,18 @@ def forecast_rows(
         obs ``[K, T+1, S]`` and actions ``[K, T, A]`` as tensors on the model's device.
     """
     K, S = s0.shape
-    low, high = _bounds(model, s0.device)
+    low, high = action_bounds(model, s0.device)
     obs = s0.new_empty(K, horizon + 1, S)
     actions = s0.new_empty(K, horizon, model.action_dim)
     obs[:, 0] = s0
-    state, carry, s = model.init_state(s0), policy.reset(s0, task), s0
+    state, s = model.init_state(s0), s0
+    carry = reset_policy(policy, s0, task, generator)
     for t in range(horizon):
         carry, a = policy.act(carry, s)
-        if t == 0:
-            a = check_actions(a, K, s0, "the policy")
-            if a.shape[1] != model.action_dim:
-                raise InputError(f"the policy gives {a.shape[1]} action dims, the model "
-                                 f"expects {model.action_dim}")
+        a = check_actions(a, K, s0, "the policy")
+        if a.shape[1] != model.action_dim:
+            raise InputError(f"the policy gives {a.shape[1]} action dims, the model "
+                             f"expects {model.action_dim}")
         a = torch.clamp(a, low, high)
         state, s = model.step(state, a, generator)
         obs[:, t + 1], actions[:, t] = s, a
@@ -64,7 +60,7 @@ def forecast(
     seed: int = 0,
     *,
     device: str | torch.device | None = None,
-    chunk_size: int = DEFAULT_CHUNK,
+    chunk_size: int | None = None,
     task: object = None,
 ) -> Forecast:
     """Forecast ``n_samples`` trajectories from each starting state (Algorithm 1).
@@ -78,7 +74,8 @@ def forecast(
             the policy are deterministic: a policy says so with ``deterministic = True``).
         seed: fixes the model's sampling; same seed, same forecast.
         device: where to run (default: the model's device).
-        chunk_size: rows stepped together at most.
+        chunk_size: rows stepped together at most (default: 8,192 on a CPU, 65,536 on
+            a GPU).
         task: passed to ``policy.reset`` (task parameters of the instances).
 
     Returns:
@@ -88,10 +85,11 @@ def forecast(
         raise InputError(f"horizon must be >= 1, got {horizon}")
     if n_samples < 1:
         raise InputError(f"n_samples must be >= 1, got {n_samples}")
-    if chunk_size < 1:
-        raise InputError(f"chunk_size must be >= 1, got {chunk_size}")
     x0 = check_states(s0, model.state_dim)
     device = torch.device(device) if device is not None else model.device
+    chunk_size = chunk_size or (GPU_CHUNK if device.type == "cuda" else CPU_CHUNK)
+    if chunk_size < 1:
+        raise InputError(f"chunk_size must be >= 1, got {chunk_size}")
     model.to(device).eval()
     B, S = x0.shape
     # a deterministic model under a deterministic policy makes one trajectory per instance;

@@ -121,8 +121,8 @@ def statement(k: int, n: int, description: str, confidence: float = 0.95,
               runs: str = "forecasts") -> Statement:
     """"87% confidence (95% interval 80-92%, 100 forecasts) that <description>" from k of n
     trajectories (``runs`` names them)."""
-    if n < 1:
-        raise InputError("a statement needs at least one forecast")
+    if n < 1 or not 0 <= k <= n:
+        raise InputError(f"a statement needs 0 <= k <= n and n >= 1, got k={k}, n={n}")
     p = k / n
     lo, hi = interval(k, n, confidence)
     level = f"{100 * confidence:.0f}%"

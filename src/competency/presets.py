@@ -1,6 +1,6 @@
 """Named presets that size every stage: ``tiny`` (tests, seconds), ``demo`` (the README's
-main job, about two minutes), ``quick`` (CPU, under 15 minutes, the paper's 1000
-instances), ``paper`` (more data and epochs, GPU).
+main job, about a minute), ``quick`` (CPU, about 5 minutes with the LQR agent, the paper's
+1000 instances), ``paper`` (more data and epochs, the MPC agent at PDDM's sizes: GPU).
 
 A preset holds each component's own config; library functions take only their component's.
 """

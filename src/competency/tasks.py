@@ -111,10 +111,12 @@ def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -
         return within_bounds(obs, p).all(-1)
 
     def time_upright(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """``[...]`` seconds until the first state outside the thresholds (T*tau if none)."""
+        """``[...]`` seconds until the last state before the first one outside the
+        thresholds; T*tau when none is outside (a fall at the last step reads (T-1)*tau)."""
         inside = within_bounds(obs, p)  # [..., T+1]
-        first_out = np.where(inside.all(-1), inside.shape[-1] - 1, np.argmin(inside, -1))
-        return first_out * p.tau
+        last_inside = np.where(inside.all(-1), inside.shape[-1] - 1,
+                               np.maximum(np.argmin(inside, -1) - 1, 0))
+        return last_inside * p.tau
 
     return Task(
         name=name,

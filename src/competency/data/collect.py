@@ -32,21 +32,25 @@ def run_batched(
     if horizon < 1:
         raise InputError(f"horizon must be >= 1, got {horizon}")
     K = len(seeds)
+    env = as_env(env)
     batch = make_batched(env, K)
     S, A = batch.state_dim, batch.action_dim
     if states is not None:
         states = np.asarray(states, dtype=np.float64)
         if states.shape != (K, S) or not np.all(np.isfinite(states)):
             raise InputError(f"starting states must be finite [{K}, {S}], got {states.shape}")
-    space = as_env(env).action_space
+    space = env.action_space
     obs = np.zeros((K, horizon + 1, S), np.float32)
     actions = np.zeros((K, horizon, A), np.float32)
     lengths = np.full(K, horizon, np.int64)
     alive = np.ones(K, bool)
     obs[:, 0] = batch.reset(np.asarray(seeds), states)
     for t in range(horizon):
-        a = np.clip(np.asarray(act(t, obs[:, t]), np.float32).reshape(K, A), space.low,
-                    space.high)
+        a = np.asarray(act(t, obs[:, t]), np.float32)
+        if a.shape != (K, A) and not (A == 1 and a.shape == (K,)):
+            raise InputError(f"the policy returned actions of shape {list(a.shape)}; the env "
+                             f"takes [{K}, {A}]")
+        a = np.clip(a.reshape(K, A), space.low, space.high)
         actions[alive, t] = a[alive]
         nxt, done = batch.step(a)
         obs[:, t + 1] = np.where(alive[:, None], nxt, obs[:, t])
@@ -74,7 +78,10 @@ def collect(
     """
     if n_episodes < 1:
         raise InputError(f"n_episodes must be >= 1, got {n_episodes}")
-    space = as_env(env).action_space
+    if not 0 <= seed < 2**32:
+        raise InputError(f"seed must lie in [0, 2^32), got {seed}")
+    env = as_env(env)  # made once: an id would otherwise be made again by every helper
+    space = env.action_space
     rng = np.random.default_rng([seed, 0xAC7])
 
     def random_actions(t: int, obs: np.ndarray) -> np.ndarray:

@@ -150,13 +150,6 @@ class WorldModel(nn.Module):
         return atomic_write(path, lambda tmp: save_file(
             tensors, str(tmp), metadata={"competency": json.dumps(header)}))
 
-    @classmethod
-    def load(cls, path: str | Path, device: str | torch.device = "cpu") -> WorldModel:
-        """Same as `competency.models.load_model`."""
-        from competency.models import load_model
-
-        return load_model(path, device=device)
-
 
 def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], dict[str, Tensor]]:
     """The JSON header and tensors of a checkpoint; never unpickles anything."""
@@ -176,6 +169,13 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], dict[str, Tensor]
     check_header(header, path, "competency.model", CHECKPOINT_FORMAT, "checkpoint",
                  "retrain it")
     return header, tensors
+
+
+def action_bounds(model: WorldModel, device: torch.device) -> tuple[Tensor, Tensor]:
+    """``[A]`` low and high action bounds the model was trained within, on ``device``."""
+    low = torch.tensor(model.info.action_low, dtype=torch.float32, device=device)
+    high = torch.tensor(model.info.action_high, dtype=torch.float32, device=device)
+    return low, high
 
 
 def check_states(s: Any, dim: int, what: str = "starting states") -> Tensor:

@@ -38,6 +38,13 @@ class TrainConfig:
     """Epochs without a better validation loss before stopping (counted after warm-up)."""
     grad_clip: float = 10.0
     """Max global gradient norm."""
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1 or self.lr <= 0 or self.grad_clip <= 0 or self.patience < 1:
+            raise InputError(f"bad training settings: batch_size {self.batch_size}, lr "
+                             f"{self.lr}, grad_clip {self.grad_clip}, patience {self.patience}")
+        if not 0 <= self.val_fraction < 1:
+            raise InputError(f"val_fraction must lie in [0, 1), got {self.val_fraction}")
     lr_final: float = 0.05
     """Learning rate at the end of a cosine decay, as a fraction of ``lr`` (1: constant)."""
 
@@ -154,7 +161,7 @@ def train(
         model.load_state_dict(saved["model"])
         opt.load_state_dict(saved["opt"])
         sched.load_state_dict(saved["sched"])
-        gen.set_state(saved["gen"].cpu() if device.type == "cpu" else saved["gen"])
+        gen.set_state(saved["gen"].cpu())  # a generator's state is a CPU byte tensor
         best_state = saved["best"]
         h = saved["header"]
         rng.bit_generator.state = h["rng"]

@@ -10,6 +10,7 @@ steps a deterministic model once per instance instead of N times.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
@@ -25,12 +26,23 @@ class Policy(Protocol):
     """An agent acting on K states at once."""
 
     def reset(self, s0: Tensor, task: Any = None) -> Any:
-        """The carry for K episodes starting at ``s0 [K, S]``."""
+        """The carry for K episodes starting at ``s0 [K, S]``. A policy that samples may
+        also take ``generator=`` (a ``torch.Generator``): forecasts and rollouts pass
+        their own streams to it."""
         ...
 
     def act(self, carry: Any, obs: Tensor) -> tuple[Any, Tensor]:
         """Actions ``[K, A]`` for observations ``obs [K, S]``, and the next carry."""
         ...
+
+
+def reset_policy(policy: Policy, s0: Tensor, task: Any, generator: torch.Generator) -> Any:
+    """``policy.reset``, handing a sampling stream to policies that take one (MPC)."""
+    try:
+        takes = "generator" in inspect.signature(policy.reset).parameters
+    except (TypeError, ValueError):
+        takes = False
+    return policy.reset(s0, task, generator=generator) if takes else policy.reset(s0, task)
 
 
 def check_actions(a: Any, K: int, like: Tensor, source: str) -> Tensor:

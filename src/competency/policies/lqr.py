@@ -1,4 +1,5 @@
-"""A linear-quadratic regulator for CartPole: the agent until the MPC planner lands.
+"""A linear-quadratic regulator for CartPole: the task's default agent (fast enough to
+assess on a CPU; the paper's MPC agent is `competency.policies.mpc`).
 
 The gain comes from the discrete-time Riccati equation of the dynamics linearised about
 the upright equilibrium, by finite differences of the env's own step (one physics path).

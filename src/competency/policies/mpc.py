@@ -30,7 +30,7 @@ import torch
 from torch import Tensor
 
 from competency.errors import InputError
-from competency.models.base import WorldModel
+from competency.models.base import WorldModel, action_bounds
 
 Reward = Callable[[Tensor, Tensor], Tensor]
 """``reward(states[..., H, S], actions[..., H, A]) -> [..., H]`` per-step rewards."""
@@ -50,8 +50,9 @@ class MPCConfig:
     """Std of the sampling noise, in action units [0.8-0.9]."""
     beta: float = 0.7
     """Filter coefficient in (0, 1] [0.6-0.9]; 1 disables the smoothing."""
-    max_rows: int = 16384
-    """Model rows rolled out at once (problems x candidates are chunked to this)."""
+    max_rows: int | None = None
+    """Model rows rolled out at once (problems x candidates are chunked to this); None:
+    16,384 on a CPU (a GRU step is fastest there at a few thousand rows), 2^20 on a GPU."""
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -62,7 +63,7 @@ class MPCConfig:
             raise InputError(f"MPC beta must lie in (0, 1], got {self.beta}")
         if not self.sigma >= 0.0 or not self.gamma >= 0.0:
             raise InputError(f"MPC sigma and gamma must be >= 0, got {self.sigma}, {self.gamma}")
-        if self.max_rows < 1:
+        if self.max_rows is not None and self.max_rows < 1:
             raise InputError(f"MPC max_rows must be >= 1, got {self.max_rows}")
 
 
@@ -70,12 +71,14 @@ class MPCCarry(NamedTuple):
     """What the planner remembers per problem.
 
     mean ``[K, H, A]`` warm start; prev ``[K, A]`` last executed action; model_state the
-    planning model's state after the real history (its ``s`` is replaced by each new obs).
+    planning model's state after the real history (its ``s`` is replaced by each new obs);
+    generator the planner's sampling stream.
     """
 
     mean: Tensor
     prev: Tensor
     model_state: Any
+    generator: torch.Generator
 
 
 def map_state(fn: Callable[[Tensor], Tensor], state: Any) -> Any:
@@ -97,28 +100,32 @@ class MPCPolicy:
 
     name = "mpc"
 
+    deterministic = False  # it samples candidates: forecasts need N runs of any model
+
     def __init__(self, model: WorldModel, reward: Reward, config: MPCConfig | None = None,
                  seed: int = 0):
         self.model = model.eval()
         self.reward = reward
         self.config = config or MPCConfig()
         self.seed = seed
-        self.generator: torch.Generator | None = None
-        self.low = torch.tensor(model.info.action_low, dtype=torch.float32)
-        self.high = torch.tensor(model.info.action_high, dtype=torch.float32)
 
-    def reset(self, s0: Tensor, task: Any = None) -> MPCCarry:
+    def reset(self, s0: Tensor, task: Any = None,
+              generator: torch.Generator | None = None) -> MPCCarry:
+        """Start K problems at ``s0 [K, S]``.
+
+        ``generator`` is the planner's sampling stream (`forecast` passes its own, `rollout`
+        one seeded by the episodes' seeds); without one, the stream is fixed by ``seed``
+        and the starting states.
+        """
         K = len(s0)
         H, A = self.config.horizon, self.model.action_dim
-        device = s0.device
-        self.low, self.high = self.low.to(device), self.high.to(device)
-        # the sampling stream is fixed by the seed and the starting states, so that the same
-        # call plans the same, and chunks of one forecast draw different noise
-        key = zlib.crc32(s0.detach().cpu().numpy().tobytes())
-        stream = int(np.random.SeedSequence([self.seed, key]).generate_state(1)[0])
-        self.generator = torch.Generator(device=device).manual_seed(stream)
+        self.model.to(s0.device)
+        if generator is None:
+            key = zlib.crc32(s0.detach().cpu().numpy().tobytes())
+            stream = int(np.random.SeedSequence([self.seed, key]).generate_state(1)[0])
+            generator = torch.Generator(device=s0.device).manual_seed(stream)
         zeros = s0.new_zeros(K, A)
-        return MPCCarry(s0.new_zeros(K, H, A), zeros, self.model.init_state(s0))
+        return MPCCarry(s0.new_zeros(K, H, A), zeros, self.model.init_state(s0), generator)
 
     @torch.inference_mode()
     def act(self, carry: MPCCarry, obs: Tensor) -> tuple[MPCCarry, Tensor]:
@@ -127,28 +134,32 @@ class MPCPolicy:
         state = observe(carry.model_state, obs)
         # warm start: shift the previous mean one step, repeat its last action
         mean = torch.cat([carry.mean[:, 1:], carry.mean[:, -1:]], 1)  # [K, H, A]
-        per_chunk = max(1, c.max_rows // c.candidates)
+        max_rows = c.max_rows or (2**20 if obs.device.type == "cuda" else 16384)
+        per_chunk = max(1, max_rows // c.candidates)
         new_mean = torch.empty_like(mean)
         for i in range(0, K, per_chunk):
             j = min(K, i + per_chunk)
             new_mean[i:j] = self._refine(mean[i:j], carry.prev[i:j],
-                                         map_state(lambda x, i=i, j=j: x[i:j], state))
+                                         map_state(lambda x, i=i, j=j: x[i:j], state),
+                                         carry.generator)
         a = new_mean[:, 0]
         next_state, _ = self.model.step(state, a, None)  # follow the real history
-        return MPCCarry(new_mean, a, next_state), a
+        return MPCCarry(new_mean, a, next_state, carry.generator), a
 
-    def _refine(self, mean: Tensor, prev: Tensor, state: Any) -> Tensor:
+    def _refine(self, mean: Tensor, prev: Tensor, state: Any, generator: torch.Generator
+                ) -> Tensor:
         """One PDDM refinement for k problems: ``mean [k, H, A]`` -> new mean."""
         c = self.config
         k, H, A = mean.shape
         M = c.candidates
-        eps = c.sigma * torch.randn(k, M, H, A, generator=self.generator, device=mean.device)
+        eps = c.sigma * torch.randn(k, M, H, A, generator=generator, device=mean.device)
         cand = torch.empty_like(eps)
         last = prev[:, None].expand(k, M, A)
         for t in range(H):  # the action filter of PDDM's code
             last = c.beta * (mean[:, None, t] + eps[:, :, t]) + (1 - c.beta) * last
             cand[:, :, t] = last
-        cand = torch.maximum(torch.minimum(cand, self.high), self.low)
+        low, high = action_bounds(self.model, mean.device)
+        cand = torch.maximum(torch.minimum(cand, high), low)
         rows = map_state(lambda x: x.repeat_interleave(M, 0), state)
         states = mean.new_empty(k * M, H, self.model.state_dim)
         flat = cand.reshape(k * M, H, A)
