@@ -71,6 +71,10 @@ def test_demo_runs_end_to_end_on_the_tiny_preset(tmp_path):
     (["assess", "rvae.pt", "--agent", "ppo"], "unknown agent"),
     (["assess", "rvae.pt", "--device", "cuda:7"], "cuda"),
     (["train", "data.npz", "--preset", "tiny", "--epochs", "0"], "epochs must be >= 1"),
+    (["collect", "--preset", "tiny", "--seed", "-3"], "--seed must lie in"),
+    (["collect", "--preset", "tiny", "--episodes", "0"], "n_episodes must be >= 1"),
+    (["assess", "rvae.pt", "--instance", "-1"], "--instance is a reset seed"),
+    (["train", "data.npz", "--resume", "--out", "fresh.pt"], "nothing to resume"),
 ])
 def test_bad_input_gives_one_line_and_no_traceback(workdir, args, message):
     r = run(*args, cwd=workdir)
