@@ -101,3 +101,15 @@ def test_a_sampling_policy_gets_n_forecasts_even_from_a_deterministic_model(trai
     noisy = cp.policies.from_callable(lambda o: rng.uniform(-1, 1, (len(o), 1)), name="noisy")
     fc = cp.forecast(trained["rnn"], noisy, data.obs[:2, 0], 8, 5)
     assert fc.obs[:, :, -1].std(1).min() > 0  # the policy's randomness is forecast
+
+
+def test_nan_actions_later_in_the_forecast_are_caught(trained):
+    class GoesBad:  # a bare Policy: no adapter checks its actions
+        def reset(self, s0, task=None):
+            return 0
+
+        def act(self, t, obs):
+            return t + 1, torch.full((len(obs), 1), float("nan") if t >= 2 else 0.0)
+
+    with pytest.raises(cp.InputError, match="NaN or inf actions during the forecast"):
+        cp.forecast(trained["mlp"], GoesBad(), np.zeros((2, 4)), 6, 2)

@@ -41,13 +41,18 @@ def forecast_rows(
     carry = reset_policy(policy, s0, task, generator)
     for t in range(horizon):
         carry, a = policy.act(carry, s)
-        a = check_actions(a, K, s0, "the policy")
+        a = check_actions(a, K, s0, "the policy", finite=t == 0)
         if a.shape[1] != model.action_dim:
             raise InputError(f"the policy gives {a.shape[1]} action dims, the model "
                              f"expects {model.action_dim}")
         a = torch.clamp(a, low, high)
         state, s = model.step(state, a, generator)
         obs[:, t + 1], actions[:, t] = s, a
+    if not torch.isfinite(actions).all():
+        raise InputError("the policy returned NaN or inf actions during the forecast")
+    if not torch.isfinite(obs).all():
+        raise InputError(f"the {model.kind} model's forecast became NaN or inf (is the model "
+                         "trained on this env?)")
     return obs, actions
 
 

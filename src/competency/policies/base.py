@@ -45,14 +45,17 @@ def reset_policy(policy: Policy, s0: Tensor, task: Any, generator: torch.Generat
     return policy.reset(s0, task, generator=generator) if takes else policy.reset(s0, task)
 
 
-def check_actions(a: Any, K: int, like: Tensor, source: str) -> Tensor:
-    """``a`` as a float32 tensor ``[K, A]`` on ``like``'s device, or a one-line error."""
+def check_actions(a: Any, K: int, like: Tensor, source: str, finite: bool = True) -> Tensor:
+    """``a`` as a float32 tensor ``[K, A]`` on ``like``'s device, or a one-line error.
+
+    ``finite=False`` skips the NaN check, which would synchronise a GPU at every step;
+    the caller then checks the whole trajectory once."""
     t = torch.as_tensor(np.asarray(a, dtype=np.float32) if not isinstance(a, Tensor) else a)
     if t.ndim == 1 and len(t) == K:
         t = t[:, None]
     if t.ndim != 2 or t.shape[0] != K:
         raise InputError(f"{source} returned actions of shape {list(t.shape)}; expected [{K}, A]")
-    if not torch.isfinite(t).all():
+    if finite and not torch.isfinite(t).all():
         raise InputError(f"{source} returned NaN or inf actions")
     return t.to(like.device, torch.float32)
 
