@@ -66,7 +66,7 @@ def main() -> None:
 
     def loop() -> None:  # Algorithm 1 as written: for each sample, for each step
         for n in range(n_loop):
-            forecast_rows(model, agent, s0[n % B:n % B + 1].to(device), T, gen)
+            forecast_rows(model, agent, s0[n % B : n % B + 1].to(device), T, gen)
         sync()
 
     hidden = getattr(model.config, "hidden", 128)
@@ -87,16 +87,27 @@ def main() -> None:
     r_batched = rate(batched, rows * T)
     r_loop = rate(loop, n_loop * T, repeat=2)
     r_gru = rate(roofline, B * N * T)
-    print(f"{args.model} (hidden {hidden}) on {device}, {torch.get_num_threads()} threads, "
-          f"B x N = {B * N} rows, T = {T}")
+    print(
+        f"{args.model} (hidden {hidden}) on {device}, {torch.get_num_threads()} threads, "
+        f"B x N = {B * N} rows, T = {T}"
+    )
     print(f"  batched forecast : {r_batched:12,.0f} model-steps/s")
     print(f"  per-sample loop  : {r_loop:12,.0f} model-steps/s")
     print(f"  raw GRUCell      : {r_gru:12,.0f} cell-steps/s")
-    print(json.dumps({"model": args.model, "rows": B * N, "device": str(device),
-                      "batched_steps_per_s": round(r_batched), "loop_steps_per_s": round(r_loop),
-                      "gru_steps_per_s": round(r_gru),
-                      "batched_vs_loop": round(r_batched / r_loop, 1),
-                      "vs_gru_roofline": round(r_batched / r_gru, 2)}))
+    print(
+        json.dumps(
+            {
+                "model": args.model,
+                "rows": B * N,
+                "device": str(device),
+                "batched_steps_per_s": round(r_batched),
+                "loop_steps_per_s": round(r_loop),
+                "gru_steps_per_s": round(r_gru),
+                "batched_vs_loop": round(r_batched / r_loop, 1),
+                "vs_gru_roofline": round(r_batched / r_gru, 2),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

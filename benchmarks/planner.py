@@ -57,12 +57,16 @@ def main() -> None:
             carry, _ = agent.act(carry, obs)
         sync()
         sec = (time.perf_counter() - t0) / n
-        mem = (torch.cuda.max_memory_allocated() / 2**30 if device.type == "cuda"
-               else peak_rss_gib())
-        results[K] = {"seconds_per_action": sec, "model_steps_per_s": K * M * H / sec,
-                      "peak_gib": mem}
-        print(f"K = {K:5d}: {sec:8.3f} s per action, {K * M * H / sec:12,.0f} model-steps/s, "
-              f"peak {'GPU' if device.type == 'cuda' else 'RSS'} {mem:.2f} GiB")
+        mem = torch.cuda.max_memory_allocated() / 2**30 if device.type == "cuda" else peak_rss_gib()
+        results[K] = {
+            "seconds_per_action": sec,
+            "model_steps_per_s": K * M * H / sec,
+            "peak_gib": mem,
+        }
+        print(
+            f"K = {K:5d}: {sec:8.3f} s per action, {K * M * H / sec:12,.0f} model-steps/s, "
+            f"peak {'GPU' if device.type == 'cuda' else 'RSS'} {mem:.2f} GiB"
+        )
     rows = min(config.max_rows, max(args.problems) * M)
     cell = torch.nn.GRUCell(model.state_dim + model.action_dim, model.config.hidden).to(device)
     x = torch.randn(rows, model.state_dim + model.action_dim, device=device)
@@ -79,11 +83,20 @@ def main() -> None:
             gru = max(gru, rows * H / (time.perf_counter() - t0))
     best_k = max(args.problems)
     print(f"raw GRUCell at {rows} rows: {gru:12,.0f} cell-steps/s")
-    print(json.dumps({"device": str(device), "M": M, "H": H,
-                      "seconds_per_action": {str(k): round(v["seconds_per_action"], 4)
-                                             for k, v in results.items()},
-                      "peak_gib": round(max(v["peak_gib"] for v in results.values()), 2),
-                      "vs_gru_roofline": round(results[best_k]["model_steps_per_s"] / gru, 2)}))
+    print(
+        json.dumps(
+            {
+                "device": str(device),
+                "M": M,
+                "H": H,
+                "seconds_per_action": {
+                    str(k): round(v["seconds_per_action"], 4) for k, v in results.items()
+                },
+                "peak_gib": round(max(v["peak_gib"] for v in results.values()), 2),
+                "vs_gru_roofline": round(results[best_k]["model_steps_per_s"] / gru, 2),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -27,8 +27,9 @@ def task():
 
 @pytest.fixture(scope="session")
 def data(task, tiny):
-    return cp.collect(task.make_env(), tiny.n_episodes, tiny.collect_horizon, seed=0,
-                      variant=task.name)
+    return cp.collect(
+        task.make_env(), tiny.n_episodes, tiny.collect_horizon, seed=0, variant=task.name
+    )
 
 
 @pytest.fixture(scope="session")
@@ -49,17 +50,16 @@ class TrueCartPole(WorldModel):
     stochastic = False
 
     def __init__(self):
-        super().__init__(ModelInfo("competency/CartPoleContinuous-v0", 4, 1, (-1.0,), (1.0,)),
-                         None)
+        super().__init__(ModelInfo("competency/CartPoleContinuous-v0", 4, 1, (-1.0,), (1.0,)), None)
         self.params = cp.envs.CartPoleParams()
 
     def init_state(self, s0):
         return s0
 
     def step(self, state, a, generator=None):
-        nxt = cp.envs.cartpole.cartpole_step(state.double().numpy(),
-                                             self.params.force_mag * a[:, 0].double().numpy(),
-                                             self.params)
+        nxt = cp.envs.cartpole.cartpole_step(
+            state.double().numpy(), self.params.force_mag * a[:, 0].double().numpy(), self.params
+        )
         s = torch.as_tensor(nxt.astype(np.float32))
         return s, s
 

@@ -9,19 +9,33 @@ import pytest
 
 
 def run(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "competency.cli", *args], cwd=cwd,
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "competency.cli", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory):
     d = tmp_path_factory.mktemp("cli")
-    r = run("collect", "--variant", "cartpole-stochastic", "--preset", "tiny", "--out",
-            "data.npz", cwd=d)
+    r = run(
+        "collect",
+        "--variant",
+        "cartpole-stochastic",
+        "--preset",
+        "tiny",
+        "--out",
+        "data.npz",
+        cwd=d,
+    )
     assert r.returncode == 0, r.stderr
     for kind in ("rvae", "rnn", "mlp"):
-        r = run("train", "data.npz", "--model", kind, "--preset", "tiny", "--out",
-                f"{kind}.pt", cwd=d)
+        r = run(
+            "train", "data.npz", "--model", kind, "--preset", "tiny", "--out", f"{kind}.pt", cwd=d
+        )
         assert r.returncode == 0, r.stderr
         assert "trained" in r.stdout
     return d
@@ -36,8 +50,20 @@ def test_collect_train_assess(workdir):
 
 
 def test_evaluate_scores_given_checkpoints_and_writes_a_report(workdir):
-    r = run("evaluate", "--preset", "tiny", "--model", "rvae.pt", "--model", "rnn.pt",
-            "--model", "mlp.pt", "--out", "report", cwd=workdir)
+    r = run(
+        "evaluate",
+        "--preset",
+        "tiny",
+        "--model",
+        "rvae.pt",
+        "--model",
+        "rnn.pt",
+        "--model",
+        "mlp.pt",
+        "--out",
+        "report",
+        cwd=workdir,
+    )
     assert r.returncode == 0, r.stderr
     for name in ("Recurrent VAE", "Deterministic RNN", "Probabilistic MLP", "Oracle"):
         assert name in r.stdout
@@ -56,26 +82,29 @@ def test_demo_runs_end_to_end_on_the_tiny_preset(tmp_path):
     assert (tmp_path / "rep" / "calibration.png").exists()
 
 
-@pytest.mark.parametrize("args,message", [
-    (["evaluate", "--variant", "cartpole-windy", "--preset", "tiny"], "unknown variant"),
-    (["evaluate", "--preset", "huge"], "unknown preset 'huge'"),
-    (["train", "data.npz", "--model", "gan"], "unknown model 'gan'"),
-    (["train", "missing.npz"], "does not exist"),
-    (["train", "."], "is a directory"),
-    (["train", "rvae.pt"], "not a competency data file"),
-    (["assess", "data.npz"], "not a competency checkpoint"),
-    (["assess", "rvae.pt", "--state", "0.1,0"], "needs 4 numbers"),
-    (["assess", "rvae.pt", "--state", "0,nan,0,0"], "NaN"),
-    (["assess", "rvae.pt", "--state", "a,b,c,d"], "separated by commas"),
-    (["assess", "rvae.pt", "--samples", "0"], "n_samples must be >= 1"),
-    (["assess", "rvae.pt", "--agent", "ppo"], "unknown agent"),
-    (["assess", "rvae.pt", "--device", "cuda:7"], "cuda"),
-    (["train", "data.npz", "--preset", "tiny", "--epochs", "0"], "epochs must be >= 1"),
-    (["collect", "--preset", "tiny", "--seed", "-3"], "--seed must lie in"),
-    (["collect", "--preset", "tiny", "--episodes", "0"], "n_episodes must be >= 1"),
-    (["assess", "rvae.pt", "--instance", "-1"], "--instance is a reset seed"),
-    (["train", "data.npz", "--resume", "--out", "fresh.pt"], "nothing to resume"),
-])
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["evaluate", "--variant", "cartpole-windy", "--preset", "tiny"], "unknown variant"),
+        (["evaluate", "--preset", "huge"], "unknown preset 'huge'"),
+        (["train", "data.npz", "--model", "gan"], "unknown model 'gan'"),
+        (["train", "missing.npz"], "does not exist"),
+        (["train", "."], "is a directory"),
+        (["train", "rvae.pt"], "not a competency data file"),
+        (["assess", "data.npz"], "not a competency checkpoint"),
+        (["assess", "rvae.pt", "--state", "0.1,0"], "needs 4 numbers"),
+        (["assess", "rvae.pt", "--state", "0,nan,0,0"], "NaN"),
+        (["assess", "rvae.pt", "--state", "a,b,c,d"], "separated by commas"),
+        (["assess", "rvae.pt", "--samples", "0"], "n_samples must be >= 1"),
+        (["assess", "rvae.pt", "--agent", "ppo"], "unknown agent"),
+        (["assess", "rvae.pt", "--device", "cuda:7"], "cuda"),
+        (["train", "data.npz", "--preset", "tiny", "--epochs", "0"], "epochs must be >= 1"),
+        (["collect", "--preset", "tiny", "--seed", "-3"], "--seed must lie in"),
+        (["collect", "--preset", "tiny", "--episodes", "0"], "n_episodes must be >= 1"),
+        (["assess", "rvae.pt", "--instance", "-1"], "--instance is a reset seed"),
+        (["train", "data.npz", "--resume", "--out", "fresh.pt"], "nothing to resume"),
+    ],
+)
 def test_bad_input_gives_one_line_and_no_traceback(workdir, args, message):
     r = run(*args, cwd=workdir)
     assert r.returncode != 0
@@ -85,18 +114,35 @@ def test_bad_input_gives_one_line_and_no_traceback(workdir, args, message):
 
 
 def test_evaluate_with_the_mpc_agent_trains_its_planner(workdir):
-    r = run("evaluate", "--preset", "tiny", "--agent", "mpc", "--instances", "3",
-            "--samples", "2", "--real", "2", "--model", "rnn.pt", cwd=workdir)
+    r = run(
+        "evaluate",
+        "--preset",
+        "tiny",
+        "--agent",
+        "mpc",
+        "--instances",
+        "3",
+        "--samples",
+        "2",
+        "--real",
+        "2",
+        "--model",
+        "rnn.pt",
+        cwd=workdir,
+    )
     assert r.returncode == 0, r.stderr
     assert "Deterministic RNN" in r.stdout and "Oracle" in r.stdout
 
 
-@pytest.mark.parametrize("args,message", [
-    (["assess", "rvae.pt", "--agent", "mpc"], "needs a planning model"),
-    (["assess", "rvae.pt", "--agent", "mpc", "--planner", "data.npz"], "not a competency"),
-    (["evaluate", "--preset", "tiny", "--instances", "0"], "--instances must be >= 1"),
-    (["evaluate", "--preset", "tiny", "--real", "1"], "--real must be >= 2"),
-])
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["assess", "rvae.pt", "--agent", "mpc"], "needs a planning model"),
+        (["assess", "rvae.pt", "--agent", "mpc", "--planner", "data.npz"], "not a competency"),
+        (["evaluate", "--preset", "tiny", "--instances", "0"], "--instances must be >= 1"),
+        (["evaluate", "--preset", "tiny", "--real", "1"], "--real must be >= 2"),
+    ],
+)
 def test_bad_agent_input_gives_one_line(workdir, args, message):
     r = run(*args, cwd=workdir)
     assert r.returncode != 0 and message in r.stderr, r.stderr
@@ -116,8 +162,12 @@ def test_a_killed_training_resumes_and_ends_as_an_unbroken_run(tmp_path):
     args = ["train", "d.npz", "--model", "rnn", "--preset", "tiny", "--epochs", "40"]
     assert run(*args, "--out", "whole.pt", cwd=tmp_path).returncode == 0
     state = tmp_path / "cut.pt.train-state"
-    proc = subprocess.Popen([sys.executable, "-m", "competency.cli", *args, "--out", "cut.pt"],
-                            cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "competency.cli", *args, "--out", "cut.pt"],
+        cwd=tmp_path,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 120
     while not state.exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.05)

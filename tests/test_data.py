@@ -40,8 +40,9 @@ def test_any_gymnasium_env_with_box_spaces_and_early_ends_are_padded():
     assert data.lengths.min() < 150
     for k in np.flatnonzero(data.lengths < 150):
         n = data.lengths[k]
-        np.testing.assert_array_equal(data.obs[k, n:], np.repeat(data.obs[k, n:n + 1],
-                                                                 151 - n, 0))
+        np.testing.assert_array_equal(
+            data.obs[k, n:], np.repeat(data.obs[k, n : n + 1], 151 - n, 0)
+        )
         assert np.all(data.actions[k, n:] == 0)
 
 

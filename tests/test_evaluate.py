@@ -16,9 +16,12 @@ def test_rollout_is_batched_reproducible_and_pads_early_ends(task):
     first = task.make_env().reset(seed=3)[0]
     np.testing.assert_array_equal(a.obs[3, 0], first)  # an instance is its reset seed
     env = cp.get_task("cartpole-deterministic").make_env()
-    ended = cp.rollout(lambda: env.unwrapped.__class__(terminate=True),
-                       cp.policies.from_callable(lambda o: np.ones((len(o), 1))),
-                       seeds=range(3), horizon=200)
+    ended = cp.rollout(
+        lambda: env.unwrapped.__class__(terminate=True),
+        cp.policies.from_callable(lambda o: np.ones((len(o), 1))),
+        seeds=range(3),
+        horizon=200,
+    )
     assert np.all(ended.lengths < 200)
 
 

@@ -61,16 +61,20 @@ def test_perfect_model_reproduces_the_real_deterministic_rollout(true_model):
     real = cp.rollout(task.make_env(), task.make_agent(), seeds=range(6), horizon=task.horizon)
     fc = cp.forecast(true_model, task.make_agent(), real.obs[:, 0], task.horizon, 2)
     np.testing.assert_allclose(fc.obs[:, 0], real.obs, atol=1e-4)
-    np.testing.assert_array_equal(task.success(fc.obs, fc.actions)[:, 0],
-                                  task.success(real.obs, real.actions))
+    np.testing.assert_array_equal(
+        task.success(fc.obs, fc.actions)[:, 0], task.success(real.obs, real.actions)
+    )
 
 
-@pytest.mark.parametrize("s0,match", [
-    (np.zeros((2, 3)), r"shape \[K, 4\]"),
-    (np.zeros(4), r"shape \[K, 4\]"),
-    (np.array([[0.0, np.nan, 0, 0]]), "NaN"),
-    (np.array([[0.0, np.inf, 0, 0]]), "NaN or inf"),
-])
+@pytest.mark.parametrize(
+    "s0,match",
+    [
+        (np.zeros((2, 3)), r"shape \[K, 4\]"),
+        (np.zeros(4), r"shape \[K, 4\]"),
+        (np.array([[0.0, np.nan, 0, 0]]), "NaN"),
+        (np.array([[0.0, np.inf, 0, 0]]), "NaN or inf"),
+    ],
+)
 def test_bad_starting_states_are_named(trained, task, s0, match):
     with pytest.raises(cp.InputError, match=match):
         cp.forecast(trained["rnn"], task.make_agent(), s0, 5, 2)

@@ -30,11 +30,14 @@ def test_training_lowers_validation_loss_and_keeps_the_best(kind, data, tiny):
     result = cp.train(m, data, tiny.train, epochs=4, seed=0, progress=False)
     vals = [row["val"] for row in result.history]
     assert vals[-1] < vals[0]
-    assert result.best_val == pytest.approx(min(v for r, v in zip(result.history, vals,
-                                                                 strict=True)
-                                                if r["epoch"] >= result.best_epoch))
-    batch = Batch(torch.as_tensor(data.obs), torch.as_tensor(data.actions),
-                  torch.ones(data.n_episodes, data.horizon))
+    assert result.best_val == pytest.approx(
+        min(v for r, v in zip(result.history, vals, strict=True) if r["epoch"] >= result.best_epoch)
+    )
+    batch = Batch(
+        torch.as_tensor(data.obs),
+        torch.as_tensor(data.actions),
+        torch.ones(data.n_episodes, data.horizon),
+    )
     loss, metrics = m.loss(batch, 1.0, torch.Generator().manual_seed(0))
     assert torch.isfinite(loss) and all(np.isfinite(v) for v in metrics.values())
 
@@ -67,8 +70,9 @@ def test_mlp_recovers_a_linear_system():
     acts = rng.uniform(-1, 1, (E, T, 1))
     for t in range(T):
         obs[:, t + 1] = obs[:, t] @ A.T + acts[:, t] @ B.T
-    data = cp.Trajectories(obs.astype(np.float32), acts.astype(np.float32),
-                           np.full(E, T), {"env_id": "linear"})
+    data = cp.Trajectories(
+        obs.astype(np.float32), acts.astype(np.float32), np.full(E, T), {"env_id": "linear"}
+    )
     m = cp.make_model("mlp", data, hidden=64, layers=2)
     cp.train(m, data, epochs=40, seed=0, progress=False)
     s = torch.tensor([[0.5, -0.5], [-0.3, 0.8]])
@@ -150,8 +154,9 @@ def test_step_without_a_generator_is_the_deterministic_mean(kind, trained):
     _, x = m.step(m.init_state(s0), a, None)
     _, y = m.step(m.init_state(s0), a, None)
     torch.testing.assert_close(x, y, rtol=0, atol=0)
-    samples = torch.stack([m.step(m.init_state(s0), a, torch.Generator().manual_seed(i))[1]
-                           for i in range(200)])
+    samples = torch.stack(
+        [m.step(m.init_state(s0), a, torch.Generator().manual_seed(i))[1] for i in range(200)]
+    )
     if m.stochastic:
         assert samples.std(0).max() > 0
         # the mean prediction lies within the spread of the samples
@@ -183,8 +188,9 @@ def test_resumed_training_equals_an_unbroken_run(data, tiny, tmp_path, monkeypat
         cp.train(fresh(), data, config, epochs=4, seed=0, progress=False, state_path=state)
     monkeypatch.setattr(train_module, "_save_state", save)
     resumed = fresh()
-    again = cp.train(resumed, data, config, epochs=4, seed=0, progress=False,
-                     state_path=state, resume=True)
+    again = cp.train(
+        resumed, data, config, epochs=4, seed=0, progress=False, state_path=state, resume=True
+    )
     assert [r["val"] for r in again.history] == [r["val"] for r in full.history]
     for a, b in zip(unbroken.parameters(), resumed.parameters(), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
@@ -192,19 +198,41 @@ def test_resumed_training_equals_an_unbroken_run(data, tiny, tmp_path, monkeypat
 
 def test_resume_refuses_another_runs_state_and_a_torn_file(data, tiny, tmp_path):
     state = tmp_path / "state"
-    cp.train(cp.make_model("mlp", data, tiny.mlp), data, tiny.train, epochs=1,
-             progress=False, state_path=state)
+    cp.train(
+        cp.make_model("mlp", data, tiny.mlp),
+        data,
+        tiny.train,
+        epochs=1,
+        progress=False,
+        state_path=state,
+    )
     with pytest.raises(cp.InputError, match="another training run"):
-        cp.train(cp.make_model("mlp", data, tiny.mlp), data, tiny.train, epochs=1, seed=5,
-                 progress=False, state_path=state, resume=True)
+        cp.train(
+            cp.make_model("mlp", data, tiny.mlp),
+            data,
+            tiny.train,
+            epochs=1,
+            seed=5,
+            progress=False,
+            state_path=state,
+            resume=True,
+        )
     (tmp_path / "torn").write_bytes(state.read_bytes()[:100])
     with pytest.raises(cp.FileFormatError, match="not a competency training state"):
-        cp.train(cp.make_model("mlp", data, tiny.mlp), data, tiny.train, epochs=1,
-                 progress=False, state_path=tmp_path / "torn", resume=True)
+        cp.train(
+            cp.make_model("mlp", data, tiny.mlp),
+            data,
+            tiny.train,
+            epochs=1,
+            progress=False,
+            state_path=tmp_path / "torn",
+            resume=True,
+        )
 
 
 def test_divergence_stops_with_the_epoch_and_term_and_keeps_the_last_good_state(
-        data, tiny, tmp_path, monkeypatch):
+    data, tiny, tmp_path, monkeypatch
+):
     model = cp.make_model("rvae", data, tiny.rvae, seed=0)
     real_loss, calls = model.loss, []
 
@@ -218,10 +246,18 @@ def test_divergence_stops_with_the_epoch_and_term_and_keeps_the_last_good_state(
 
     monkeypatch.setattr(model, "loss", loss)
     state = tmp_path / "state"
-    with pytest.raises(cp.DivergenceError,
-                       match=r"rvae training diverged at epoch 2: kl is not finite"):
-        cp.train(model, data, replace(tiny.train, patience=10), epochs=2, seed=0,
-                 progress=False, state_path=state)
+    with pytest.raises(
+        cp.DivergenceError, match=r"rvae training diverged at epoch 2: kl is not finite"
+    ):
+        cp.train(
+            model,
+            data,
+            replace(tiny.train, patience=10),
+            epochs=2,
+            seed=0,
+            progress=False,
+            state_path=state,
+        )
     saved = torch.load(state, weights_only=True)
     assert json.loads(saved["header"])["epoch"] == 1  # the last good epoch is on disk
     assert all(torch.isfinite(p).all() for p in model.parameters())

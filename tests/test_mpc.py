@@ -8,13 +8,16 @@ import competency as cp
 from competency.policies.mpc import MPCConfig, MPCPolicy
 
 
-@pytest.mark.parametrize("kwargs,match", [
-    ({"candidates": 0}, "candidates M must be >= 1"),
-    ({"horizon": 0}, "horizon must be >= 1"),
-    ({"beta": 0.0}, r"beta must lie in \(0, 1\]"),
-    ({"beta": 1.5}, r"beta must lie in \(0, 1\]"),
-    ({"sigma": -1.0}, "sigma and gamma"),
-])
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"candidates": 0}, "candidates M must be >= 1"),
+        ({"horizon": 0}, "horizon must be >= 1"),
+        ({"beta": 0.0}, r"beta must lie in \(0, 1\]"),
+        ({"beta": 1.5}, r"beta must lie in \(0, 1\]"),
+        ({"sigma": -1.0}, "sigma and gamma"),
+    ],
+)
 def test_bad_planner_settings_are_named(kwargs, match):
     with pytest.raises(cp.InputError, match=match):
         MPCConfig(**kwargs)
@@ -45,8 +48,7 @@ def test_same_seed_same_plan(true_model, task):
     obs = torch.tensor([[0.1, 0.0, 0.05, -0.1], [0.0, 0.3, -0.02, 0.0]])
 
     def plan(seed):
-        agent = MPCPolicy(true_model, task.reward, MPCConfig(horizon=5, candidates=16),
-                          seed=seed)
+        agent = MPCPolicy(true_model, task.reward, MPCConfig(horizon=5, candidates=16), seed=seed)
         return agent.act(agent.reset(obs), obs)[1]
 
     torch.testing.assert_close(plan(0), plan(0), rtol=0, atol=0)

@@ -42,8 +42,10 @@ def test_probability_and_statement_from_a_forecast():
     s = cp.statements(fc, crit)[0]
     lo, hi = interval(7, 10)
     assert (s.probability, s.low, s.high) == (0.7, lo, hi)
-    assert str(s) == (f"70% confidence (95% interval {100 * lo:.0f}-{100 * hi:.0f}%, "
-                      "10 forecasts) that the value ends high")
+    assert str(s) == (
+        f"70% confidence (95% interval {100 * lo:.0f}-{100 * hi:.0f}%, "
+        "10 forecasts) that the value ends high"
+    )
 
 
 def test_wilson_interval_matches_the_formula():
@@ -72,9 +74,10 @@ def test_cartpole_outcomes_on_known_trajectories(task):
     obs[3, -1, 2] = -p.theta_threshold - 0.01  # falls at the very last step
     acts = np.zeros((4, task.horizon, 1), np.float32)
     np.testing.assert_array_equal(task.success(obs, acts), [True, False, False, False])
-    np.testing.assert_allclose(task.outcome_map["time_upright"](obs, acts),
-                               [task.horizon * p.tau, 49 * p.tau, 119 * p.tau,
-                                (task.horizon - 1) * p.tau])
+    np.testing.assert_allclose(
+        task.outcome_map["time_upright"](obs, acts),
+        [task.horizon * p.tau, 49 * p.tau, 119 * p.tau, (task.horizon - 1) * p.tau],
+    )
     crit = task.outcome_map["time_upright"].at_least(2.0, "the pole stays up for 2 s")
     np.testing.assert_array_equal(crit(obs, acts), [True, False, True, True])
 

@@ -12,8 +12,9 @@ def test_lqr_keeps_the_pole_up_from_gymnasiums_starting_states():
     task = cp.get_task("cartpole-deterministic")
     rng = np.random.default_rng(0)
     s0 = rng.uniform(-0.05, 0.05, (100, 4))
-    real = cp.rollout(task.make_env(), task.make_agent(), seeds=range(100),
-                      horizon=task.horizon, states=s0)
+    real = cp.rollout(
+        task.make_env(), task.make_agent(), seeds=range(100), horizon=task.horizon, states=s0
+    )
     assert task.success(real.obs, real.actions).all()
     assert np.abs(real.obs[:, -1]).max() < 0.1  # and brings it back to the centre
 
@@ -54,8 +55,15 @@ def test_bad_policies_are_named():
 def test_a_stable_baselines3_agent_is_assessed_end_to_end(trained):
     sb3 = pytest.importorskip("stable_baselines3")
     task = cp.get_task("cartpole-stochastic")
-    agent = sb3.PPO("MlpPolicy", task.make_env(), n_steps=128, batch_size=64, seed=0,
-                    device="cpu", policy_kwargs={"net_arch": [16, 16]})
+    agent = sb3.PPO(
+        "MlpPolicy",
+        task.make_env(),
+        n_steps=128,
+        batch_size=64,
+        seed=0,
+        device="cpu",
+        policy_kwargs={"net_arch": [16, 16]},
+    )
     agent.learn(256)
     policy = cp.policies.from_sb3(agent)
     real = cp.rollout(task.make_env(), policy, seeds=range(6), horizon=30)

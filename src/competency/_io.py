@@ -34,8 +34,7 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     return path
 
 
-def check_header(header: dict, path: Path, kind: str, version: int, what: str,
-                 remedy: str) -> None:
+def check_header(header: dict, path: Path, kind: str, version: int, what: str, remedy: str) -> None:
     """Refuse a file whose JSON header is not ``kind`` at format ``version``."""
     from competency.version import __version__
 

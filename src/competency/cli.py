@@ -30,9 +30,12 @@ from competency.presets import PRESETS, get_preset
 from competency.report import MODEL_NAMES, write_report
 from competency.tasks import TASKS, Task, get_task
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="Competency assessment of autonomous agents with probabilistic world "
-                       "models.")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Competency assessment of autonomous agents with probabilistic world models.",
+)
 console = Console()
 err = Console(stderr=True)
 
@@ -40,10 +43,14 @@ Variant = Annotated[str, typer.Option(help=f"Task variant: {', '.join(TASKS)}.")
 PresetOpt = Annotated[str, typer.Option(help=f"Sizes of the run: {', '.join(PRESETS)}.")]
 Seed = Annotated[int, typer.Option(help="Seed of every random stream.")]
 Device = Annotated[str, typer.Option(help="Torch device for models and forecasts.")]
-Agent = Annotated[str | None, typer.Option(
-    help="Agent to assess: lqr | mpc (default: the preset's, else the task's first).")]
-Planner = Annotated[Path | None, typer.Option(
-    help="Planning model (an rnn checkpoint) for --agent mpc; default: train one.")]
+Agent = Annotated[
+    str | None,
+    typer.Option(help="Agent to assess: lqr | mpc (default: the preset's, else the task's first)."),
+]
+Planner = Annotated[
+    Path | None,
+    typer.Option(help="Planning model (an rnn checkpoint) for --agent mpc; default: train one."),
+]
 
 
 def _seed_everything(seed: int) -> None:
@@ -67,8 +74,9 @@ def _parse_state(text: str, dim: int) -> np.ndarray:
     try:
         values = [float(v) for v in text.replace(",", " ").split()]
     except ValueError:
-        raise InputError(f"--state must be {dim} numbers separated by commas, got {text!r}"
-                         ) from None
+        raise InputError(
+            f"--state must be {dim} numbers separated by commas, got {text!r}"
+        ) from None
     s = np.array(values, np.float32)
     if s.shape != (dim,):
         raise InputError(f"--state needs {dim} numbers for this model, got {len(values)}")
@@ -78,8 +86,10 @@ def _parse_state(text: str, dim: int) -> np.ndarray:
 
 
 def _print_table(ev: Evaluation) -> None:
-    table = Table(title=f"Brier score on {ev.task} ({len(ev.outcomes)} instances, "
-                        f"{ev.n_samples} forecasts, {ev.n_real} real rollouts each)")
+    table = Table(
+        title=f"Brier score on {ev.task} ({len(ev.outcomes)} instances, "
+        f"{ev.n_samples} forecasts, {ev.n_real} real rollouts each)"
+    )
     for col in ("model", "Brier", "95% interval", "ECE", "forecast s"):
         table.add_column(col, justify="left" if col == "model" else "right")
     for r in ev.table():
@@ -87,28 +97,44 @@ def _print_table(ev: Evaluation) -> None:
         if r["low"] is None:
             table.add_row(name, f"{r['brier']:.4f}", "", "", "")
         else:
-            table.add_row(name, f"{r['brier']:.4f}", f"{r['low']:.4f}-{r['high']:.4f}",
-                          f"{r['ece']:.3f}", f"{r['seconds']:.1f}")
+            table.add_row(
+                name,
+                f"{r['brier']:.4f}",
+                f"{r['low']:.4f}-{r['high']:.4f}",
+                f"{r['ece']:.3f}",
+                f"{r['seconds']:.1f}",
+            )
     console.print(table)
 
 
-def _instance_statements(ev: Evaluation, task: Task, models: dict[str, WorldModel],
-                         policy: Policy, which: list[int], n_samples: int, seed: int
-                         ) -> list[str]:
+def _instance_statements(
+    ev: Evaluation,
+    task: Task,
+    models: dict[str, WorldModel],
+    policy: Policy,
+    which: list[int],
+    n_samples: int,
+    seed: int,
+) -> list[str]:
     """Statements of each model for instances ``which``, next to what really happened."""
     lines = []
     for i in which:
         s0 = ev.s0[i]
-        lines.append(f"Starting state {i} (x, x_dot, theta, theta_dot) = "
-                     f"({', '.join(f'{v:.3f}' for v in s0)}):")
+        lines.append(
+            f"Starting state {i} (x, x_dot, theta, theta_dot) = "
+            f"({', '.join(f'{v:.3f}' for v in s0)}):"
+        )
         for kind, model in models.items():
-            fc = forecast(model, policy, s0[None], task.horizon, n_samples, seed,
-                          device=model.device)
+            fc = forecast(
+                model, policy, s0[None], task.horizon, n_samples, seed, device=model.device
+            )
             lines.append(f"  {MODEL_NAMES.get(kind, kind)}: {statements(fc, task.success)[0]}")
         k = int(ev.true_successes[i])
         real = statement(k, ev.n_real, task.success.description, runs="real runs")
-        lines.append(f"  Real environment: {real.text.replace('confidence', 'of runs')}; "
-                     f"the scored run {'succeeded' if ev.outcomes[i] else 'failed'}")
+        lines.append(
+            f"  Real environment: {real.text.replace('confidence', 'of runs')}; "
+            f"the scored run {'succeeded' if ev.outcomes[i] else 'failed'}"
+        )
     return lines
 
 
@@ -125,11 +151,18 @@ def collect(
     _seed_everything(seed)
     task, p = get_task(variant), get_preset(preset)
     t0 = time.perf_counter()
-    data = collect_data(task.make_env(), p.n_episodes if episodes is None else episodes,
-                        p.collect_horizon if horizon is None else horizon, seed, task.name)
+    data = collect_data(
+        task.make_env(),
+        p.n_episodes if episodes is None else episodes,
+        p.collect_horizon if horizon is None else horizon,
+        seed,
+        task.name,
+    )
     save_trajectories(data, out)
-    console.print(f"collected {data.n_episodes} episodes x {data.horizon} steps of {variant} "
-                  f"in {time.perf_counter() - t0:.1f} s -> {out}")
+    console.print(
+        f"collected {data.n_episodes} episodes x {data.horizon} steps of {variant} "
+        f"in {time.perf_counter() - t0:.1f} s -> {out}"
+    )
 
 
 @app.command("train")
@@ -139,8 +172,9 @@ def train_cmd(
     out: Annotated[Path | None, typer.Option(help="Checkpoint to write.")] = None,
     preset: PresetOpt = "quick",
     epochs: Annotated[int | None, typer.Option(help="Epochs (default: preset's).")] = None,
-    resume: Annotated[bool, typer.Option(
-        help="Continue a killed run from its training state (OUT.train-state).")] = False,
+    resume: Annotated[
+        bool, typer.Option(help="Continue a killed run from its training state (OUT.train-state).")
+    ] = False,
     seed: Seed = 0,
     device: Device = "cpu",
 ) -> None:
@@ -159,13 +193,23 @@ def train_cmd(
     if resume and not state.exists():
         raise InputError(f"nothing to resume: {state} does not exist")
     t0 = time.perf_counter()
-    result = train(m, trajectories, p.train, epochs=epochs, seed=seed, device=_device(device),
-                   state_path=state, resume=resume)
+    result = train(
+        m,
+        trajectories,
+        p.train,
+        epochs=epochs,
+        seed=seed,
+        device=_device(device),
+        state_path=state,
+        resume=resume,
+    )
     path = m.save(out)
     state.unlink(missing_ok=True)
-    console.print(f"trained {model} for {len(result.history)} epochs in "
-                  f"{time.perf_counter() - t0:.1f} s (best validation loss {result.best_val:.4f}"
-                  f" at epoch {result.best_epoch}) -> {path}")
+    console.print(
+        f"trained {model} for {len(result.history)} epochs in "
+        f"{time.perf_counter() - t0:.1f} s (best validation loss {result.best_val:.4f}"
+        f" at epoch {result.best_epoch}) -> {path}"
+    )
 
 
 @app.command()
@@ -186,39 +230,58 @@ def assess(
     m = load_model(model, device=_device(device))
     task = get_task(variant or m.info.variant or "cartpole-stochastic")
     if m.info.env_id != task.env_id:
-        raise InputError(f"{model} is a model of {m.info.env_id}, task {task.name} runs "
-                         f"{task.env_id}")
+        raise InputError(
+            f"{model} is a model of {m.info.env_id}, task {task.name} runs {task.env_id}"
+        )
     if state is not None:
         s0 = _parse_state(state, m.state_dim)
     else:
         if not 0 <= (instance or 0) < 2**32:
             raise InputError(f"--instance is a reset seed in [0, 2^32), got {instance}")
         s0 = task.make_env().reset(seed=instance or 0)[0]
-    plan = (load_model(planner, device=_device(device), env_id=task.env_id)
-            if planner is not None else None)
+    plan = (
+        load_model(planner, device=_device(device), env_id=task.env_id)
+        if planner is not None
+        else None
+    )
     policy = task.make_agent(agent, plan, get_preset(preset).mpc if agent == "mpc" else None)
     fc = forecast(m, policy, s0[None], task.horizon, samples, seed, device=_device(device))
-    console.print(f"{MODEL_NAMES.get(m.kind, m.kind)} forecasts of {task.name} from "
-                  f"({', '.join(f'{v:.3f}' for v in s0)}) with agent "
-                  f"{agent or next(iter(task.agents))}:")
+    console.print(
+        f"{MODEL_NAMES.get(m.kind, m.kind)} forecasts of {task.name} from "
+        f"({', '.join(f'{v:.3f}' for v in s0)}) with agent "
+        f"{agent or next(iter(task.agents))}:"
+    )
     console.print(f"  {statements(fc, task.success)[0]}", soft_wrap=True, highlight=False)
     for outcome in task.outcomes:
         values = outcome(fc.obs, fc.actions)[0]
-        console.print(f"  {outcome.description}: median {np.median(values):.2f} {outcome.unit}, "
-                      f"5-95% {np.quantile(values, 0.05):.2f}-{np.quantile(values, 0.95):.2f} "
-                      f"{outcome.unit}")
+        console.print(
+            f"  {outcome.description}: median {np.median(values):.2f} {outcome.unit}, "
+            f"5-95% {np.quantile(values, 0.05):.2f}-{np.quantile(values, 0.95):.2f} "
+            f"{outcome.unit}"
+        )
 
 
-def _evaluate(variant: str, preset: str, seed: int, device: str, out: Path | None,
-              model_paths: list[Path] | None, n_statements: int, agent: str | None = None,
-              planner: Path | None = None, **sizes: int | None) -> Evaluation:
+def _evaluate(
+    variant: str,
+    preset: str,
+    seed: int,
+    device: str,
+    out: Path | None,
+    model_paths: list[Path] | None,
+    n_statements: int,
+    agent: str | None = None,
+    planner: Path | None = None,
+    **sizes: int | None,
+) -> Evaluation:
     _seed_everything(seed)
     task, p = get_task(variant), get_preset(preset)
     overrides = {k: v for k, v in sizes.items() if v is not None}
     bad = [k for k, v in overrides.items() if v < (2 if k == "n_real" else 1)]
     if bad:
-        raise InputError(f"--{bad[0].removeprefix('n_')} must be >= "
-                         f"{2 if bad[0] == 'n_real' else 1}, got {overrides[bad[0]]}")
+        raise InputError(
+            f"--{bad[0].removeprefix('n_')} must be >= "
+            f"{2 if bad[0] == 'n_real' else 1}, got {overrides[bad[0]]}"
+        )
     p = replace(p, **overrides)
     dev = _device(device)
     t0 = time.perf_counter()
@@ -234,9 +297,11 @@ def _evaluate(variant: str, preset: str, seed: int, device: str, out: Path | Non
     wall = time.perf_counter() - t0
     _print_table(ev)
     p_true = ev.true_p
-    console.print(f"real success rate {ev.outcomes.mean():.1%}; true probabilities strictly "
-                  f"between 5% and 95% for {np.mean((p_true > .05) & (p_true < .95)):.0%} of "
-                  f"instances; wall time {wall:.0f} s on {dev}")
+    console.print(
+        f"real success rate {ev.outcomes.mean():.1%}; true probabilities strictly "
+        f"between 5% and 95% for {np.mean((p_true > 0.05) & (p_true < 0.95)):.0%} of "
+        f"instances; wall time {wall:.0f} s on {dev}"
+    )
     lines: list[str] = []
     if n_statements:
         # the instances whose true probability is closest to a half: the interesting ones
@@ -245,8 +310,10 @@ def _evaluate(variant: str, preset: str, seed: int, device: str, out: Path | Non
         for line in lines:
             console.print(line, soft_wrap=True, highlight=False)
     if out is not None:
-        header = (f"Command: `competency {' '.join(sys.argv[1:])}`; preset `{preset}`, seed "
-                  f"{seed}, device {dev}, wall time {wall:.0f} s.")
+        header = (
+            f"Command: `competency {' '.join(sys.argv[1:])}`; preset `{preset}`, seed "
+            f"{seed}, device {dev}, wall time {wall:.0f} s."
+        )
         extra = "## Competency statements\n\n```\n" + "\n".join(lines) + "\n```" if lines else ""
         path = write_report(ev, out, header, extra)
         console.print(f"report -> {path}")
@@ -257,21 +324,34 @@ def _evaluate(variant: str, preset: str, seed: int, device: str, out: Path | Non
 def evaluate(
     variant: Variant = "cartpole-stochastic",
     preset: PresetOpt = "quick",
-    model: Annotated[list[Path] | None, typer.Option(
-        help="Checkpoints to score (repeatable); default: train all three.")] = None,
+    model: Annotated[
+        list[Path] | None,
+        typer.Option(help="Checkpoints to score (repeatable); default: train all three."),
+    ] = None,
     out: Annotated[Path | None, typer.Option(help="Report folder.")] = None,
     agent: Agent = None,
     planner: Planner = None,
-    instances: Annotated[int | None, typer.Option(help="Instances B (default: preset's).")
-                         ] = None,
+    instances: Annotated[int | None, typer.Option(help="Instances B (default: preset's).")] = None,
     samples: Annotated[int | None, typer.Option(help="Forecasts per instance N.")] = None,
     real: Annotated[int | None, typer.Option(help="Real rollouts per instance R.")] = None,
     seed: Seed = 0,
     device: Device = "cpu",
 ) -> None:
     """The Brier table of the three world models on one task variant."""
-    _evaluate(variant, preset, seed, device, out, model, 2, agent, planner,
-              n_instances=instances, n_samples=samples, n_real=real)
+    _evaluate(
+        variant,
+        preset,
+        seed,
+        device,
+        out,
+        model,
+        2,
+        agent,
+        planner,
+        n_instances=instances,
+        n_samples=samples,
+        n_real=real,
+    )
 
 
 @app.command()

@@ -79,13 +79,20 @@ def rollout(
 
 def oracle_seeds(instance_seeds: np.ndarray, n_real: int) -> np.ndarray:
     """``[B, R]`` reset seeds for the R re-runs of each instance, none equal to an instance's."""
-    return np.stack([np.random.SeedSequence([int(s), 0x0AC1E]).generate_state(n_real)
-                     for s in instance_seeds]).astype(np.int64)
+    return np.stack(
+        [np.random.SeedSequence([int(s), 0x0AC1E]).generate_state(n_real) for s in instance_seeds]
+    ).astype(np.int64)
 
 
 def real_successes(
-    env: EnvLike, policy: Policy, criterion: Criterion | CriterionFn, s0: np.ndarray,
-    instance_seeds: np.ndarray, n_real: int, horizon: int, device: str | torch.device = "cpu",
+    env: EnvLike,
+    policy: Policy,
+    criterion: Criterion | CriterionFn,
+    s0: np.ndarray,
+    instance_seeds: np.ndarray,
+    n_real: int,
+    horizon: int,
+    device: str | torch.device = "cpu",
 ) -> np.ndarray:
     """``[B]`` successes in R real rollouts from each starting state ``s0 [B, S]``, with
     fresh hidden draws (seeds from `oracle_seeds`)."""
@@ -95,8 +102,14 @@ def real_successes(
     out = np.zeros(B, np.int64)
     for i in range(0, B, per_chunk):
         j = min(B, i + per_chunk)
-        traj = rollout(env, policy, seeds[i:j].reshape(-1), horizon,
-                       states=np.repeat(s0[i:j], n_real, 0), device=device)
+        traj = rollout(
+            env,
+            policy,
+            seeds[i:j].reshape(-1),
+            horizon,
+            states=np.repeat(s0[i:j], n_real, 0),
+            device=device,
+        )
         met = evaluate_criterion(criterion, traj.obs, traj.actions)  # [(j-i) R]
         out[i:j] = met.reshape(j - i, n_real).sum(1)
     return out
@@ -106,8 +119,10 @@ def brier_score(p: np.ndarray, outcomes: np.ndarray) -> float:
     """Mean squared error of probabilities ``p [B]`` against outcomes ``[B]`` (scikit-learn)."""
     p, o = np.asarray(p, np.float64), np.asarray(outcomes)
     if p.shape != o.shape or p.ndim != 1:
-        raise InputError(f"probabilities {list(p.shape)} and outcomes {list(o.shape)} must be "
-                         "two vectors of the same length")
+        raise InputError(
+            f"probabilities {list(p.shape)} and outcomes {list(o.shape)} must be "
+            "two vectors of the same length"
+        )
     if not np.all(np.isin(o, (0, 1))):
         raise InputError("outcomes must be 0/1 (or booleans)")
     if np.any((p < 0) | (p > 1)) or not np.all(np.isfinite(p)):
@@ -126,8 +141,9 @@ def oracle_brier(k: np.ndarray, n_real: int) -> float:
     return float(np.mean(k * (n_real - k) / (n_real * (n_real - 1))))
 
 
-def bootstrap_interval(sq_err: np.ndarray, n_boot: int = 1000, seed: int = 0
-                       ) -> tuple[float, float]:
+def bootstrap_interval(
+    sq_err: np.ndarray, n_boot: int = 1000, seed: int = 0
+) -> tuple[float, float]:
     """95% bootstrap interval of the mean of per-instance squared errors ``[B]``."""
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, len(sq_err), (n_boot, len(sq_err)))
@@ -181,16 +197,37 @@ class Evaluation:
     def table(self) -> list[dict[str, object]]:
         """Rows of (model, Brier, 95% interval, ECE), then the oracle's floor."""
         rows: list[dict[str, object]] = [
-            {"model": s.model, "brier": s.brier, "low": s.brier_interval[0],
-             "high": s.brier_interval[1], "ece": s.ece, "seconds": s.seconds}
-            for s in self.scores.values()]
-        rows.append({"model": "oracle", "brier": self.oracle, "low": None, "high": None,
-                     "ece": None, "seconds": None})
+            {
+                "model": s.model,
+                "brier": s.brier,
+                "low": s.brier_interval[0],
+                "high": s.brier_interval[1],
+                "ece": s.ece,
+                "seconds": s.seconds,
+            }
+            for s in self.scores.values()
+        ]
+        rows.append(
+            {
+                "model": "oracle",
+                "brier": self.oracle,
+                "low": None,
+                "high": None,
+                "ece": None,
+                "seconds": None,
+            }
+        )
         return rows
 
 
-def ground_truth(task: Task, policy: Policy, n_instances: int, n_real: int, seed: int = 0,
-                 device: str | torch.device = "cpu") -> Evaluation:
+def ground_truth(
+    task: Task,
+    policy: Policy,
+    n_instances: int,
+    n_real: int,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+) -> Evaluation:
     """Draw the instances and their real outcomes: one scored rollout each, R for p."""
     if n_instances < 1:
         raise InputError(f"n_instances must be >= 1, got {n_instances}")
@@ -203,15 +240,31 @@ def ground_truth(task: Task, policy: Policy, n_instances: int, n_real: int, seed
     o = task.success(real.obs, real.actions)
     s0 = real.obs[:, 0]
     k = real_successes(env, policy, task.success, s0, seeds, n_real, task.horizon, device)
-    ev = Evaluation(task.name, getattr(policy, "name", type(policy).__name__), seeds, s0, o, k,
-                    n_real, 0, oracle_brier(k, n_real))
+    ev = Evaluation(
+        task.name,
+        getattr(policy, "name", type(policy).__name__),
+        seeds,
+        s0,
+        o,
+        k,
+        n_real,
+        0,
+        oracle_brier(k, n_real),
+    )
     ev.seconds["ground truth"] = time.perf_counter() - t0
     return ev
 
 
-def score_model(ev: Evaluation, task: Task, model: WorldModel, policy: Policy, n_samples: int,
-                seed: int = 0, device: str | torch.device | None = None,
-                name: str | None = None) -> ModelScore:
+def score_model(
+    ev: Evaluation,
+    task: Task,
+    model: WorldModel,
+    policy: Policy,
+    n_samples: int,
+    seed: int = 0,
+    device: str | torch.device | None = None,
+    name: str | None = None,
+) -> ModelScore:
     """Forecast every instance of ``ev`` with ``model`` and score it against the truth."""
     t0 = time.perf_counter()
     fc = forecast(model, policy, ev.s0, task.horizon, n_samples, seed, device=device)
@@ -219,9 +272,15 @@ def score_model(ev: Evaluation, task: Task, model: WorldModel, policy: Policy, n
     o = ev.outcomes.astype(np.float64)
     sq = (f - o) ** 2
     frac, mean_pred = calibration_curve(o, f, n_bins=10, strategy="uniform")
-    score = ModelScore(name or model.kind, f, brier_score(f, ev.outcomes),
-                       bootstrap_interval(sq, seed=seed), expected_calibration_error(f, o),
-                       (mean_pred, frac), time.perf_counter() - t0)
+    score = ModelScore(
+        name or model.kind,
+        f,
+        brier_score(f, ev.outcomes),
+        bootstrap_interval(sq, seed=seed),
+        expected_calibration_error(f, o),
+        (mean_pred, frac),
+        time.perf_counter() - t0,
+    )
     ev.scores[score.model] = score
     ev.n_samples = n_samples
     return score

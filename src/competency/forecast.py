@@ -24,8 +24,12 @@ a GPU wants many more."""
 
 @torch.inference_mode()
 def forecast_rows(
-    model: WorldModel, policy: Policy, s0: torch.Tensor, horizon: int,
-    generator: torch.Generator | None, task: object = None,
+    model: WorldModel,
+    policy: Policy,
+    s0: torch.Tensor,
+    horizon: int,
+    generator: torch.Generator | None,
+    task: object = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Roll K independent forecasts forward from ``s0 [K, S]`` (already on the device).
 
@@ -43,16 +47,19 @@ def forecast_rows(
         carry, a = policy.act(carry, s)
         a = check_actions(a, K, s0, "the policy", finite=t == 0)
         if a.shape[1] != model.action_dim:
-            raise InputError(f"the policy gives {a.shape[1]} action dims, the model "
-                             f"expects {model.action_dim}")
+            raise InputError(
+                f"the policy gives {a.shape[1]} action dims, the model expects {model.action_dim}"
+            )
         a = torch.clamp(a, low, high)
         state, s = model.step(state, a, generator)
         obs[:, t + 1], actions[:, t] = s, a
     if not torch.isfinite(actions).all():
         raise InputError("the policy returned NaN or inf actions during the forecast")
     if not torch.isfinite(obs).all():
-        raise InputError(f"the {model.kind} model's forecast became NaN or inf (is the model "
-                         "trained on this env?)")
+        raise InputError(
+            f"the {model.kind} model's forecast became NaN or inf (is the model "
+            "trained on this env?)"
+        )
     return obs, actions
 
 
@@ -106,8 +113,8 @@ def forecast(
     obs = np.empty((B * N, horizon + 1, S), np.float32)
     actions = np.empty((B * N, horizon, model.action_dim), np.float32)
     for i in range(0, B * N, chunk_size):
-        o, a = forecast_rows(model, policy, rows[i:i + chunk_size], horizon, generator, task)
-        obs[i:i + chunk_size], actions[i:i + chunk_size] = o.cpu().numpy(), a.cpu().numpy()
+        o, a = forecast_rows(model, policy, rows[i : i + chunk_size], horizon, generator, task)
+        obs[i : i + chunk_size], actions[i : i + chunk_size] = o.cpu().numpy(), a.cpu().numpy()
     obs = obs.reshape(B, N, horizon + 1, S)
     actions = actions.reshape(B, N, horizon, model.action_dim)
     if N != n_samples:  # deterministic model and policy: every sample is the same trajectory

@@ -57,8 +57,10 @@ class Outcome:
         values = np.asarray(self.fn(obs, actions), dtype=np.float64)
         expected = obs.shape[:-2]
         if values.shape != expected:
-            raise InputError(f"outcome {self.name!r} returned shape {list(values.shape)}, "
-                             f"expected one value per trajectory {list(expected)}")
+            raise InputError(
+                f"outcome {self.name!r} returned shape {list(values.shape)}, "
+                f"expected one value per trajectory {list(expected)}"
+            )
         return values
 
     def at_least(self, value: float, description: str) -> Criterion:
@@ -70,14 +72,17 @@ class Outcome:
         return Criterion(f"{self.name}<={value:g}", lambda o, a: self(o, a) <= value, description)
 
 
-def evaluate_criterion(fn: CriterionFn, obs: np.ndarray, actions: np.ndarray,
-                       name: str = "criterion") -> np.ndarray:
+def evaluate_criterion(
+    fn: CriterionFn, obs: np.ndarray, actions: np.ndarray, name: str = "criterion"
+) -> np.ndarray:
     """``fn(obs, actions)`` checked to be one bool per trajectory (``obs.shape[:-2]``)."""
     values = np.asarray(fn(obs, actions))
     expected = obs.shape[:-2]
     if values.shape != expected:
-        raise InputError(f"{name} returned shape {list(values.shape)}, expected one bool per "
-                         f"trajectory {list(expected)}")
+        raise InputError(
+            f"{name} returned shape {list(values.shape)}, expected one bool per "
+            f"trajectory {list(expected)}"
+        )
     if values.dtype != bool:
         if not np.all(np.isin(values, (0, 1))):
             raise InputError(f"{name} must return booleans (or 0/1), got {values.dtype} values")
@@ -92,8 +97,7 @@ def probability(fc: Forecast, criterion: Criterion | CriterionFn) -> np.ndarray:
 
 def successes(fc: Forecast, criterion: Criterion | CriterionFn) -> np.ndarray:
     """``[B]`` how many of each instance's N forecasts meet ``criterion``."""
-    met = evaluate_criterion(criterion, fc.obs, fc.actions, getattr(criterion, "name",
-                                                                     "criterion"))
+    met = evaluate_criterion(criterion, fc.obs, fc.actions, getattr(criterion, "name", "criterion"))
     return met.sum(axis=1)
 
 
@@ -117,21 +121,25 @@ def interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
     return float(ci.low), float(ci.high)
 
 
-def statement(k: int, n: int, description: str, confidence: float = 0.95,
-              runs: str = "forecasts") -> Statement:
-    """"87% confidence (95% interval 80-92%, 100 forecasts) that <description>" from k of n
+def statement(
+    k: int, n: int, description: str, confidence: float = 0.95, runs: str = "forecasts"
+) -> Statement:
+    """ "87% confidence (95% interval 80-92%, 100 forecasts) that <description>" from k of n
     trajectories (``runs`` names them)."""
     if n < 1 or not 0 <= k <= n:
         raise InputError(f"a statement needs 0 <= k <= n and n >= 1, got k={k}, n={n}")
     p = k / n
     lo, hi = interval(k, n, confidence)
     level = f"{100 * confidence:.0f}%"
-    text = (f"{100 * p:.0f}% confidence ({level} interval {100 * lo:.0f}-{100 * hi:.0f}%, "
-            f"{n} {runs}) that {description}")
+    text = (
+        f"{100 * p:.0f}% confidence ({level} interval {100 * lo:.0f}-{100 * hi:.0f}%, "
+        f"{n} {runs}) that {description}"
+    )
     return Statement(p, lo, hi, n, text)
 
 
 def statements(fc: Forecast, criterion: Criterion) -> list[Statement]:
     """One `Statement` per instance of ``fc`` about ``criterion``."""
-    return [statement(int(k), fc.n_samples, criterion.description)
-            for k in successes(fc, criterion)]
+    return [
+        statement(int(k), fc.n_samples, criterion.description) for k in successes(fc, criterion)
+    ]

@@ -29,9 +29,14 @@ class Experiment:
     planner: WorldModel | None = None
 
 
-def train_models(data: Trajectories, preset: Preset, kinds: Sequence[str] = tuple(MODELS),
-                 seed: int = 0, device: str | torch.device = "cpu", progress: bool = True
-                 ) -> tuple[dict[str, WorldModel], dict[str, float]]:
+def train_models(
+    data: Trajectories,
+    preset: Preset,
+    kinds: Sequence[str] = tuple(MODELS),
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    progress: bool = True,
+) -> tuple[dict[str, WorldModel], dict[str, float]]:
     """Make and train one model of each kind with the preset's configs."""
     models, seconds = {}, {}
     for kind in kinds:
@@ -42,10 +47,16 @@ def train_models(data: Trajectories, preset: Preset, kinds: Sequence[str] = tupl
     return models, seconds
 
 
-def run_experiment(task: Task, preset: Preset, agent: str | None = None, seed: int = 0,
-                   device: str | torch.device = "cpu", progress: bool = True,
-                   models: dict[str, WorldModel] | None = None,
-                   planner: WorldModel | None = None) -> Experiment:
+def run_experiment(
+    task: Task,
+    preset: Preset,
+    agent: str | None = None,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    progress: bool = True,
+    models: dict[str, WorldModel] | None = None,
+    planner: WorldModel | None = None,
+) -> Experiment:
     """Collect random-action data, train the three models (unless given) and, for a
     planning agent, its planning RNN (unless given); draw the instances and their real
     outcomes with that agent, and score every model on them.
@@ -65,8 +76,7 @@ def run_experiment(task: Task, preset: Preset, agent: str | None = None, seed: i
     data = None
     if models is None or (agent in PLANNING_AGENTS and planner is None):
         t0 = time.perf_counter()
-        data = collect(task.make_env(), preset.n_episodes, preset.collect_horizon, seed,
-                       task.name)
+        data = collect(task.make_env(), preset.n_episodes, preset.collect_horizon, seed, task.name)
         seconds["collect"] = time.perf_counter() - t0
     if models is None:
         models, train_s = train_models(data, preset, seed=seed, device=device, progress=progress)
@@ -80,7 +90,8 @@ def run_experiment(task: Task, preset: Preset, agent: str | None = None, seed: i
     ev = ground_truth(task, policy, preset.n_instances, preset.n_real, seed=seed, device=device)
     ev.seconds = {**seconds, **ev.seconds}
     for kind, model in models.items():
-        score = score_model(ev, task, model, policy, preset.n_samples, seed=seed, device=device,
-                            name=kind)
+        score = score_model(
+            ev, task, model, policy, preset.n_samples, seed=seed, device=device, name=kind
+        )
         ev.seconds[f"forecast {kind}"] = score.seconds
     return Experiment(data, models, ev, policy, planner)

@@ -55,23 +55,54 @@ CPU_MPC = MPCConfig(horizon=8, candidates=50)
 states in 100 of 100 episodes (PDDM's M = 500, H = 15 is GPU work inside a forecast)."""
 
 PRESETS: dict[str, Preset] = {
-    p.name: p for p in (
-        Preset("tiny", n_episodes=48, collect_horizon=20,
-               train=TrainConfig(epochs=2, batch_size=16, patience=2),
-               rvae=RVAEConfig(hidden=16, latent=2, head=16), rnn=RNNConfig(hidden=16, head=16),
-               mlp=MLPConfig(hidden=16, layers=2), n_instances=6, n_samples=8, n_real=6,
-               mpc=MPCConfig(horizon=4, candidates=16)),
-        Preset("demo", n_episodes=5000, collect_horizon=20,
-               train=TrainConfig(epochs=20, batch_size=32),
-               rvae=RVAEConfig(hidden=64, head=64), rnn=RNNConfig(hidden=64, head=64),
-               mlp=MLPConfig(hidden=64), n_instances=200, n_samples=100, n_real=100,
-               mpc=CPU_MPC),
-        Preset("quick", n_episodes=10000, collect_horizon=20,
-               train=TrainConfig(epochs=30, batch_size=32),
-               n_instances=1000, n_samples=100, n_real=100, mpc=CPU_MPC),
-        Preset("paper", n_episodes=20000, collect_horizon=20,
-               train=TrainConfig(epochs=100, batch_size=64),
-               n_instances=1000, n_samples=100, n_real=100, agent="mpc"),
+    p.name: p
+    for p in (
+        Preset(
+            "tiny",
+            n_episodes=48,
+            collect_horizon=20,
+            train=TrainConfig(epochs=2, batch_size=16, patience=2),
+            rvae=RVAEConfig(hidden=16, latent=2, head=16),
+            rnn=RNNConfig(hidden=16, head=16),
+            mlp=MLPConfig(hidden=16, layers=2),
+            n_instances=6,
+            n_samples=8,
+            n_real=6,
+            mpc=MPCConfig(horizon=4, candidates=16),
+        ),
+        Preset(
+            "demo",
+            n_episodes=5000,
+            collect_horizon=20,
+            train=TrainConfig(epochs=20, batch_size=32),
+            rvae=RVAEConfig(hidden=64, head=64),
+            rnn=RNNConfig(hidden=64, head=64),
+            mlp=MLPConfig(hidden=64),
+            n_instances=200,
+            n_samples=100,
+            n_real=100,
+            mpc=CPU_MPC,
+        ),
+        Preset(
+            "quick",
+            n_episodes=10000,
+            collect_horizon=20,
+            train=TrainConfig(epochs=30, batch_size=32),
+            n_instances=1000,
+            n_samples=100,
+            n_real=100,
+            mpc=CPU_MPC,
+        ),
+        Preset(
+            "paper",
+            n_episodes=20000,
+            collect_horizon=20,
+            train=TrainConfig(epochs=100, batch_size=64),
+            n_instances=1000,
+            n_samples=100,
+            n_real=100,
+            agent="mpc",
+        ),
     )
 }
 """Presets by name."""

@@ -50,7 +50,8 @@ class Task:
     success: Criterion
     outcomes: tuple[Outcome, ...]
     agents: dict[str, Callable[[Task, WorldModel | None, Any], Policy]] = field(
-        default_factory=dict)
+        default_factory=dict
+    )
     reward: Reward | None = None
     summary: str = ""
 
@@ -59,8 +60,9 @@ class Task:
         register_envs()
         return gym.make(self.env_id, **self.env_kwargs)
 
-    def make_agent(self, name: str | None = None, planner: WorldModel | None = None,
-                   options: Any = None) -> Policy:
+    def make_agent(
+        self, name: str | None = None, planner: WorldModel | None = None, options: Any = None
+    ) -> Policy:
         """The agent ``name`` (default: the task's first agent).
 
         Args:
@@ -82,13 +84,13 @@ PLANNING_AGENTS = frozenset({"mpc"})
 """Agents that need a planning model."""
 
 
-def _mpc_agent(task: Task, planner: WorldModel | None, options: MPCConfig | None
-               ) -> MPCPolicy:
+def _mpc_agent(task: Task, planner: WorldModel | None, options: MPCConfig | None) -> MPCPolicy:
     if planner is None:
         raise InputError("the mpc agent needs a planning model (a trained rnn: --planner)")
     if planner.info.env_id != task.env_id:
-        raise InputError(f"the planning model is of {planner.info.env_id}, the task runs "
-                         f"{task.env_id}")
+        raise InputError(
+            f"the planning model is of {planner.info.env_id}, the task runs {task.env_id}"
+        )
     assert task.reward is not None
     return MPCPolicy(planner, task.reward, options)
 
@@ -103,8 +105,7 @@ def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -
         x, theta = states[..., 0], states[..., 2]
         inside = (x.abs() <= p.x_threshold) & (theta.abs() <= p.theta_threshold)
         alive = torch.cumprod(inside.to(states.dtype), -1)
-        return alive * (1 - 0.5 * (theta / p.theta_threshold) ** 2
-                        - 0.1 * (x / p.x_threshold) ** 2)
+        return alive * (1 - 0.5 * (theta / p.theta_threshold) ** 2 - 0.1 * (x / p.x_threshold) ** 2)
 
     def upright(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """``[...]`` every state of ``obs [..., T+1, 4]`` within the thresholds."""
@@ -114,8 +115,9 @@ def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -
         """``[...]`` seconds until the last state before the first one outside the
         thresholds; T*tau when none is outside (a fall at the last step reads (T-1)*tau)."""
         inside = within_bounds(obs, p)  # [..., T+1]
-        last_inside = np.where(inside.all(-1), inside.shape[-1] - 1,
-                               np.maximum(np.argmin(inside, -1) - 1, 0))
+        last_inside = np.where(
+            inside.all(-1), inside.shape[-1] - 1, np.maximum(np.argmin(inside, -1) - 1, 0)
+        )
         return last_inside * p.tau
 
     return Task(
@@ -123,21 +125,25 @@ def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -
         env_id=CARTPOLE_ID,
         env_kwargs={"action_noise": action_noise, "terminate": False},
         horizon=p.horizon,
-        success=Criterion("upright", upright,
-                          f"the pole stays up and the cart on the track for {seconds:.1f} s"),
+        success=Criterion(
+            "upright", upright, f"the pole stays up and the cart on the track for {seconds:.1f} s"
+        ),
         outcomes=(Outcome("time_upright", time_upright, "s", "time the pole stays upright"),),
-        agents={"lqr": lambda task, planner, options: CartPoleLQR(p, options),
-                "mpc": _mpc_agent},
+        agents={"lqr": lambda task, planner, options: CartPoleLQR(p, options), "mpc": _mpc_agent},
         reward=upright_reward,
         summary=summary,
     )
 
 
 TASKS: dict[str, Task] = {
-    t.name: t for t in (
+    t.name: t
+    for t in (
         _cartpole_task("cartpole-deterministic", (0.0, 0.0), "CartPole, no noise"),
-        _cartpole_task("cartpole-stochastic", (0.0, 0.2),
-                       "CartPole, action noise std 0-20% of the action range per episode"),
+        _cartpole_task(
+            "cartpole-stochastic",
+            (0.0, 0.2),
+            "CartPole, action noise std 0-20% of the action range per episode",
+        ),
     )
 }
 """Task variants by name."""

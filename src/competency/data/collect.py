@@ -48,8 +48,9 @@ def run_batched(
     for t in range(horizon):
         a = np.asarray(act(t, obs[:, t]), np.float32)
         if a.shape != (K, A) and not (A == 1 and a.shape == (K,)):
-            raise InputError(f"the policy returned actions of shape {list(a.shape)}; the env "
-                             f"takes [{K}, {A}]")
+            raise InputError(
+                f"the policy returned actions of shape {list(a.shape)}; the env takes [{K}, {A}]"
+            )
         a = np.clip(a.reshape(K, A), space.low, space.high)
         actions[alive, t] = a[alive]
         nxt, done = batch.step(a)
@@ -61,7 +62,10 @@ def run_batched(
 
 
 def collect(
-    env: EnvLike, n_episodes: int = 500, horizon: int = 200, seed: int = 0,
+    env: EnvLike,
+    n_episodes: int = 500,
+    horizon: int = 200,
+    seed: int = 0,
     variant: str | None = None,
 ) -> Trajectories:
     """Collect episodes of i.i.d. uniform random actions.
@@ -88,7 +92,14 @@ def collect(
         return rng.uniform(space.low, space.high, (len(obs), *space.shape))
 
     data = run_batched(env, random_actions, episode_seeds(seed, n_episodes), horizon)
-    meta = {"env_id": env_id(env), "variant": variant, "env_config": env_config(env),
-            "seed": seed, "policy": "uniform-random", "package_version": __version__,
-            "action_low": space.low.tolist(), "action_high": space.high.tolist()}
+    meta = {
+        "env_id": env_id(env),
+        "variant": variant,
+        "env_config": env_config(env),
+        "seed": seed,
+        "policy": "uniform-random",
+        "package_version": __version__,
+        "action_low": space.low.tolist(),
+        "action_high": space.high.tolist(),
+    }
     return Trajectories(data.obs, data.actions, data.lengths, meta)

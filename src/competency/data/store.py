@@ -19,13 +19,22 @@ FORMAT_VERSION = 1
 
 def save_trajectories(data: Trajectories, path: str | Path) -> Path:
     """Write ``data`` to ``path`` (``.npz``) atomically, with its metadata and format version."""
-    meta = {**data.meta, "format": "competency.trajectories", "format_version": FORMAT_VERSION,
-            "package_version": __version__}
+    meta = {
+        **data.meta,
+        "format": "competency.trajectories",
+        "format_version": FORMAT_VERSION,
+        "package_version": __version__,
+    }
 
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as f:
-            np.savez_compressed(f, obs=data.obs, actions=data.actions, lengths=data.lengths,
-                                meta=np.array(json.dumps(meta)))
+            np.savez_compressed(
+                f,
+                obs=data.obs,
+                actions=data.actions,
+                lengths=data.lengths,
+                meta=np.array(json.dumps(meta)),
+            )
 
     return atomic_write(path, write)
 
@@ -47,8 +56,9 @@ def load_trajectories(path: str | Path, env_id: str | None = None) -> Trajectori
             arrays = {k: z[k] for k in ("obs", "actions", "lengths")}
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
         raise FileFormatError(f"{path} is not a competency data file ({e})") from None
-    check_header(meta, path, "competency.trajectories", FORMAT_VERSION, "data file",
-                 "collect it again")
+    check_header(
+        meta, path, "competency.trajectories", FORMAT_VERSION, "data file", "collect it again"
+    )
     if env_id is not None and meta.get("env_id") != env_id:
         raise FileFormatError(f"{path} holds data of env {meta.get('env_id')!r}, not {env_id!r}")
     return Trajectories(arrays["obs"], arrays["actions"], arrays["lengths"], meta)

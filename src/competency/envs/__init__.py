@@ -17,9 +17,19 @@ import numpy as np
 from competency.envs.cartpole import CartPoleBatch, CartPoleContinuousEnv, CartPoleParams
 from competency.errors import InputError, UnknownNameError
 
-__all__ = ["BatchedEnv", "CartPoleBatch", "CartPoleContinuousEnv", "CartPoleParams",
-           "EnvLike", "GymBatch", "as_env", "env_id", "env_config", "make_batched",
-           "register_envs"]
+__all__ = [
+    "BatchedEnv",
+    "CartPoleBatch",
+    "CartPoleContinuousEnv",
+    "CartPoleParams",
+    "EnvLike",
+    "GymBatch",
+    "as_env",
+    "env_id",
+    "env_config",
+    "make_batched",
+    "register_envs",
+]
 
 CARTPOLE_ID = "competency/CartPoleContinuous-v0"
 
@@ -30,8 +40,11 @@ EnvLike = str | gym.Env | Callable[[], gym.Env]
 def register_envs() -> None:
     """Register our environments with Gymnasium (idempotent; done on ``import competency``)."""
     if CARTPOLE_ID not in gym.registry:
-        gym.register(CARTPOLE_ID, entry_point=CartPoleContinuousEnv,
-                     max_episode_steps=CartPoleParams().horizon)
+        gym.register(
+            CARTPOLE_ID,
+            entry_point=CartPoleContinuousEnv,
+            max_episode_steps=CartPoleParams().horizon,
+        )
 
 
 class BatchedEnv(Protocol):
@@ -53,8 +66,12 @@ class BatchedEnv(Protocol):
 
 def _box_dims(env: gym.Env) -> tuple[int, int]:
     obs, act = env.observation_space, env.action_space
-    if not (isinstance(obs, gym.spaces.Box) and isinstance(act, gym.spaces.Box)
-            and len(obs.shape) == 1 and len(act.shape) == 1):
+    if not (
+        isinstance(obs, gym.spaces.Box)
+        and isinstance(act, gym.spaces.Box)
+        and len(obs.shape) == 1
+        and len(act.shape) == 1
+    ):
         raise InputError(
             f"competency needs 1-D Box observation and action spaces, got {obs} and {act}"
         )
@@ -76,8 +93,9 @@ class GymBatch:
     def reset(self, seeds: np.ndarray, states: np.ndarray | None = None) -> np.ndarray:
         if states is not None:
             raise InputError("this env cannot be reset to a given state; use reset seeds")
-        self._obs = np.stack([e.reset(seed=int(s))[0] for e, s in zip(self.envs, seeds,
-                                                                         strict=True)])
+        self._obs = np.stack(
+            [e.reset(seed=int(s))[0] for e, s in zip(self.envs, seeds, strict=True)]
+        )
         self._done[:] = False
         return self._obs.astype(np.float32)
 
@@ -119,8 +137,9 @@ def make_batched(env: EnvLike, num_envs: int) -> BatchedEnv:
     if isinstance(env, str):
         factory: Callable[[], gym.Env] = lambda: gym.make(env)  # noqa: E731
     elif isinstance(env, gym.Env):
-        factory = (lambda: gym.make(env.spec)) if env.spec is not None else (
-            lambda: copy.deepcopy(env))
+        factory = (
+            (lambda: gym.make(env.spec)) if env.spec is not None else (lambda: copy.deepcopy(env))
+        )
     else:
         factory = env
     return GymBatch(factory, num_envs)

@@ -81,8 +81,12 @@ def cartpole_step(state: np.ndarray, force: np.ndarray, p: CartPoleParams) -> np
     )
     xacc = temp - p.polemass_length * thetaacc * costheta / p.total_mass
     return np.stack(
-        [x + p.tau * x_dot, x_dot + p.tau * xacc, theta + p.tau * theta_dot,
-         theta_dot + p.tau * thetaacc],
+        [
+            x + p.tau * x_dot,
+            x_dot + p.tau * xacc,
+            theta + p.tau * theta_dot,
+            theta_dot + p.tau * thetaacc,
+        ],
         axis=1,
     )
 
@@ -204,8 +208,11 @@ class CartPoleContinuousEnv(gym.Env):
 
     def config(self) -> dict[str, Any]:
         """What recreates this env: recorded in data files and checkpoints."""
-        return {"params": asdict(self.params), "action_noise": list(self.noise),
-                "terminate": self.terminate}
+        return {
+            "params": asdict(self.params),
+            "action_noise": list(self.noise),
+            "terminate": self.terminate,
+        }
 
 
 def _check_state(state: Any) -> np.ndarray:
@@ -221,8 +228,13 @@ class CartPoleBatch:
     Implements the `competency.envs.BatchedEnv` protocol.
     """
 
-    def __init__(self, num_envs: int, params: CartPoleParams, noise: tuple[float, float],
-                 terminate: bool = True):
+    def __init__(
+        self,
+        num_envs: int,
+        params: CartPoleParams,
+        noise: tuple[float, float],
+        terminate: bool = True,
+    ):
         self.num_envs = num_envs
         self.params = params
         self.noise = noise
@@ -235,8 +247,9 @@ class CartPoleBatch:
 
     def reset(self, seeds: np.ndarray, states: np.ndarray | None = None) -> np.ndarray:
         """Start K episodes: ``seeds [K]``, optional exact starting ``states [K, 4]``."""
-        self._episodes = [_Episode(seeding.np_random(int(s))[0], self.params, self.noise)
-                          for s in seeds]
+        self._episodes = [
+            _Episode(seeding.np_random(int(s))[0], self.params, self.noise) for s in seeds
+        ]
         self.state = np.stack([e.s0 for e in self._episodes])
         if states is not None:
             self.state = np.asarray(states, dtype=np.float64).reshape(self.num_envs, 4).copy()
@@ -256,6 +269,9 @@ class CartPoleBatch:
             a = np.clip(a + 2.0 * self._frac * self._noise[:, self._i], -1.0, 1.0)
             self._i += 1
         self.state = cartpole_step(self.state, self.params.force_mag * a, self.params)
-        done = ~within_bounds(self.state, self.params) if self.terminate else (
-            np.zeros(self.num_envs, bool))
+        done = (
+            ~within_bounds(self.state, self.params)
+            if self.terminate
+            else (np.zeros(self.num_envs, bool))
+        )
         return self.state.astype(np.float32), done

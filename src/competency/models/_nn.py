@@ -26,8 +26,7 @@ def gru_step(gru: nn.GRU, x: Tensor, h: Tensor) -> Tensor:
     Training runs the fused sequence kernel; forecasting steps the same weights one step at
     a time, exactly as ``nn.GRUCell`` would.
     """
-    return torch.gru_cell(x, h, gru.weight_ih_l0, gru.weight_hh_l0, gru.bias_ih_l0,
-                          gru.bias_hh_l0)
+    return torch.gru_cell(x, h, gru.weight_ih_l0, gru.weight_hh_l0, gru.bias_ih_l0, gru.bias_hh_l0)
 
 
 def gaussian_head(raw: Tensor, min_std: float) -> tuple[Tensor, Tensor]:

@@ -90,10 +90,14 @@ class ModelInfo:
     def from_data(cls, data: Trajectories) -> ModelInfo:
         m = data.meta
         A = data.action_dim
-        return cls(env_id=str(m.get("env_id", "unknown")), state_dim=data.state_dim,
-                   action_dim=A, action_low=tuple(m.get("action_low", [-np.inf] * A)),
-                   action_high=tuple(m.get("action_high", [np.inf] * A)),
-                   variant=m.get("variant"))
+        return cls(
+            env_id=str(m.get("env_id", "unknown")),
+            state_dim=data.state_dim,
+            action_dim=A,
+            action_low=tuple(m.get("action_low", [-np.inf] * A)),
+            action_high=tuple(m.get("action_high", [np.inf] * A)),
+            variant=m.get("variant"),
+        )
 
 
 class WorldModel(nn.Module):
@@ -136,19 +140,27 @@ class WorldModel(nn.Module):
         """
         raise NotImplementedError
 
-    def loss(self, batch: Batch, anneal: float = 1.0,
-             generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, float]]:
+    def loss(
+        self, batch: Batch, anneal: float = 1.0, generator: torch.Generator | None = None
+    ) -> tuple[Tensor, dict[str, float]]:
         """Training loss on ``batch``; ``anneal`` in [0, 1] is the training progress."""
         raise NotImplementedError
 
     def save(self, path: str | Path) -> Path:
         """Write weights, config, normalisation and provenance to one safetensors file."""
-        header = {"format": "competency.model", "format_version": CHECKPOINT_FORMAT,
-                  "kind": self.kind, "config": asdict(self.config), "info": asdict(self.info),
-                  "package_version": __version__}
+        header = {
+            "format": "competency.model",
+            "format_version": CHECKPOINT_FORMAT,
+            "kind": self.kind,
+            "config": asdict(self.config),
+            "info": asdict(self.info),
+            "package_version": __version__,
+        }
         tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
-        return atomic_write(path, lambda tmp: save_file(
-            tensors, str(tmp), metadata={"competency": json.dumps(header)}))
+        return atomic_write(
+            path,
+            lambda tmp: save_file(tensors, str(tmp), metadata={"competency": json.dumps(header)}),
+        )
 
 
 def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], dict[str, Tensor]]:
@@ -166,8 +178,7 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], dict[str, Tensor]
             f"{path} is not a competency checkpoint (safetensors with a competency header): "
             f"{str(e).splitlines()[0] if str(e) else type(e).__name__}"
         ) from None
-    check_header(header, path, "competency.model", CHECKPOINT_FORMAT, "checkpoint",
-                 "retrain it")
+    check_header(header, path, "competency.model", CHECKPOINT_FORMAT, "checkpoint", "retrain it")
     return header, tensors
 
 

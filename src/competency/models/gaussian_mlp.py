@@ -40,18 +40,19 @@ class ProbabilisticMLP(WorldModel):
     def init_state(self, s0: Tensor) -> Tensor:
         return s0
 
-    def step(self, state: Tensor, a: Tensor, generator: torch.Generator | None
-             ) -> tuple[Tensor, Tensor]:
+    def step(
+        self, state: Tensor, a: Tensor, generator: torch.Generator | None
+    ) -> tuple[Tensor, Tensor]:
         mean, std = gaussian_head(self.net(self.norm.inputs(state, a)), self.config.min_std)
         if generator is not None:  # None: deterministic mode, the mean
             mean = mean + std * torch.randn(mean.shape, generator=generator, device=a.device)
         s_next = self.norm.next_state(state, mean)
         return s_next, s_next
 
-    def loss(self, batch: Batch, anneal: float = 1.0,
-             generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, float]]:
+    def loss(
+        self, batch: Batch, anneal: float = 1.0, generator: torch.Generator | None = None
+    ) -> tuple[Tensor, dict[str, float]]:
         s, s_next = batch.obs[:, :-1], batch.obs[:, 1:]
-        mean, std = gaussian_head(self.net(self.norm.inputs(s, batch.actions)),
-                                  self.config.min_std)
+        mean, std = gaussian_head(self.net(self.norm.inputs(s, batch.actions)), self.config.min_std)
         nll = masked_mean(gaussian_nll(self.norm.delta(s, s_next), mean, std), batch.mask)
         return nll, {"nll": nll.item()}

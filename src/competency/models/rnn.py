@@ -44,14 +44,16 @@ class DeterministicRNN(WorldModel):
     def init_state(self, s0: Tensor) -> RecurrentState:
         return RecurrentState(s0.new_zeros(len(s0), self.config.hidden), s0)
 
-    def step(self, state: RecurrentState, a: Tensor, generator: torch.Generator | None = None
-             ) -> tuple[RecurrentState, Tensor]:
+    def step(
+        self, state: RecurrentState, a: Tensor, generator: torch.Generator | None = None
+    ) -> tuple[RecurrentState, Tensor]:
         h = gru_step(self.gru, self.norm.inputs(state.s, a), state.h)
         s_next = self.norm.next_state(state.s, self.out(h))
         return RecurrentState(h, s_next), s_next
 
-    def loss(self, batch: Batch, anneal: float = 1.0,
-             generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, float]]:
+    def loss(
+        self, batch: Batch, anneal: float = 1.0, generator: torch.Generator | None = None
+    ) -> tuple[Tensor, dict[str, float]]:
         s, s_next = batch.obs[:, :-1], batch.obs[:, 1:]
         h, _ = self.gru(self.norm.inputs(s, batch.actions))
         mse = masked_mean(((self.out(h) - self.norm.delta(s, s_next)) ** 2).sum(-1), batch.mask)

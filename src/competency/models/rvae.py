@@ -83,8 +83,9 @@ class RecurrentVAE(WorldModel):
     def init_state(self, s0: Tensor) -> RecurrentState:
         return RecurrentState(s0.new_zeros(len(s0), self.config.hidden), s0)
 
-    def step(self, state: RecurrentState, a: Tensor, generator: torch.Generator | None
-             ) -> tuple[RecurrentState, Tensor]:
+    def step(
+        self, state: RecurrentState, a: Tensor, generator: torch.Generator | None
+    ) -> tuple[RecurrentState, Tensor]:
         K = len(a)
         x = self.norm.inputs(state.s, a)  # [K, S+A]
         if generator is None:  # deterministic mode: the prior's mode and the decoder's mean
@@ -93,8 +94,11 @@ class RecurrentVAE(WorldModel):
             z = torch.randn(K, self.config.latent, generator=generator, device=a.device)
         h = gru_step(self.decoder, torch.cat([x, z], -1), state.h)
         mean, std = self._head(h)
-        delta = mean if generator is None else mean + std * torch.randn(
-            mean.shape, generator=generator, device=a.device)
+        delta = (
+            mean
+            if generator is None
+            else mean + std * torch.randn(mean.shape, generator=generator, device=a.device)
+        )
         s_next = self.norm.next_state(state.s, delta)
         return RecurrentState(h, s_next), s_next
 
@@ -109,8 +113,9 @@ class RecurrentVAE(WorldModel):
         c = self.config
         return c.beta_max * min(1.0, anneal / c.warmup) if c.warmup > 0 else c.beta_max
 
-    def loss(self, batch: Batch, anneal: float = 1.0,
-             generator: torch.Generator | None = None) -> tuple[Tensor, dict[str, float]]:
+    def loss(
+        self, batch: Batch, anneal: float = 1.0, generator: torch.Generator | None = None
+    ) -> tuple[Tensor, dict[str, float]]:
         s, s_next = batch.obs[:, :-1], batch.obs[:, 1:]  # [Bt, T, S]
         x = self.norm.inputs(s, batch.actions)  # [Bt, T, S+A]
         target = self.norm.delta(s, s_next)  # [Bt, T, S]

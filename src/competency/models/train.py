@@ -41,10 +41,13 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.batch_size < 1 or self.lr <= 0 or self.grad_clip <= 0 or self.patience < 1:
-            raise InputError(f"bad training settings: batch_size {self.batch_size}, lr "
-                             f"{self.lr}, grad_clip {self.grad_clip}, patience {self.patience}")
+            raise InputError(
+                f"bad training settings: batch_size {self.batch_size}, lr "
+                f"{self.lr}, grad_clip {self.grad_clip}, patience {self.patience}"
+            )
         if not 0 <= self.val_fraction < 1:
             raise InputError(f"val_fraction must lie in [0, 1), got {self.val_fraction}")
+
     lr_final: float = 0.05
     """Learning rate at the end of a cosine decay, as a fraction of ``lr`` (1: constant)."""
 
@@ -65,9 +68,11 @@ class DivergenceError(CompetencyError):
 def _to_batch(data: Trajectories, device: torch.device) -> Batch:
     T = data.horizon
     mask = (np.arange(T)[None, :] < data.lengths[:, None]).astype(np.float32)
-    return Batch(torch.as_tensor(data.obs, device=device),
-                 torch.as_tensor(data.actions, device=device),
-                 torch.as_tensor(mask, device=device))
+    return Batch(
+        torch.as_tensor(data.obs, device=device),
+        torch.as_tensor(data.actions, device=device),
+        torch.as_tensor(mask, device=device),
+    )
 
 
 def _save_state(path: Path, payload: dict) -> None:
@@ -81,8 +86,9 @@ def _load_state(path: Path, device: torch.device) -> dict:
         saved = torch.load(path, map_location=device, weights_only=True)
         saved["header"] = json.loads(saved["header"])
     except Exception as e:  # torch raises many types for a torn or foreign file
-        raise FileFormatError(f"{path} is not a competency training state "
-                              f"({str(e).splitlines()[0][:120]})") from None
+        raise FileFormatError(
+            f"{path} is not a competency training state ({str(e).splitlines()[0][:120]})"
+        ) from None
     return saved
 
 
@@ -143,21 +149,36 @@ def train(
     opt = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     steps_per_epoch = math.ceil(len(train_idx) / config.batch_size)
     total_steps = max(1, n_epochs * steps_per_epoch)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: config.lr_final + (
-        1 - config.lr_final) * 0.5 * (1 + math.cos(math.pi * min(k, total_steps) / total_steps)))
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt,
+        lambda k: (
+            config.lr_final
+            + (1 - config.lr_final)
+            * 0.5
+            * (1 + math.cos(math.pi * min(k, total_steps) / total_steps))
+        ),
+    )
     warmup = getattr(model.config, "warmup", 0.0)
     result = TrainResult()
     best_state = copy.deepcopy(model.state_dict())
     stale, start = 0, 0
-    run_id = {"kind": model.kind, "config": repr(model.config), "train": repr(config),
-              "epochs": n_epochs, "seed": seed, "data": list(data.obs.shape)}
+    run_id = {
+        "kind": model.kind,
+        "config": repr(model.config),
+        "train": repr(config),
+        "epochs": n_epochs,
+        "seed": seed,
+        "data": list(data.obs.shape),
+    }
     if resume:
         if state_path is None:
             raise InputError("resume needs the training state file (state_path)")
         saved = _load_state(Path(state_path), device)
         if saved["header"]["run"] != run_id:
-            raise InputError(f"{state_path} is the state of another training run (model, "
-                             "settings, seed or data differ)")
+            raise InputError(
+                f"{state_path} is the state of another training run (model, "
+                "settings, seed or data differ)"
+            )
         model.load_state_dict(saved["model"])
         opt.load_state_dict(saved["opt"])
         sched.load_state_dict(saved["sched"])
@@ -165,11 +186,19 @@ def train(
         best_state = saved["best"]
         h = saved["header"]
         rng.bit_generator.state = h["rng"]
-        result.history, result.best_val, result.best_epoch = h["history"], h["best_val"], h[
-            "best_epoch"]
+        result.history, result.best_val, result.best_epoch = (
+            h["history"],
+            h["best_val"],
+            h["best_epoch"],
+        )
         stale, start = h["stale"], h["epoch"]
-    columns = [TextColumn(f"[bold]{model.kind}[/]"), BarColumn(), TextColumn("{task.completed}/"
-               "{task.total} epochs"), TextColumn("{task.fields[losses]}"), TimeElapsedColumn()]
+    columns = [
+        TextColumn(f"[bold]{model.kind}[/]"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} epochs"),
+        TextColumn("{task.fields[losses]}"),
+        TimeElapsedColumn(),
+    ]
     with Progress(*columns, disable=not progress, transient=False) as bar:
         task = bar.add_task("train", total=n_epochs, losses="", completed=start)
         for epoch in range(start, n_epochs if stale < config.patience else start):
@@ -179,7 +208,7 @@ def train(
             perm = rng.permutation(train_idx)
             n_batches = 0
             for i in range(0, len(perm), config.batch_size):
-                batch = _rows(full, torch.as_tensor(perm[i:i + config.batch_size], device=device))
+                batch = _rows(full, torch.as_tensor(perm[i : i + config.batch_size], device=device))
                 loss, metrics = model.loss(batch, anneal, gen)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -187,8 +216,10 @@ def train(
                 if not (torch.isfinite(loss) and torch.isfinite(norm)):
                     bad = next((k for k, v in metrics.items() if not math.isfinite(v)), "gradient")
                     model.load_state_dict(best_state)
-                    raise DivergenceError(f"{model.kind} training diverged at epoch {epoch + 1}: "
-                                          f"{bad} is not finite; kept the last good weights")
+                    raise DivergenceError(
+                        f"{model.kind} training diverged at epoch {epoch + 1}: "
+                        f"{bad} is not finite; kept the last good weights"
+                    )
                 opt.step()
                 sched.step()
                 n_batches += 1
@@ -212,13 +243,26 @@ def train(
             elif past_warmup:
                 stale += 1
             if state_path is not None:
-                header = {"run": run_id, "epoch": epoch + 1, "rng": rng.bit_generator.state,
-                          "history": result.history, "best_val": result.best_val,
-                          "best_epoch": result.best_epoch, "stale": stale}
-                _save_state(Path(state_path), {
-                    "model": model.state_dict(), "best": best_state, "opt": opt.state_dict(),
-                    "sched": sched.state_dict(), "gen": gen.get_state(),
-                    "header": json.dumps(header)})
+                header = {
+                    "run": run_id,
+                    "epoch": epoch + 1,
+                    "rng": rng.bit_generator.state,
+                    "history": result.history,
+                    "best_val": result.best_val,
+                    "best_epoch": result.best_epoch,
+                    "stale": stale,
+                }
+                _save_state(
+                    Path(state_path),
+                    {
+                        "model": model.state_dict(),
+                        "best": best_state,
+                        "opt": opt.state_dict(),
+                        "sched": sched.state_dict(),
+                        "gen": gen.get_state(),
+                        "header": json.dumps(header),
+                    },
+                )
             shown = "  ".join(f"{k} {v:.3f}" for k, v in row.items() if k not in ("epoch",))
             bar.update(task, advance=1, losses=shown)
             if stale >= config.patience:

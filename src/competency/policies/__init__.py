@@ -13,6 +13,17 @@ from competency.policies.base import (
 from competency.policies.lqr import CartPoleLQR, LQRConfig
 from competency.policies.mpc import MPCConfig, MPCPolicy
 
-__all__ = ["CallablePolicy", "CartPoleLQR", "LQRConfig", "MPCConfig", "MPCPolicy", "Policy",
-           "SB3Policy", "TorchPolicy", "check_actions", "from_callable", "from_sb3",
-           "from_torch"]
+__all__ = [
+    "CallablePolicy",
+    "CartPoleLQR",
+    "LQRConfig",
+    "MPCConfig",
+    "MPCPolicy",
+    "Policy",
+    "SB3Policy",
+    "TorchPolicy",
+    "check_actions",
+    "from_callable",
+    "from_sb3",
+    "from_torch",
+]

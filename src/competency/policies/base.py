@@ -101,8 +101,10 @@ class SB3Policy:
 
     def __init__(self, model: Any, deterministic: bool = True):
         if not callable(getattr(model, "predict", None)):
-            raise InputError(f"from_sb3 needs a Stable-Baselines3 model with .predict, got "
-                             f"{type(model).__name__}")
+            raise InputError(
+                f"from_sb3 needs a Stable-Baselines3 model with .predict, got "
+                f"{type(model).__name__}"
+            )
         self.model = model
         self.deterministic = deterministic  # SB3's deterministic predict: a fixed function
         self.name = type(model).__name__
@@ -112,10 +114,15 @@ class SB3Policy:
 
     def act(self, carry: tuple[Any, np.ndarray], obs: Tensor) -> tuple[Any, Tensor]:
         state, start = carry
-        a, state = self.model.predict(obs.detach().cpu().numpy(), state=state,
-                                      episode_start=start, deterministic=self.deterministic)
-        return (state, np.zeros(len(obs), bool)), check_actions(a, len(obs), obs,
-                                                                 f"SB3 {self.name}")
+        a, state = self.model.predict(
+            obs.detach().cpu().numpy(),
+            state=state,
+            episode_start=start,
+            deterministic=self.deterministic,
+        )
+        return (state, np.zeros(len(obs), bool)), check_actions(
+            a, len(obs), obs, f"SB3 {self.name}"
+        )
 
 
 def from_callable(fn: Callable[[np.ndarray], Any], name: str | None = None) -> CallablePolicy:

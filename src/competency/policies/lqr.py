@@ -33,12 +33,25 @@ class LQRConfig:
 def linearise(params: CartPoleParams, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
     """``A [4, 4]``, ``B [4, 1]`` of ``s' = A s + B a`` about upright, action in [-1, 1]."""
     zero = np.zeros((1, 4))
-    A = np.stack([(cartpole_step(zero + eps * np.eye(4)[i], np.zeros(1), params)
-                   - cartpole_step(zero - eps * np.eye(4)[i], np.zeros(1), params))[0] / (2 * eps)
-                  for i in range(4)], axis=1)
+    A = np.stack(
+        [
+            (
+                cartpole_step(zero + eps * np.eye(4)[i], np.zeros(1), params)
+                - cartpole_step(zero - eps * np.eye(4)[i], np.zeros(1), params)
+            )[0]
+            / (2 * eps)
+            for i in range(4)
+        ],
+        axis=1,
+    )
     f = params.force_mag
-    B = ((cartpole_step(zero, np.array([f * eps]), params)
-          - cartpole_step(zero, np.array([-f * eps]), params))[0] / (2 * eps))[:, None]
+    B = (
+        (
+            cartpole_step(zero, np.array([f * eps]), params)
+            - cartpole_step(zero, np.array([-f * eps]), params)
+        )[0]
+        / (2 * eps)
+    )[:, None]
     return A, B
 
 

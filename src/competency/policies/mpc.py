@@ -102,15 +102,17 @@ class MPCPolicy:
 
     deterministic = False  # it samples candidates: forecasts need N runs of any model
 
-    def __init__(self, model: WorldModel, reward: Reward, config: MPCConfig | None = None,
-                 seed: int = 0):
+    def __init__(
+        self, model: WorldModel, reward: Reward, config: MPCConfig | None = None, seed: int = 0
+    ):
         self.model = model.eval()
         self.reward = reward
         self.config = config or MPCConfig()
         self.seed = seed
 
-    def reset(self, s0: Tensor, task: Any = None,
-              generator: torch.Generator | None = None) -> MPCCarry:
+    def reset(
+        self, s0: Tensor, task: Any = None, generator: torch.Generator | None = None
+    ) -> MPCCarry:
         """Start K problems at ``s0 [K, S]``.
 
         ``generator`` is the planner's sampling stream (`forecast` passes its own, `rollout`
@@ -139,15 +141,17 @@ class MPCPolicy:
         new_mean = torch.empty_like(mean)
         for i in range(0, K, per_chunk):
             j = min(K, i + per_chunk)
-            new_mean[i:j] = self._refine(mean[i:j], carry.prev[i:j],
-                                         map_state(lambda x, i=i, j=j: x[i:j], state),
-                                         carry.generator)
+            new_mean[i:j] = self._refine(
+                mean[i:j],
+                carry.prev[i:j],
+                map_state(lambda x, i=i, j=j: x[i:j], state),
+                carry.generator,
+            )
         a = new_mean[:, 0]
         next_state, _ = self.model.step(state, a, None)  # follow the real history
         return MPCCarry(new_mean, a, next_state, carry.generator), a
 
-    def _refine(self, mean: Tensor, prev: Tensor, state: Any, generator: torch.Generator
-                ) -> Tensor:
+    def _refine(self, mean: Tensor, prev: Tensor, state: Any, generator: torch.Generator) -> Tensor:
         """One PDDM refinement for k problems: ``mean [k, H, A]`` -> new mean."""
         c = self.config
         k, H, A = mean.shape
@@ -168,8 +172,10 @@ class MPCPolicy:
             states[:, t] = s
         r = self.reward(states.reshape(k, M, H, -1), cand)
         if r.shape != (k, M, H):
-            raise InputError(f"the task reward returned shape {list(r.shape)}; expected "
-                             f"per-step rewards [{k}, {M}, {H}]")
+            raise InputError(
+                f"the task reward returned shape {list(r.shape)}; expected "
+                f"per-step rewards [{k}, {M}, {H}]"
+            )
         ret = r.sum(-1)  # [k, M]
         w = torch.softmax(c.gamma * (ret - ret.max(1, keepdim=True).values), 1)  # [k, M]
         return torch.einsum("km,kmha->kha", w, cand)
