@@ -67,7 +67,8 @@ def main() -> None:
             f"K = {K:5d}: {sec:8.3f} s per action, {K * M * H / sec:12,.0f} model-steps/s, "
             f"peak {'GPU' if device.type == 'cuda' else 'RSS'} {mem:.2f} GiB"
         )
-    rows = min(config.max_rows, max(args.problems) * M)
+    max_rows = config.max_rows or (2**20 if device.type == "cuda" else 16384)
+    rows = min(max_rows, max(args.problems) * M)
     cell = torch.nn.GRUCell(model.state_dim + model.action_dim, model.config.hidden).to(device)
     x = torch.randn(rows, model.state_dim + model.action_dim, device=device)
     gru = 0.0
