@@ -197,37 +197,17 @@ def test_resumed_training_equals_an_unbroken_run(data, tiny, tmp_path, monkeypat
 
 
 def test_resume_refuses_another_runs_state_and_a_torn_file(data, tiny, tmp_path):
+    def run(**kwargs):
+        model = cp.make_model("mlp", data, tiny.mlp)
+        return cp.train(model, data, tiny.train, epochs=1, progress=False, **kwargs)
+
     state = tmp_path / "state"
-    cp.train(
-        cp.make_model("mlp", data, tiny.mlp),
-        data,
-        tiny.train,
-        epochs=1,
-        progress=False,
-        state_path=state,
-    )
+    run(state_path=state)
     with pytest.raises(cp.InputError, match="another training run"):
-        cp.train(
-            cp.make_model("mlp", data, tiny.mlp),
-            data,
-            tiny.train,
-            epochs=1,
-            seed=5,
-            progress=False,
-            state_path=state,
-            resume=True,
-        )
+        run(seed=5, state_path=state, resume=True)
     (tmp_path / "torn").write_bytes(state.read_bytes()[:100])
     with pytest.raises(cp.FileFormatError, match="not a competency training state"):
-        cp.train(
-            cp.make_model("mlp", data, tiny.mlp),
-            data,
-            tiny.train,
-            epochs=1,
-            progress=False,
-            state_path=tmp_path / "torn",
-            resume=True,
-        )
+        run(state_path=tmp_path / "torn", resume=True)
 
 
 def test_divergence_stops_with_the_epoch_and_term_and_keeps_the_last_good_state(
