@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from competency.envs.cartpole import CartPoleBatch, CartPoleContinuousEnv, CartPoleParams
+from competency.envs.pusher import PusherEnv, PusherParams
 from competency.errors import InputError, UnknownNameError
 
 __all__ = [
@@ -24,6 +25,8 @@ __all__ = [
     "CartPoleParams",
     "EnvLike",
     "GymBatch",
+    "PusherEnv",
+    "PusherParams",
     "as_env",
     "env_id",
     "env_config",
@@ -32,6 +35,7 @@ __all__ = [
 ]
 
 CARTPOLE_ID = "competency/CartPoleContinuous-v0"
+PUSHER_ID = "competency/Pusher-v0"
 
 EnvLike = str | gym.Env | Callable[[], gym.Env]
 """A Gymnasium id, an Env instance, or a factory returning one."""
@@ -45,6 +49,8 @@ def register_envs() -> None:
             entry_point=CartPoleContinuousEnv,
             max_episode_steps=CartPoleParams().horizon,
         )
+    if PUSHER_ID not in gym.registry:
+        gym.register(PUSHER_ID, entry_point=PusherEnv, max_episode_steps=PusherParams().horizon)
 
 
 class BatchedEnv(Protocol):

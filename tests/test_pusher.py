@@ -1,0 +1,114 @@
+"""Pusher on MuJoCo (work in progress, issue 4): the env's physics and observation."""
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import competency as cp
+from competency.envs.pusher import PusherEnv
+
+VARIANTS = {
+    "deterministic": {},
+    "stochastic": {"action_noise": (0.0, 0.2)},
+    "partially-observable": {"strength": (0.5, 1.0)},
+}
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_check_env_passes(variant):
+    check_env(PusherEnv(**VARIANTS[variant]), skip_render_check=True)
+
+
+def test_registered_with_gymnasium():
+    env = gym.make("competency/Pusher-v0")
+    assert env.spec.max_episode_steps == 300 and env.observation_space.shape == (12,)
+
+
+def test_observation_is_the_papers_twelve_numbers_from_mujoco():
+    env = PusherEnv()
+    rng = np.random.default_rng(0)
+    env.reset(seed=3)
+    for _ in range(40):
+        obs, *_ = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
+    d, m = env.data, env.model
+    tip = d.xpos[m.body("fingertip").id, :2]
+    ball = d.xpos[m.body("ball").id, :2]
+    q0, q1 = d.qpos[m.joint("joint0").qposadr[0]], d.qpos[m.joint("joint1").qposadr[0]]
+    v = d.qvel
+    expected = [
+        *tip,
+        np.cos(q0),
+        np.sin(q0),
+        v[0],
+        np.cos(q1),
+        np.sin(q1),
+        v[1],
+        *ball,
+        v[m.joint("ball_x").dofadr[0]],
+        v[m.joint("ball_y").dofadr[0]],
+    ]
+    np.testing.assert_allclose(obs, np.array(expected, np.float32), atol=1e-6)
+    # the fingertip is 0.1 + 0.11 m of arm from the shoulder
+    fk = [0.1 * np.cos(q0) + 0.11 * np.cos(q0 + q1), 0.1 * np.sin(q0) + 0.11 * np.sin(q0 + q1)]
+    np.testing.assert_allclose(obs[:2], fk, atol=1e-6)
+
+
+def test_the_arm_pushes_the_ball_which_rolls_stops_and_stays_in_the_arena():
+    env = PusherEnv()
+    p = env.params
+    rng = np.random.default_rng(0)
+    moved, worst = 0, 0.0
+    for ep in range(10):
+        obs, _ = env.reset(seed=ep)
+        start = obs[8:10].copy()
+        for _ in range(200):
+            obs, *_ = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
+            worst = max(worst, float(np.abs(obs[8:10]).max()))
+        moved += np.linalg.norm(obs[8:10] - start) > 0.02
+        for _ in range(100):  # let go: friction stops the ball
+            obs, *_ = env.step(np.zeros(2, np.float32))
+        assert np.hypot(*obs[10:12]) < 1e-3
+    assert moved >= 8
+    assert worst < p.arena + 0.05  # soft contacts: into a wall by a few cm, never through
+
+
+def test_target_is_a_hidden_task_parameter_that_nothing_collides_with():
+    env = PusherEnv()
+    _, info = env.reset(seed=1)
+    r = np.hypot(*info["target"])
+    assert env.params.target_region[0] <= r <= env.params.target_region[1]
+    site = env.model.site("target").id
+    np.testing.assert_allclose(env.model.site_pos[site, :2], info["target"])
+    assert (
+        env.model.nsite == 1
+        and mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_GEOM, "target") == -1
+    )
+
+
+def test_a_seed_fixes_the_hidden_draws_and_the_episode():
+    def run(seed):
+        env = PusherEnv(action_noise=(0.0, 0.2), strength=(0.5, 1.0))
+        env.reset(seed=seed)
+        traj = [env.step(np.array([0.5, -0.5], np.float32))[0] for _ in range(30)]
+        return np.stack(traj), env.noise_frac, env.strength_frac
+
+    a, b, c = run(4), run(4), run(5)
+    np.testing.assert_array_equal(a[0], b[0])
+    assert a[1:] == b[1:] and a[1:] != c[1:]
+    assert 0.5 <= a[2] <= 1.0 and 0.0 <= a[1] <= 0.2
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"strength": 0.0}, "strength must lie in"),
+        ({"strength": 1.5}, "strength must lie in"),
+        ({"strength": (0.2, 1.2)}, "strength must lie in"),
+        ({"action_noise": -0.01}, "action_noise must lie in"),
+    ],
+)
+def test_bad_hidden_parameters_are_refused(kwargs, match):
+    with pytest.raises(cp.InputError, match=match):
+        PusherEnv(**kwargs)
