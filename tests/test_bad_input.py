@@ -311,6 +311,8 @@ def test_a_write_that_dies_midway_leaves_the_old_file(files, data, monkeypatch):
         ),
         (lambda: cp.oracle_brier(np.array([5]), 4), r"successes must lie in \[0, 4\]"),
         (lambda: cp.statement(5, 3, "x"), "0 <= k <= n"),
+        (lambda: cp.rollout("Pendulum-v1", None, seeds=[-1], horizon=3), "reset seed"),
+        (lambda: cp.rollout("Pendulum-v1", None, seeds=[], horizon=3), "reset seed"),
         (lambda: cp.models.TrainConfig(batch_size=0), "bad training settings"),
         (lambda: cp.collect("MountainCarContinuous-v0", 2, 5, seed=-1), r"seed must lie in"),
         (

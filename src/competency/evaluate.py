@@ -60,6 +60,8 @@ def rollout(
         early is padded with its last observation, ``lengths`` says where.
     """
     seeds = np.asarray(list(seeds), dtype=np.int64)
+    if len(seeds) == 0 or seeds.min() < 0 or seeds.max() >= 2**32:
+        raise InputError("rollout needs at least one reset seed, each in [0, 2^32)")
     carry = None
     # the agent's own sampling (an MPC planner) is fixed by the episodes' seeds
     stream = int(np.random.SeedSequence([*seeds.tolist(), 0xA6E]).generate_state(1)[0])
@@ -73,8 +75,7 @@ def rollout(
         carry, a = policy.act(carry, x)
         return check_actions(a, len(obs), x, "the policy").cpu().numpy()
 
-    traj = run_batched(env, act, seeds, horizon, states)
-    return traj
+    return run_batched(env, act, seeds, horizon, states)
 
 
 def oracle_seeds(instance_seeds: np.ndarray, n_real: int) -> np.ndarray:
