@@ -112,3 +112,23 @@ def test_a_seed_fixes_the_hidden_draws_and_the_episode():
 def test_bad_hidden_parameters_are_refused(kwargs, match):
     with pytest.raises(cp.InputError, match=match):
         PusherEnv(**kwargs)
+
+
+def test_batched_twin_equals_scalar_envs_for_the_same_seeds():
+    kwargs = {"action_noise": (0.0, 0.2), "strength": (0.5, 1.0)}
+    seeds = np.array([2, 9, 31])
+    batch = PusherEnv(**kwargs).batched(len(seeds))
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (25, len(seeds), 2)).astype(np.float32)
+    traj_b = [batch.reset(seeds)] + [batch.step(a)[0] for a in actions]
+    for k, seed in enumerate(seeds):
+        env = PusherEnv(**kwargs)
+        traj = [env.reset(seed=int(seed))[0]] + [env.step(a)[0] for a in actions[:, k]]
+        np.testing.assert_allclose(np.stack(traj), np.stack(traj_b)[:, k], atol=1e-6)
+        np.testing.assert_allclose(batch.targets[k], env.target)
+
+
+def test_collect_runs_on_the_pusher_through_its_twin():
+    data = cp.collect("competency/Pusher-v0", n_episodes=6, horizon=10, seed=0)
+    assert data.obs.shape == (6, 11, 12) and np.all(data.lengths == 10)
+    assert data.meta["env_id"] == "competency/Pusher-v0"

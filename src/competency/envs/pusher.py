@@ -21,6 +21,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import seeding
+from mujoco import rollout
 
 from competency.errors import InputError
 
@@ -117,6 +119,58 @@ def _range(
         bracket = "(" if open_low else "["
         raise InputError(f"{name} must lie in {bracket}{low}, {high}], got {value}")
     return lo, hi
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode's draws: the arm and ball joints, the target, the hidden factors."""
+
+    qpos: np.ndarray
+    target: np.ndarray
+    noise: float
+    strength: float
+
+
+def draw_episode(
+    rng: np.random.Generator,
+    p: PusherParams,
+    noise: tuple[float, float],
+    strength: tuple[float, float],
+) -> Episode:
+    """Draw an episode from ``rng`` in a fixed order, shared by the env and its twin."""
+    arm = (rng.uniform(-np.pi, np.pi), rng.uniform(-2.5, 2.5))
+    ang, rad = rng.uniform(-np.pi, np.pi), rng.uniform(*p.ball_start)
+    t_ang, t_rad = rng.uniform(-np.pi, np.pi), rng.uniform(*p.target_region)
+    frac = float(rng.uniform(*noise)) if noise[1] > noise[0] else noise[0]
+    arm_strength = float(rng.uniform(*strength)) if strength[1] > strength[0] else strength[0]
+    qpos = np.array([arm[0], arm[1], rad * math.cos(ang), rad * math.sin(ang)])
+    target = np.array([t_rad * math.cos(t_ang), t_rad * math.sin(t_ang)])
+    return Episode(qpos, target, frac, arm_strength)
+
+
+def observe(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    """``[K, 12]`` observations from joint states ``qpos, qvel [K, 4]``; the fingertip by the
+    arm's forward kinematics (link 0.1 m, fingertip 0.11 m past the elbow)."""
+    q0, q1 = qpos[:, 0], qpos[:, 1]
+    tip_x = 0.1 * np.cos(q0) + 0.11 * np.cos(q0 + q1)
+    tip_y = 0.1 * np.sin(q0) + 0.11 * np.sin(q0 + q1)
+    return np.stack(
+        [
+            tip_x,
+            tip_y,
+            np.cos(q0),
+            np.sin(q0),
+            qvel[:, 0],
+            np.cos(q1),
+            np.sin(q1),
+            qvel[:, 1],
+            qpos[:, 2],
+            qpos[:, 3],
+            qvel[:, 2],
+            qvel[:, 3],
+        ],
+        1,
+    ).astype(np.float32)
 
 
 class PusherEnv(gym.Env):
@@ -226,6 +280,10 @@ class PusherEnv(gym.Env):
         reward = -float(np.linalg.norm(obs[8:10] - self.target))
         return obs, reward, False, False, {"target": self.target.copy()}
 
+    def batched(self, num_envs: int) -> PusherBatch:
+        """The vectorised twin with this env's settings (used by `collect` and `rollout`)."""
+        return PusherBatch(num_envs, self.params, self.noise, self.strength)
+
     def config(self) -> dict[str, Any]:
         """What recreates this env: recorded in data files and checkpoints."""
         return {
@@ -233,3 +291,68 @@ class PusherEnv(gym.Env):
             "action_noise": list(self.noise),
             "strength": list(self.strength),
         }
+
+
+class PusherBatch:
+    """K Pusher episodes stepped together with ``mujoco.rollout`` on two threads; the same
+    draws, in the same order, as K scalar envs with the same seeds.
+
+    Implements the `competency.envs.BatchedEnv` protocol.
+    """
+
+    SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+    def __init__(
+        self,
+        num_envs: int,
+        params: PusherParams,
+        noise: tuple[float, float],
+        strength: tuple[float, float],
+        threads: int = 2,
+    ):
+        self.num_envs, self.params = num_envs, params
+        self.noise, self.strength = noise, strength
+        self.state_dim, self.action_dim = 12, 2
+        self.model = mujoco.MjModel.from_xml_string(params.xml())
+        self.datas = [mujoco.MjData(self.model) for _ in range(threads)]
+        self.nq, self.nv = self.model.nq, self.model.nv
+        self.state = np.zeros((num_envs, mujoco.mj_stateSize(self.model, self.SPEC)))
+        self.targets = np.zeros((num_envs, 2))
+
+    def reset(self, seeds: np.ndarray, states: np.ndarray | None = None) -> np.ndarray:
+        if states is not None:
+            raise InputError("Pusher episodes start from reset seeds, not from given states")
+        rngs = [seeding.np_random(int(s))[0] for s in seeds]
+        eps = [draw_episode(r, self.params, self.noise, self.strength) for r in rngs]
+        self._rngs = rngs
+        self._frac = np.array([e.noise for e in eps])
+        self._strength = np.array([e.strength for e in eps])
+        self.targets = np.stack([e.target for e in eps])
+        d = self.datas[0]
+        for k, e in enumerate(eps):
+            mujoco.mj_resetData(self.model, d)
+            d.qpos[:] = e.qpos
+            mujoco.mj_getState(self.model, d, self.state[k], self.SPEC)
+        return self._obs()
+
+    def _obs(self) -> np.ndarray:
+        qpos = self.state[:, 1 : 1 + self.nq]  # the state is [time, qpos, qvel, ...]
+        return observe(qpos, self.state[:, 1 + self.nq : 1 + self.nq + self.nv])
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a = np.clip(np.asarray(actions, np.float64).reshape(self.num_envs, 2), -1.0, 1.0)
+        noisy = np.flatnonzero(self._frac > 0)
+        if len(noisy):  # each episode's own stream, as the scalar env draws it
+            eps = np.stack([self._rngs[k].standard_normal(2) for k in noisy])
+            a[noisy] = np.clip(a[noisy] + 2.0 * self._frac[noisy, None] * eps, -1.0, 1.0)
+        ctrl = np.repeat((self._strength[:, None] * a)[:, None], self.params.frame_skip, 1)
+        out, _ = rollout.rollout(
+            self.model,
+            self.datas,
+            self.state,
+            ctrl,
+            nstep=self.params.frame_skip,
+            persistent_pool=True,
+        )
+        self.state = out[:, -1]
+        return self._obs(), np.zeros(self.num_envs, bool)
