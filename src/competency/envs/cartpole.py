@@ -16,6 +16,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 
+from competency.envs.hidden import draw, hidden_range
 from competency.errors import InputError
 
 NOISE_BLOCK = 256
@@ -96,16 +97,6 @@ def within_bounds(obs: np.ndarray, p: CartPoleParams) -> np.ndarray:
     return (np.abs(obs[..., 0]) <= p.x_threshold) & (np.abs(obs[..., 2]) <= p.theta_threshold)
 
 
-def _check_noise(action_noise: float | tuple[float, float]) -> tuple[float, float]:
-    lo, hi = (action_noise, action_noise) if np.isscalar(action_noise) else action_noise
-    lo, hi = float(lo), float(hi)
-    if not (0.0 <= lo <= hi) or not math.isfinite(hi):
-        raise InputError(
-            f"action_noise must be a fraction >= 0 or a range 0 <= low <= high, got {action_noise}"
-        )
-    return lo, hi
-
-
 class _Episode:
     """One episode's random stream: starting state, hidden noise level, then noise blocks.
 
@@ -117,7 +108,7 @@ class _Episode:
         self.rng = rng
         high = np.asarray(p.init_high, dtype=np.float64)
         self.s0 = rng.uniform(-high, high)
-        self.noise_frac = float(rng.uniform(*noise)) if noise[1] > noise[0] else noise[0]
+        self.noise_frac = draw(rng, noise)
         self._block = np.empty(0)
         self._i = 0
 
@@ -171,7 +162,7 @@ class CartPoleContinuousEnv(gym.Env):
         render_mode: str | None = None,
     ):
         self.params = params or CartPoleParams()
-        self.noise = _check_noise(action_noise)
+        self.noise = hidden_range("action_noise", action_noise, 0.0, 1.0)
         self.terminate = terminate
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, (4,), np.float32)

@@ -24,6 +24,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from mujoco import rollout
 
+from competency.envs.hidden import draw, hidden_range
 from competency.errors import InputError
 
 PUSHER_XML = """
@@ -109,18 +110,6 @@ class PusherParams:
         )
 
 
-def _range(
-    name: str, value: float | tuple[float, float], low: float, high: float, open_low: bool = False
-) -> tuple[float, float]:
-    lo, hi = (value, value) if np.isscalar(value) else value
-    lo, hi = float(lo), float(hi)
-    ok = (low < lo if open_low else low <= lo) and lo <= hi <= high
-    if not ok:
-        bracket = "(" if open_low else "["
-        raise InputError(f"{name} must lie in {bracket}{low}, {high}], got {value}")
-    return lo, hi
-
-
 @dataclass(frozen=True)
 class Episode:
     """One episode's draws: the arm and ball joints, the target, the hidden factors."""
@@ -141,8 +130,7 @@ def draw_episode(
     arm = (rng.uniform(-np.pi, np.pi), rng.uniform(-2.5, 2.5))
     ang, rad = rng.uniform(-np.pi, np.pi), rng.uniform(*p.ball_start)
     t_ang, t_rad = rng.uniform(-np.pi, np.pi), rng.uniform(*p.target_region)
-    frac = float(rng.uniform(*noise)) if noise[1] > noise[0] else noise[0]
-    arm_strength = float(rng.uniform(*strength)) if strength[1] > strength[0] else strength[0]
+    frac, arm_strength = draw(rng, noise), draw(rng, strength)
     qpos = np.array([arm[0], arm[1], rad * math.cos(ang), rad * math.sin(ang)])
     target = np.array([t_rad * math.cos(t_ang), t_rad * math.sin(t_ang)])
     return Episode(qpos, target, frac, arm_strength)
@@ -213,8 +201,8 @@ class PusherEnv(gym.Env):
         render_mode: str | None = None,
     ):
         self.params = params or PusherParams()
-        self.noise = _range("action_noise", action_noise, 0.0, math.inf)
-        self.strength = _range("strength", strength, 0.0, 1.0, open_low=True)
+        self.noise = hidden_range("action_noise", action_noise, 0.0, 1.0)
+        self.strength = hidden_range("strength", strength, 0.0, 1.0, open_low=True)
         self.model = mujoco.MjModel.from_xml_string(self.params.xml())
         self.data = mujoco.MjData(self.model)
         self._target_site = self.model.site("target").id
