@@ -27,7 +27,7 @@ from competency.outcomes import statement, statements
 from competency.pipeline import run_experiment
 from competency.policies import Policy
 from competency.presets import PRESETS, get_preset
-from competency.report import MODEL_NAMES, write_report
+from competency.report import MODEL_NAMES, TABLE_HEADER, table_cells, write_report
 from competency.tasks import TASKS, Task, get_task
 
 app = typer.Typer(
@@ -90,20 +90,10 @@ def _print_table(ev: Evaluation) -> None:
         title=f"Brier score on {ev.task} ({len(ev.outcomes)} instances, "
         f"{ev.n_samples} forecasts, {ev.n_real} real rollouts each)"
     )
-    for col in ("model", "Brier", "95% interval", "ECE", "forecast s"):
+    for col in TABLE_HEADER:
         table.add_column(col, justify="left" if col == "model" else "right")
-    for r in ev.table():
-        name = MODEL_NAMES.get(str(r["model"]), str(r["model"]))
-        if r["low"] is None:
-            table.add_row(name, f"{r['brier']:.4f}", "", "", "")
-        else:
-            table.add_row(
-                name,
-                f"{r['brier']:.4f}",
-                f"{r['low']:.4f}-{r['high']:.4f}",
-                f"{r['ece']:.3f}",
-                f"{r['seconds']:.1f}",
-            )
+    for row in table_cells(ev):
+        table.add_row(*row)
     console.print(table)
 
 

@@ -55,13 +55,7 @@ class Outcome:
 
     def __call__(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         values = np.asarray(self.fn(obs, actions), dtype=np.float64)
-        expected = obs.shape[:-2]
-        if values.shape != expected:
-            raise InputError(
-                f"outcome {self.name!r} returned shape {list(values.shape)}, "
-                f"expected one value per trajectory {list(expected)}"
-            )
-        return values
+        return _per_trajectory(values, obs, f"outcome {self.name!r}", "value")
 
     def at_least(self, value: float, description: str) -> Criterion:
         """The criterion ``outcome >= value``."""
@@ -72,17 +66,22 @@ class Outcome:
         return Criterion(f"{self.name}<={value:g}", lambda o, a: self(o, a) <= value, description)
 
 
+def _per_trajectory(values: np.ndarray, obs: np.ndarray, name: str, kind: str) -> np.ndarray:
+    """``values``, checked to hold one ``kind`` per trajectory of ``obs [..., T+1, S]``."""
+    expected = obs.shape[:-2]
+    if values.shape != expected:
+        raise InputError(
+            f"{name} returned shape {list(values.shape)}, expected one {kind} per "
+            f"trajectory {list(expected)}"
+        )
+    return values
+
+
 def evaluate_criterion(
     fn: CriterionFn, obs: np.ndarray, actions: np.ndarray, name: str = "criterion"
 ) -> np.ndarray:
     """``fn(obs, actions)`` checked to be one bool per trajectory (``obs.shape[:-2]``)."""
-    values = np.asarray(fn(obs, actions))
-    expected = obs.shape[:-2]
-    if values.shape != expected:
-        raise InputError(
-            f"{name} returned shape {list(values.shape)}, expected one bool per "
-            f"trajectory {list(expected)}"
-        )
+    values = _per_trajectory(np.asarray(fn(obs, actions)), obs, name, "bool")
     if values.dtype != bool:
         if not np.all(np.isin(values, (0, 1))):
             raise InputError(f"{name} must return booleans (or 0/1), got {values.dtype} values")

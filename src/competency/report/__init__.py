@@ -23,18 +23,34 @@ MODEL_NAMES = {
 }
 
 
-def table_markdown(ev: Evaluation) -> str:
-    """The Brier table of ``ev`` as Markdown."""
-    lines = ["| model | Brier | 95% interval | ECE | forecast s |", "|---|---|---|---|---|"]
+TABLE_HEADER = ("model", "Brier", "95% interval", "ECE", "forecast s")
+"""Columns of the Brier table, in the terminal and in the report alike."""
+
+
+def table_cells(ev: Evaluation) -> list[list[str]]:
+    """The Brier table of ``ev`` as formatted cells, one row per model, then the oracle."""
+    rows = []
     for r in ev.table():
         name = MODEL_NAMES.get(str(r["model"]), str(r["model"]))
         if r["low"] is None:
-            lines.append(f"| {name} | {r['brier']:.4f} | | | |")
+            rows.append([name, f"{r['brier']:.4f}", "", "", ""])
         else:
-            lines.append(
-                f"| {name} | {r['brier']:.4f} | {r['low']:.4f}-{r['high']:.4f} | "
-                f"{r['ece']:.3f} | {r['seconds']:.1f} |"
+            rows.append(
+                [
+                    name,
+                    f"{r['brier']:.4f}",
+                    f"{r['low']:.4f}-{r['high']:.4f}",
+                    f"{r['ece']:.3f}",
+                    f"{r['seconds']:.1f}",
+                ]
             )
+    return rows
+
+
+def table_markdown(ev: Evaluation) -> str:
+    """The Brier table of ``ev`` as Markdown."""
+    lines = ["| " + " | ".join(TABLE_HEADER) + " |", "|---" * len(TABLE_HEADER) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in table_cells(ev)]
     return "\n".join(lines)
 
 
