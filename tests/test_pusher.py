@@ -1,4 +1,4 @@
-"""Pusher on MuJoCo (work in progress, issue 4): the env's physics and observation."""
+"""Pusher on MuJoCo: the env's physics, observation, batched twin, task and outcomes."""
 
 import gymnasium as gym
 import mujoco
@@ -23,7 +23,8 @@ def test_check_env_passes(variant):
 
 def test_registered_with_gymnasium():
     env = gym.make("competency/Pusher-v0")
-    assert env.spec.max_episode_steps == 300 and env.observation_space.shape == (12,)
+    assert env.spec.max_episode_steps == 150 and env.observation_space.shape == (12,)
+    assert env.unwrapped.params.dt * 150 == pytest.approx(15.0)
 
 
 def test_observation_is_the_papers_twelve_numbers_from_mujoco():
@@ -63,15 +64,16 @@ def test_the_arm_pushes_the_ball_which_rolls_stops_and_stays_in_the_arena():
     for ep in range(10):
         obs, _ = env.reset(seed=ep)
         start = obs[8:10].copy()
-        for _ in range(200):
+        for _ in range(100):
             obs, *_ = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
             worst = max(worst, float(np.abs(obs[8:10]).max()))
         moved += np.linalg.norm(obs[8:10] - start) > 0.02
-        for _ in range(100):  # let go: friction stops the ball
+        for _ in range(50):  # let go: friction stops the ball
             obs, *_ = env.step(np.zeros(2, np.float32))
         assert np.hypot(*obs[10:12]) < 1e-3
+        assert np.abs(obs[8:10]).max() <= p.reach + 1e-3  # back inside once at rest
     assert moved >= 8
-    assert worst < p.arena + 0.05  # soft contacts: into a wall by a few cm, never through
+    assert worst < p.arena + 0.2  # the limits are soft: a hard hit sinks in, never through
 
 
 def test_target_is_a_hidden_task_parameter_that_nothing_collides_with():
@@ -107,6 +109,7 @@ def test_a_seed_fixes_the_hidden_draws_and_the_episode():
         ({"strength": 1.5}, "strength must lie in"),
         ({"strength": (0.2, 1.2)}, "strength must lie in"),
         ({"action_noise": -0.01}, "action_noise must lie in"),
+        ({"action_noise": (0.1, 0.05)}, "action_noise must lie in"),
     ],
 )
 def test_bad_hidden_parameters_are_refused(kwargs, match):
@@ -132,3 +135,35 @@ def test_collect_runs_on_the_pusher_through_its_twin():
     data = cp.collect("competency/Pusher-v0", n_episodes=6, horizon=10, seed=0)
     assert data.obs.shape == (6, 11, 12) and np.all(data.lengths == 10)
     assert data.meta["env_id"] == "competency/Pusher-v0"
+    assert data.params["target"].shape == (6, 2)
+
+
+def test_reset_to_a_given_state_and_target_in_the_env_and_its_twin():
+    env = PusherEnv()
+    obs0, _ = env.reset(seed=0)
+    for _ in range(7):  # a state in motion
+        obs, *_ = env.step(np.array([0.8, -0.6], np.float32))
+    target = np.array([0.1, -0.15])
+    again, info = PusherEnv().reset(seed=5, options={"state": obs, "target": target})
+    np.testing.assert_allclose(again, obs, atol=1e-6)
+    np.testing.assert_allclose(info["target"], target)
+    batch = PusherEnv().batched(2)
+    out = batch.reset(np.array([5, 6]), np.stack([obs, obs0]), {"target": np.stack([target] * 2)})
+    np.testing.assert_allclose(out, np.stack([obs, obs0]), atol=1e-6)
+    np.testing.assert_allclose(batch.task_params()["target"], np.stack([target] * 2), atol=1e-7)
+    # the same state steps on identically in both
+    a = np.array([0.3, 0.2], np.float32)
+    np.testing.assert_allclose(batch.step(np.stack([a, a]))[0][0], env.step(a)[0], atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "options,match",
+    [
+        ({"target": (0.5, 0.0)}, "outside the arena"),
+        ({"target": (0.1, np.nan)}, "a Pusher target is"),
+        ({"state": np.zeros(5)}, "12 finite numbers"),
+    ],
+)
+def test_bad_reset_options_are_refused(options, match):
+    with pytest.raises(cp.InputError, match=match):
+        PusherEnv().reset(seed=0, options=options)

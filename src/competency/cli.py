@@ -20,15 +20,22 @@ from rich.table import Table
 from competency.data import collect as collect_data
 from competency.data import load_trajectories, save_trajectories
 from competency.errors import CompetencyError, InputError, unknown
-from competency.evaluate import Evaluation
+from competency.evaluate import Evaluation, outcome_samples
 from competency.forecast import forecast
 from competency.models import MODELS, WorldModel, load_model, make_model, train
 from competency.outcomes import statement, statements
-from competency.pipeline import run_experiment
+from competency.pipeline import run_experiment, train_models
 from competency.policies import Policy
 from competency.presets import PRESETS, get_preset
-from competency.report import MODEL_NAMES, TABLE_HEADER, table_cells, write_report
-from competency.tasks import TASKS, Task, get_task
+from competency.report import (
+    MODEL_NAMES,
+    TABLE_HEADER,
+    outcome_histograms,
+    table_cells,
+    write_report,
+)
+from competency.tasks import PLANNING_AGENTS, TASKS, Task, get_task
+from competency.types import Params
 
 app = typer.Typer(
     add_completion=False,
@@ -85,6 +92,33 @@ def _parse_state(text: str, dim: int) -> np.ndarray:
     return s
 
 
+def _parse_params(texts: list[str] | None, task: Task) -> Params:
+    """``--param name=v1,v2`` options as task parameters ``[1, P]``; the task's own names only."""
+    _, expected = task.instances([0])
+    out: Params = {}
+    for text in texts or []:
+        name, _, values = text.partition("=")
+        if name not in expected:
+            raise unknown(f"task parameter of {task.name}", name, expected)
+        p = _parse_state(values, expected[name].shape[1]) if values else None
+        if p is None:
+            raise InputError(f"--param {name} needs values: --param {name}=x,y")
+        out[name] = p[None]
+    missing = sorted(set(expected) - set(out))
+    if missing:
+        raise InputError(
+            f"{task.name} needs its task parameters with --state: --param {missing[0]}=..."
+        )
+    return out
+
+
+def _describe(s0: np.ndarray, params: Params) -> str:
+    text = f"({', '.join(f'{v:.3f}' for v in s0)})"
+    for name, v in params.items():
+        text += f", {name} ({', '.join(f'{x:.3f}' for x in np.ravel(v))})"
+    return text
+
+
 def _print_table(ev: Evaluation) -> None:
     table = Table(
         title=f"Brier score on {ev.task} ({len(ev.outcomes)} instances, "
@@ -110,13 +144,18 @@ def _instance_statements(
     lines = []
     for i in which:
         s0 = ev.s0[i]
-        lines.append(
-            f"Starting state {i} (x, x_dot, theta, theta_dot) = "
-            f"({', '.join(f'{v:.3f}' for v in s0)}):"
-        )
+        params = {k: v[i : i + 1] for k, v in ev.params.items()}
+        lines.append(f"Starting state {i}: {_describe(s0, params)}:")
         for kind, model in models.items():
             fc = forecast(
-                model, policy, s0[None], task.horizon, n_samples, seed, device=model.device
+                model,
+                policy,
+                s0[None],
+                task.horizon,
+                n_samples,
+                seed,
+                device=model.device,
+                params=params,
             )
             lines.append(f"  {MODEL_NAMES.get(kind, kind)}: {statements(fc, task.success)[0]}")
         k = int(ev.true_successes[i])
@@ -206,6 +245,10 @@ def train_cmd(
 def assess(
     model: Annotated[Path, typer.Argument(help="Checkpoint from `competency train`.")],
     state: Annotated[str | None, typer.Option(help="Starting state, comma separated.")] = None,
+    param: Annotated[
+        list[str] | None,
+        typer.Option(help="With --state: a task parameter, e.g. --param target=0.1,-0.1."),
+    ] = None,
     instance: Annotated[int | None, typer.Option(help="Or: a reset seed of the task.")] = None,
     variant: Annotated[str | None, typer.Option(help="Task (default: the model's).")] = None,
     agent: Agent = None,
@@ -224,31 +267,41 @@ def assess(
             f"{model} is a model of {m.info.env_id}, task {task.name} runs {task.env_id}"
         )
     if state is not None:
-        s0 = _parse_state(state, m.state_dim)
+        s0, params = _parse_state(state, m.state_dim), _parse_params(param, task)
     else:
         if not 0 <= (instance or 0) < 2**32:
             raise InputError(f"--instance is a reset seed in [0, 2^32), got {instance}")
-        s0 = task.make_env().reset(seed=instance or 0)[0]
+        starts, params = task.instances([instance or 0])
+        s0 = starts[0]
     plan = (
         load_model(planner, device=_device(device), env_id=task.env_id)
         if planner is not None
         else None
     )
     policy = task.make_agent(agent, plan, get_preset(preset).mpc if agent == "mpc" else None)
-    fc = forecast(m, policy, s0[None], task.horizon, samples, seed, device=_device(device))
+    fc = forecast(
+        m, policy, s0[None], task.horizon, samples, seed, device=_device(device), params=params
+    )
     console.print(
         f"{MODEL_NAMES.get(m.kind, m.kind)} forecasts of {task.name} from "
-        f"({', '.join(f'{v:.3f}' for v in s0)}) with agent "
-        f"{agent or next(iter(task.agents))}:"
+        f"{_describe(s0, params)} with agent {agent or next(iter(task.agents))}:",
+        soft_wrap=True,
+        highlight=False,
     )
     console.print(f"  {statements(fc, task.success)[0]}", soft_wrap=True, highlight=False)
     for outcome in task.outcomes:
-        values = outcome(fc.obs, fc.actions)[0]
-        console.print(
-            f"  {outcome.description}: median {np.median(values):.2f} {outcome.unit}, "
-            f"5-95% {np.quantile(values, 0.05):.2f}-{np.quantile(values, 0.95):.2f} "
-            f"{outcome.unit}"
+        values = outcome(fc.obs, fc.actions, fc.params)[0]
+        finite = values[np.isfinite(values)]
+        never = (
+            "" if len(finite) == len(values) else f", never in {1 - len(finite) / len(values):.0%}"
         )
+        spread = (
+            f"median {np.median(finite):.2f} {outcome.unit}, 5-95% "
+            f"{np.quantile(finite, 0.05):.2f}-{np.quantile(finite, 0.95):.2f} {outcome.unit}"
+            if len(finite)
+            else "never"
+        )
+        console.print(f"  {outcome.description}: {spread}{never}", highlight=False)
 
 
 def _evaluate(
@@ -341,6 +394,61 @@ def evaluate(
         n_instances=instances,
         n_samples=samples,
         n_real=real,
+    )
+
+
+@app.command()
+def histogram(
+    variant: Variant = "pusher-stochastic",
+    instance: Annotated[int, typer.Option(help="The starting state: a reset seed.")] = 0,
+    model: Annotated[
+        list[Path] | None,
+        typer.Option(help="Checkpoints to compare (repeatable); default: train all three."),
+    ] = None,
+    out: Annotated[Path, typer.Option(help="PNG to write.")] = Path("outcomes.png"),
+    agent: Agent = None,
+    planner: Planner = None,
+    preset: PresetOpt = "quick",
+    real: Annotated[int, typer.Option(help="Real rollouts R.")] = 100,
+    samples: Annotated[int, typer.Option(help="Forecasts per model N.")] = 100,
+    seed: Seed = 0,
+    device: Device = "cpu",
+) -> None:
+    """Histograms of every outcome for one starting state: R real rollouts beside each
+    model's N forecasts, the deterministic RNN as a single marker (paper Figure 5)."""
+    _seed_everything(seed)
+    task, p, dev = get_task(variant), get_preset(preset), _device(device)
+    if not 0 <= instance < 2**32:
+        raise InputError(f"--instance is a reset seed in [0, 2^32), got {instance}")
+    t0 = time.perf_counter()
+    models = {}
+    for path in model or []:
+        m = load_model(path, device=dev, env_id=task.env_id)
+        models[m.kind if m.kind not in models else f"{m.kind}:{path.name}"] = m
+    agent = agent or p.agent or next(iter(task.agents))
+    plan = load_model(planner, device=dev, env_id=task.env_id) if planner is not None else None
+    needs_plan = agent in PLANNING_AGENTS and plan is None
+    if not models or needs_plan:
+        data = collect_data(task.make_env(), p.n_episodes, p.collect_horizon, seed, task.name)
+        if not models:
+            models, _ = train_models(data, p, seed=seed, device=dev)
+        if needs_plan:
+            plan = train_models(data, p, ("rnn",), seed + 1, dev)[0]["rnn"]
+    policy = task.make_agent(agent, plan, p.mpc if agent in PLANNING_AGENTS else None)
+    values, forecasts = outcome_samples(task, policy, models, instance, real, samples, seed, dev)
+    s0, params = task.instances([instance])
+    title = f"{task.name}, instance {instance}: {real} real runs, {samples} forecasts per model"
+    path = outcome_histograms(task.outcomes, values, forecasts, out, title, task.horizon * task.dt)
+    for o in task.outcomes:
+        r = values[o.name]
+        line = f"  {o.description}: real median {np.median(r):.2f}"
+        for kind, f in forecasts.items():
+            line += f", {MODEL_NAMES.get(kind, kind)} {np.median(f[o.name]):.2f}"
+        console.print(line + f" {o.unit}", highlight=False, soft_wrap=True)
+    console.print(
+        f"outcomes of {_describe(s0[0], params)} in {time.perf_counter() - t0:.0f} s -> {path}",
+        highlight=False,
+        soft_wrap=True,
     )
 
 

@@ -25,10 +25,10 @@ from competency.envs import EnvLike
 from competency.errors import InputError
 from competency.forecast import forecast
 from competency.models.base import WorldModel
-from competency.outcomes import Criterion, CriterionFn, evaluate_criterion, probability
+from competency.outcomes import Criterion, CriterionFn, met, probability, values
 from competency.policies.base import Policy, check_actions, reset_policy
 from competency.tasks import Task
-from competency.types import Trajectories
+from competency.types import Params, Trajectories
 
 MAX_ROWS = 20_000
 """Real episodes stepped together at most."""
@@ -41,23 +41,25 @@ def rollout(
     horizon: int,
     *,
     states: np.ndarray | None = None,
+    params: Params | None = None,
     device: str | torch.device = "cpu",
-    task: object = None,
 ) -> Trajectories:
     """Real episodes of ``policy`` in ``env``, all K stepped together.
 
     Args:
         env: a Gymnasium id, an Env, or a factory (1-D Box spaces).
-        policy: the agent.
+        policy: the agent; ``policy.reset`` gets the episodes' task parameters.
         seeds: ``[K]`` reset seeds, one per episode (the instances).
         horizon: ``T``.
         states: optional ``[K, S]`` exact starting states (envs that support it, like ours).
+        params: optional task parameters, name -> ``[K, P]`` (the Pusher's target), in
+            place of those the seeds draw.
         device: where the policy runs.
-        task: passed to ``policy.reset``.
 
     Returns:
-        `Trajectories` obs ``[K, T+1, S]``, actions ``[K, T, A]``; an episode that ended
-        early is padded with its last observation, ``lengths`` says where.
+        `Trajectories` obs ``[K, T+1, S]``, actions ``[K, T, A]``, the task parameters
+        the episodes ran with; an episode that ended early is padded with its last
+        observation, ``lengths`` says where.
     """
     seeds = np.asarray(list(seeds), dtype=np.int64)
     if len(seeds) == 0 or seeds.min() < 0 or seeds.max() >= 2**32:
@@ -67,15 +69,16 @@ def rollout(
     stream = int(np.random.SeedSequence([*seeds.tolist(), 0xA6E]).generate_state(1)[0])
     generator = torch.Generator(device=device).manual_seed(stream)
 
-    def act(t: int, obs: np.ndarray) -> np.ndarray:
+    def act(t: int, obs: np.ndarray, task: Params) -> np.ndarray:
         nonlocal carry
         x = torch.as_tensor(obs, device=device)
         if t == 0:
+            task = {k: torch.as_tensor(v, device=device) for k, v in task.items()}
             carry = reset_policy(policy, x, task, generator)
         carry, a = policy.act(carry, x)
         return check_actions(a, len(obs), x, "the policy").cpu().numpy()
 
-    return run_batched(env, act, seeds, horizon, states)
+    return run_batched(env, act, seeds, horizon, states, params)
 
 
 def oracle_seeds(instance_seeds: np.ndarray, n_real: int) -> np.ndarray:
@@ -94,10 +97,13 @@ def real_successes(
     n_real: int,
     horizon: int,
     device: str | torch.device = "cpu",
+    params: Params | None = None,
 ) -> np.ndarray:
-    """``[B]`` successes in R real rollouts from each starting state ``s0 [B, S]``, with
-    fresh hidden draws (seeds from `oracle_seeds`)."""
+    """``[B]`` successes in R real rollouts from each starting state ``s0 [B, S]`` with its
+    task parameters (name -> ``[B, P]``), with fresh hidden draws (seeds from
+    `oracle_seeds`)."""
     B, S = s0.shape
+    params = params or {}
     seeds = oracle_seeds(instance_seeds, n_real)  # [B, R]
     per_chunk = max(1, MAX_ROWS // n_real)
     out = np.zeros(B, np.int64)
@@ -109,10 +115,10 @@ def real_successes(
             seeds[i:j].reshape(-1),
             horizon,
             states=np.repeat(s0[i:j], n_real, 0),
+            params={k: np.repeat(v[i:j], n_real, 0) for k, v in params.items()},
             device=device,
         )
-        met = evaluate_criterion(criterion, traj.obs, traj.actions)  # [(j-i) R]
-        out[i:j] = met.reshape(j - i, n_real).sum(1)
+        out[i:j] = met(criterion, traj).reshape(j - i, n_real).sum(1)  # [(j-i) R]
     return out
 
 
@@ -188,6 +194,8 @@ class Evaluation:
     n_real: int
     n_samples: int
     oracle: float
+    params: Params = field(default_factory=dict)
+    """The instances' task parameters, name -> ``[B, P]``."""
     scores: dict[str, ModelScore] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
 
@@ -238,9 +246,11 @@ def ground_truth(
     t0 = time.perf_counter()
     seeds = np.arange(n_instances, dtype=np.int64) + 1_000_000 * (seed + 1)
     real = rollout(env, policy, seeds, task.horizon, device=device)
-    o = task.success(real.obs, real.actions)
+    o = met(task.success, real)
     s0 = real.obs[:, 0]
-    k = real_successes(env, policy, task.success, s0, seeds, n_real, task.horizon, device)
+    k = real_successes(
+        env, policy, task.success, s0, seeds, n_real, task.horizon, device, real.params
+    )
     ev = Evaluation(
         task.name,
         getattr(policy, "name", type(policy).__name__),
@@ -251,6 +261,7 @@ def ground_truth(
         n_real,
         0,
         oracle_brier(k, n_real),
+        real.params,
     )
     ev.seconds["ground truth"] = time.perf_counter() - t0
     return ev
@@ -268,7 +279,9 @@ def score_model(
 ) -> ModelScore:
     """Forecast every instance of ``ev`` with ``model`` and score it against the truth."""
     t0 = time.perf_counter()
-    fc = forecast(model, policy, ev.s0, task.horizon, n_samples, seed, device=device)
+    fc = forecast(
+        model, policy, ev.s0, task.horizon, n_samples, seed, device=device, params=ev.params
+    )
     f = probability(fc, task.success)
     o = ev.outcomes.astype(np.float64)
     sq = (f - o) ** 2
@@ -285,3 +298,41 @@ def score_model(
     ev.scores[score.model] = score
     ev.n_samples = n_samples
     return score
+
+
+def outcome_samples(
+    task: Task,
+    policy: Policy,
+    models: dict[str, WorldModel],
+    instance_seed: int,
+    n_real: int,
+    n_samples: int,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+) -> tuple[dict[str, np.ndarray], dict[str, dict[str, np.ndarray]]]:
+    """Every outcome of ``task`` for one instance: from R real rollouts of its starting
+    state (fresh hidden draws) and from N forecasts of each model (paper Figure 5).
+
+    Returns:
+        real: outcome name -> ``[R]`` values; forecasts: model -> {outcome name -> ``[N]``}.
+    """
+    if n_real < 1 or n_samples < 1:
+        raise InputError(f"need >= 1 real rollout and forecast, got {n_real} and {n_samples}")
+    s0, params = task.instances([instance_seed])
+    runs = rollout(
+        task.make_env(),
+        policy,
+        oracle_seeds(np.array([instance_seed]), n_real)[0],
+        task.horizon,
+        states=np.repeat(s0, n_real, 0),
+        params={k: np.repeat(v, n_real, 0) for k, v in params.items()},
+        device=device,
+    )
+    real = {o.name: values(o, runs) for o in task.outcomes}
+    forecasts = {}
+    for kind, model in models.items():
+        fc = forecast(
+            model, policy, s0, task.horizon, n_samples, seed, device=device, params=params
+        )
+        forecasts[kind] = {o.name: values(o, fc)[0] for o in task.outcomes}
+    return real, forecasts

@@ -15,7 +15,7 @@ import torch
 from competency.errors import InputError
 from competency.models.base import WorldModel, action_bounds, check_states
 from competency.policies.base import Policy, check_actions, reset_policy
-from competency.types import Forecast
+from competency.types import Forecast, Params, check_params
 
 CPU_CHUNK, GPU_CHUNK = 8192, 65536
 """Rows stepped together by default: a GRU step is fastest at a few thousand rows on a CPU;
@@ -29,9 +29,10 @@ def forecast_rows(
     s0: torch.Tensor,
     horizon: int,
     generator: torch.Generator | None,
-    task: object = None,
+    task: Params | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Roll K independent forecasts forward from ``s0 [K, S]`` (already on the device).
+    """Roll K independent forecasts forward from ``s0 [K, S]`` (already on the device);
+    ``task`` holds the rows' task parameters (``[K, P]`` tensors) for ``policy.reset``.
 
     Returns:
         obs ``[K, T+1, S]`` and actions ``[K, T, A]`` as tensors on the model's device.
@@ -42,7 +43,7 @@ def forecast_rows(
     actions = s0.new_empty(K, horizon, model.action_dim)
     obs[:, 0] = s0
     state, s = model.init_state(s0), s0
-    carry = reset_policy(policy, s0, task, generator)
+    carry = reset_policy(policy, s0, task or {}, generator)
     for t in range(horizon):
         carry, a = policy.act(carry, s)
         a = check_actions(a, K, s0, "the policy", finite=t == 0)
@@ -73,7 +74,7 @@ def forecast(
     *,
     device: str | torch.device | None = None,
     chunk_size: int | None = None,
-    task: object = None,
+    params: Params | None = None,
 ) -> Forecast:
     """Forecast ``n_samples`` trajectories from each starting state (Algorithm 1).
 
@@ -88,10 +89,11 @@ def forecast(
         device: where to run (default: the model's device).
         chunk_size: rows stepped together at most (default: 8,192 on a CPU, 65,536 on
             a GPU).
-        task: passed to ``policy.reset`` (task parameters of the instances).
+        params: the instances' task parameters, name -> ``[B, P]`` (the Pusher's target),
+            given to ``policy.reset`` and kept in the `Forecast` for its criteria.
 
     Returns:
-        `Forecast` with obs ``[B, N, T+1, S]`` and actions ``[B, N, T, A]`` (numpy).
+        `Forecast` with obs ``[B, N, T+1, S]``, actions ``[B, N, T, A]`` (numpy) and params.
     """
     if horizon < 1:
         raise InputError(f"horizon must be >= 1, got {horizon}")
@@ -104,20 +106,23 @@ def forecast(
         raise InputError(f"chunk_size must be >= 1, got {chunk_size}")
     model.to(device).eval()
     B, S = x0.shape
+    params = check_params(params, B, "the instances' task parameters")
     # a deterministic model under a deterministic policy makes one trajectory per instance;
     # a policy that samples (the MPC planner) needs all N even with a deterministic model
     one = not model.stochastic and getattr(policy, "deterministic", False)
     N = 1 if one else n_samples
     rows = x0.to(device).repeat_interleave(N, 0)  # [B*N, S], instance-major
     generator = torch.Generator(device=device).manual_seed(seed)
+    task = {k: torch.as_tensor(v, device=device).repeat_interleave(N, 0) for k, v in params.items()}
     obs = np.empty((B * N, horizon + 1, S), np.float32)
     actions = np.empty((B * N, horizon, model.action_dim), np.float32)
     for i in range(0, B * N, chunk_size):
-        o, a = forecast_rows(model, policy, rows[i : i + chunk_size], horizon, generator, task)
+        chunk = {k: v[i : i + chunk_size] for k, v in task.items()}
+        o, a = forecast_rows(model, policy, rows[i : i + chunk_size], horizon, generator, chunk)
         obs[i : i + chunk_size], actions[i : i + chunk_size] = o.cpu().numpy(), a.cpu().numpy()
     obs = obs.reshape(B, N, horizon + 1, S)
     actions = actions.reshape(B, N, horizon, model.action_dim)
     if N != n_samples:  # deterministic model and policy: every sample is the same trajectory
         obs = np.broadcast_to(obs, (B, n_samples, *obs.shape[2:]))
         actions = np.broadcast_to(actions, (B, n_samples, *actions.shape[2:]))
-    return Forecast(obs, actions, model.kind)
+    return Forecast(obs, actions, model.kind, params)

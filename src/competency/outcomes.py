@@ -2,7 +2,9 @@
 
 A criterion maps ``obs [..., T+1, S]`` and ``actions [..., T, A]`` to a bool per trajectory
 ``[...]``; an outcome maps them to a number per trajectory. Both work unchanged on real
-`Trajectories` (``[E, ...]``) and on a `Forecast` (``[B, N, ...]``).
+`Trajectories` (``[E, ...]``) and on a `Forecast` (``[B, N, ...]``). A task with parameters
+(the Pusher's target) passes them as keywords, each ``[K, P]`` aligned to broadcast against
+``obs`` (`competency.types.align_params`): ``fn(obs, actions, target=[B, 1, 1, 2])``.
 """
 
 from __future__ import annotations
@@ -14,9 +16,10 @@ import numpy as np
 from scipy.stats import binomtest
 
 from competency.errors import InputError
-from competency.types import Forecast
+from competency.types import Forecast, Params, Trajectories, align_params
 
-CriterionFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+CriterionFn = Callable[..., np.ndarray]
+"""``fn(obs, actions, **params) -> [...]``."""
 
 
 @dataclass(frozen=True)
@@ -25,7 +28,7 @@ class Criterion:
 
     Attributes:
         name: short id (``"upright"``).
-        fn: ``fn(obs[..., T+1, S], actions[..., T, A]) -> bool[...]``.
+        fn: ``fn(obs[..., T+1, S], actions[..., T, A], **params) -> bool[...]``.
         description: completes "87% confidence that ...", e.g. "the pole stays upright for 4.0 s".
     """
 
@@ -33,8 +36,10 @@ class Criterion:
     fn: CriterionFn
     description: str
 
-    def __call__(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        return evaluate_criterion(self.fn, obs, actions, self.name)
+    def __call__(
+        self, obs: np.ndarray, actions: np.ndarray, params: Params | None = None
+    ) -> np.ndarray:
+        return evaluate_criterion(self.fn, obs, actions, self.name, params)
 
 
 @dataclass(frozen=True)
@@ -43,7 +48,7 @@ class Outcome:
 
     Attributes:
         name: short id (``"time_upright"``).
-        fn: ``fn(obs, actions) -> float[...]``.
+        fn: ``fn(obs, actions, **params) -> float[...]``.
         unit: printed after values ("s", "m/s").
         description: what it measures ("time the pole stays upright").
     """
@@ -53,17 +58,29 @@ class Outcome:
     unit: str
     description: str
 
-    def __call__(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        values = np.asarray(self.fn(obs, actions), dtype=np.float64)
+    def __call__(
+        self, obs: np.ndarray, actions: np.ndarray, params: Params | None = None
+    ) -> np.ndarray:
+        values = np.asarray(
+            self.fn(obs, actions, **align_params(params or {}, obs)), dtype=np.float64
+        )
         return _per_trajectory(values, obs, f"outcome {self.name!r}", "value")
 
     def at_least(self, value: float, description: str) -> Criterion:
         """The criterion ``outcome >= value``."""
-        return Criterion(f"{self.name}>={value:g}", lambda o, a: self(o, a) >= value, description)
+        return Criterion(
+            f"{self.name}>={value:g}",
+            lambda o, a, **p: self.fn(o, a, **p) >= value,
+            description,
+        )
 
     def at_most(self, value: float, description: str) -> Criterion:
         """The criterion ``outcome <= value``."""
-        return Criterion(f"{self.name}<={value:g}", lambda o, a: self(o, a) <= value, description)
+        return Criterion(
+            f"{self.name}<={value:g}",
+            lambda o, a, **p: self.fn(o, a, **p) <= value,
+            description,
+        )
 
 
 def _per_trajectory(values: np.ndarray, obs: np.ndarray, name: str, kind: str) -> np.ndarray:
@@ -78,15 +95,34 @@ def _per_trajectory(values: np.ndarray, obs: np.ndarray, name: str, kind: str) -
 
 
 def evaluate_criterion(
-    fn: CriterionFn, obs: np.ndarray, actions: np.ndarray, name: str = "criterion"
+    fn: Criterion | CriterionFn,
+    obs: np.ndarray,
+    actions: np.ndarray,
+    name: str = "criterion",
+    params: Params | None = None,
 ) -> np.ndarray:
-    """``fn(obs, actions)`` checked to be one bool per trajectory (``obs.shape[:-2]``)."""
-    values = _per_trajectory(np.asarray(fn(obs, actions)), obs, name, "bool")
+    """``fn(obs, actions, **params)`` checked to be one bool per trajectory
+    (``obs.shape[:-2]``); ``params`` name -> ``[K, P]``, aligned against ``obs`` here."""
+    if isinstance(fn, Criterion):
+        fn, name = fn.fn, fn.name
+    values = np.asarray(fn(obs, actions, **align_params(params or {}, obs)))
+    values = _per_trajectory(values, obs, name, "bool")
     if values.dtype != bool:
         if not np.all(np.isin(values, (0, 1))):
             raise InputError(f"{name} must return booleans (or 0/1), got {values.dtype} values")
         values = values.astype(bool)
     return values
+
+
+def met(criterion: Criterion | CriterionFn, runs: Trajectories | Forecast) -> np.ndarray:
+    """Whether each trajectory of ``runs`` meets ``criterion``: ``[E]`` for real
+    `Trajectories`, ``[B, N]`` for a `Forecast`; the runs' task parameters go with them."""
+    return evaluate_criterion(criterion, runs.obs, runs.actions, params=runs.params)
+
+
+def values(outcome: Outcome, runs: Trajectories | Forecast) -> np.ndarray:
+    """``outcome`` of each trajectory of ``runs`` (``[E]`` or ``[B, N]``)."""
+    return outcome(runs.obs, runs.actions, runs.params)
 
 
 def probability(fc: Forecast, criterion: Criterion | CriterionFn) -> np.ndarray:
@@ -96,8 +132,7 @@ def probability(fc: Forecast, criterion: Criterion | CriterionFn) -> np.ndarray:
 
 def successes(fc: Forecast, criterion: Criterion | CriterionFn) -> np.ndarray:
     """``[B]`` how many of each instance's N forecasts meet ``criterion``."""
-    met = evaluate_criterion(criterion, fc.obs, fc.actions, getattr(criterion, "name", "criterion"))
-    return met.sum(axis=1)
+    return met(criterion, fc).sum(axis=1)
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ Thresholds come from the env's `Params`; nothing here restates a constant.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import gymnasium as gym
@@ -15,13 +15,15 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from competency.envs import CARTPOLE_ID, register_envs
+from competency.envs import CARTPOLE_ID, PUSHER_ID, make_batched, register_envs
 from competency.envs.cartpole import CartPoleParams, within_bounds
+from competency.envs.pusher import PusherParams
 from competency.errors import InputError, unknown
 from competency.models.base import WorldModel
 from competency.outcomes import Criterion, Outcome
 from competency.policies import CartPoleLQR, Policy
 from competency.policies.mpc import MPCConfig, MPCPolicy, Reward
+from competency.types import Params
 
 
 @dataclass(frozen=True)
@@ -33,13 +35,16 @@ class Task:
         env_id: the Gymnasium id.
         env_kwargs: keyword arguments of ``gym.make`` for this variant.
         horizon: ``T``, steps of an episode.
+        dt: seconds per step.
         success: the criterion whose probability the evaluation scores (Brier).
         outcomes: numeric outcomes users can ask about.
         agents: agent name -> factory ``(task, planner, options) -> Policy``; the first is
             the default. ``planner`` is a planning `WorldModel` for agents that need one
             (MPC), ``options`` the agent's config (an `MPCConfig`) or None for its defaults.
-        reward: ``reward(states[..., H, S], actions[..., H, A]) -> [..., H]`` torch per-step
-            rewards for a planner.
+        reward: ``reward(states[k, M, H, S], actions[k, M, H, A], **params) -> [k, M, H]``
+            torch per-step rewards for a planner (task parameters arrive ``[k, 1, 1, P]``).
+        planner_sigma: the planner's sampling std where its config leaves it open
+            (PDDM's 0.9 suits CartPole; the Pusher's gear-200 arm needs gentler candidates).
         summary: one line for help texts.
     """
 
@@ -47,12 +52,14 @@ class Task:
     env_id: str
     env_kwargs: dict[str, Any]
     horizon: int
+    dt: float
     success: Criterion
     outcomes: tuple[Outcome, ...]
     agents: dict[str, Callable[[Task, WorldModel | None, Any], Policy]] = field(
         default_factory=dict
     )
     reward: Reward | None = None
+    planner_sigma: float = 0.9
     summary: str = ""
 
     def make_env(self) -> gym.Env:
@@ -75,6 +82,15 @@ class Task:
             raise unknown(f"agent for {self.name}", name, self.agents)
         return self.agents[name](self, planner, options)
 
+    def instances(self, seeds: np.ndarray | list[int]) -> tuple[np.ndarray, Params]:
+        """The starting states ``[K, S]`` and task parameters (name -> ``[K, P]``) that the
+        reset seeds ``[K]`` draw (the instances of an evaluation)."""
+        seeds = np.asarray(seeds, dtype=np.int64)
+        if seeds.ndim != 1 or len(seeds) == 0 or seeds.min() < 0 or seeds.max() >= 2**32:
+            raise InputError("instances are reset seeds in [0, 2^32)")
+        batch = make_batched(self.make_env(), len(seeds))
+        return batch.reset(seeds), batch.task_params()
+
     @property
     def outcome_map(self) -> dict[str, Outcome]:
         return {o.name: o for o in self.outcomes}
@@ -92,6 +108,9 @@ def _mpc_agent(task: Task, planner: WorldModel | None, options: MPCConfig | None
             f"the planning model is of {planner.info.env_id}, the task runs {task.env_id}"
         )
     assert task.reward is not None
+    options = options or MPCConfig()
+    if options.sigma is None:
+        options = replace(options, sigma=task.planner_sigma)
     return MPCPolicy(planner, task.reward, options)
 
 
@@ -125,12 +144,106 @@ def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -
         env_id=CARTPOLE_ID,
         env_kwargs={"action_noise": action_noise, "terminate": False},
         horizon=p.horizon,
+        dt=p.tau,
         success=Criterion(
             "upright", upright, f"the pole stays up and the cart on the track for {seconds:.1f} s"
         ),
         outcomes=(Outcome("time_upright", time_upright, "s", "time the pole stays upright"),),
         agents={"lqr": lambda task, planner, options: CartPoleLQR(p, options), "mpc": _mpc_agent},
         reward=upright_reward,
+        summary=summary,
+    )
+
+
+def _first_time(hit: np.ndarray, dt: float) -> np.ndarray:
+    """``[...]`` seconds to the first True of ``hit [..., T+1]``; inf where there is none."""
+    return np.where(hit.any(-1), np.argmax(hit, -1) * dt, np.inf)
+
+
+def _segment_distance(point: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from ``point [..., 2]`` to the segment ``a``-``b`` (``[..., 2]`` each)."""
+    ab, ap = b - a, point - a
+    u = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(ap - u[..., None] * ab, axis=-1)
+
+
+def _pusher_task(
+    name: str, action_noise: tuple[float, float], strength: tuple[float, float], summary: str
+) -> Task:
+    """The Pusher task of `competency.envs.pusher`: push the ball to the target and stop it
+    there. The observation is ``[tip x, y, cos q0, sin q0, q0', cos q1, sin q1, q1', ball x,
+    y, x', y']``; the target is the task parameter ``target [K, 2]``."""
+    p = PusherParams()
+    seconds, dt = p.horizon * p.dt, p.dt
+
+    def at_target(obs: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """``[..., T+1]`` the ball within ``success_radius`` of the target and slower than
+        ``success_speed``."""
+        near = np.linalg.norm(obs[..., 8:10] - target, axis=-1) <= p.success_radius
+        return near & (np.linalg.norm(obs[..., 10:12], axis=-1) <= p.success_speed)
+
+    def reaches(obs: np.ndarray, actions: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """``[...]`` the ball rests at the target at some step of the episode."""
+        return at_target(obs, target).any(-1)
+
+    def time_to_target(obs: np.ndarray, actions: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """``[...]`` seconds until the ball first rests at the target (inf: never)."""
+        return _first_time(at_target(obs, target), dt)
+
+    def stuck_time(obs: np.ndarray, actions: np.ndarray, **_: np.ndarray) -> np.ndarray:
+        """``[...]`` seconds the elbow spends within ``stuck_margin`` of its joint limit,
+        where the arm folds onto itself and its torque cannot bend it further."""
+        elbow = np.abs(np.arctan2(obs[..., 1:, 6], obs[..., 1:, 5]))
+        return (elbow >= p.elbow_limit - p.stuck_margin).sum(-1) * dt
+
+    def first_contact(obs: np.ndarray, actions: np.ndarray, **_: np.ndarray) -> np.ndarray:
+        """``[...]`` seconds to the first step at which the ball touches the arm (its centre
+        within ball radius + arm radius + 5 mm of either link; inf: never)."""
+        ball = obs[..., 8:10]
+        elbow = p.link * obs[..., 2:4]
+        gap = np.minimum(
+            _segment_distance(ball, np.zeros_like(elbow), elbow),
+            _segment_distance(ball, elbow, obs[..., 0:2]),
+        )
+        return _first_time(gap <= p.ball_radius + p.arm_radius + 0.005, dt)
+
+    def max_speed(obs: np.ndarray, actions: np.ndarray, **_: np.ndarray) -> np.ndarray:
+        """``[...]`` the ball's top speed in the episode, m/s."""
+        return np.linalg.norm(obs[..., 10:12], axis=-1).max(-1)
+
+    def push_reward(states: Tensor, actions: Tensor, target: Tensor) -> Tensor:
+        """``[k, M, H]`` reward of ``states [k, M, H, 12]`` for ``target [k, 1, 1, 2]``: the
+        ball near the target, the fingertip near the ball, the ball slow once near the
+        target, and a torque cost (without it the planner keeps the elbow pressed into
+        its limit; with the true simulator as its model it then pushed the ball home in
+        63% of 30 episodes, against 47% without)."""
+        ball, tip, vel = states[..., 8:10], states[..., 0:2], states[..., 10:12]
+        to_target = torch.linalg.vector_norm(ball - target, dim=-1)
+        to_ball = torch.linalg.vector_norm(tip - ball, dim=-1)
+        slow = torch.linalg.vector_norm(vel, dim=-1) * torch.exp(-to_target / p.success_radius)
+        return -(to_target + 0.2 * to_ball + 0.1 * slow + 0.1 * (actions**2).sum(-1))
+
+    return Task(
+        name=name,
+        env_id=PUSHER_ID,
+        env_kwargs={"action_noise": action_noise, "strength": strength},
+        horizon=p.horizon,
+        dt=p.dt,
+        success=Criterion(
+            "reaches",
+            reaches,
+            f"the ball comes to rest within {100 * p.success_radius:.0f} cm of the target "
+            f"within {seconds:.0f} s",
+        ),
+        outcomes=(
+            Outcome("time_to_target", time_to_target, "s", "time for the ball to reach the target"),
+            Outcome("stuck_time", stuck_time, "s", "time the elbow is stuck at its limit"),
+            Outcome("first_contact", first_contact, "s", "time of the first arm-ball contact"),
+            Outcome("max_speed", max_speed, "m/s", "the ball's top speed"),
+        ),
+        agents={"mpc": _mpc_agent},
+        reward=push_reward,
+        planner_sigma=0.3,  # true-simulator MPC: 63% at 0.3, 40% at 0.5, 13% at 0.9
         summary=summary,
     )
 
@@ -143,6 +256,19 @@ TASKS: dict[str, Task] = {
             "cartpole-stochastic",
             (0.0, 0.2),
             "CartPole, action noise std 0-20% of the action range per episode",
+        ),
+        _pusher_task("pusher-deterministic", (0.0, 0.0), (1.0, 1.0), "Pusher, no noise"),
+        _pusher_task(
+            "pusher-stochastic",
+            (0.0, 0.2),
+            (1.0, 1.0),
+            "Pusher, action noise std 0-20% of the action range per episode",
+        ),
+        _pusher_task(
+            "pusher-partially-observable",
+            (0.0, 0.0),
+            (0.5, 1.0),
+            "Pusher, arm strength 50-100% per episode, never observed",
         ),
     )
 }

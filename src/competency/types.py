@@ -13,6 +13,34 @@ import numpy as np
 
 from competency.errors import InputError
 
+Params = dict[str, Any]
+"""Task parameters of K episodes or instances: name -> ``[K, P]`` array (numpy or torch),
+e.g. the Pusher's ``{"target": [K, 2]}``; CartPole has none (``{}``)."""
+
+
+def check_params(params: Params | None, K: int, what: str = "task parameters") -> Params:
+    """``params`` as float32 ``[K, P]`` numpy arrays, or a one-line error naming the bad one."""
+    out: Params = {}
+    for name, value in (params or {}).items():
+        v = np.asarray(value, dtype=np.float32)
+        v = v[:, None] if v.ndim == 1 else v
+        if v.ndim != 2 or len(v) != K:
+            raise InputError(
+                f"{what}: {name!r} must have shape [{K}, P], got {list(np.shape(value))}"
+            )
+        if not np.all(np.isfinite(v)):
+            raise InputError(f"{what}: {name!r} contains NaN or inf")
+        out[name] = v
+    return out
+
+
+def align_params(params: Params, x: Any) -> Params:
+    """Each ``[K, P]`` parameter reshaped to broadcast against ``x [K, ..., L, D]``: K, then
+    a singleton for every axis between, then P (``[B, 1, 1, 2]`` against ``[B, N, T+1, S]``).
+
+    Criteria, outcomes and planner rewards receive their task parameters shaped so."""
+    return {k: v.reshape(v.shape[0], *([1] * (x.ndim - 2)), v.shape[-1]) for k, v in params.items()}
+
 
 @dataclass(frozen=True)
 class Trajectories:
@@ -24,12 +52,14 @@ class Trajectories:
         actions: ``[E, T, A]`` actions taken; padding repeats zeros.
         lengths: ``[E]`` steps each episode really ran (``<= T``).
         meta: what produced them (env id, variant, parameters, seed, versions).
+        params: the episodes' task parameters, name -> ``[E, P]`` (the Pusher's target).
     """
 
     obs: np.ndarray
     actions: np.ndarray
     lengths: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
+    params: Params = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.obs.ndim != 3 or self.actions.ndim != 3:
@@ -65,7 +95,13 @@ class Trajectories:
 
     def subset(self, index: np.ndarray | slice) -> Trajectories:
         """The episodes at ``index`` (an index array or slice), same meta."""
-        return Trajectories(self.obs[index], self.actions[index], self.lengths[index], self.meta)
+        return Trajectories(
+            self.obs[index],
+            self.actions[index],
+            self.lengths[index],
+            self.meta,
+            {k: v[index] for k, v in self.params.items()},
+        )
 
 
 @dataclass(frozen=True)
@@ -76,11 +112,13 @@ class Forecast:
         obs: ``[B, N, T+1, S]`` forecast states; ``obs[:, :, 0]`` is the real starting state.
         actions: ``[B, N, T, A]`` the policy's actions on the forecast states.
         model: the world model's kind (``"rvae"``, ``"rnn"``, ``"mlp"``).
+        params: the instances' task parameters, name -> ``[B, P]``.
     """
 
     obs: np.ndarray
     actions: np.ndarray
     model: str = ""
+    params: Params = field(default_factory=dict)
 
     @property
     def n_instances(self) -> int:

@@ -8,7 +8,7 @@ import numpy as np
 
 from competency.envs import EnvLike, as_env, env_config, env_id, make_batched
 from competency.errors import InputError
-from competency.types import Trajectories
+from competency.types import Params, Trajectories, check_params
 from competency.version import __version__
 
 
@@ -19,15 +19,18 @@ def episode_seeds(seed: int, n: int) -> np.ndarray:
 
 def run_batched(
     env: EnvLike,
-    act: Callable[[int, np.ndarray], np.ndarray],
+    act: Callable[[int, np.ndarray, Params], np.ndarray],
     seeds: np.ndarray,
     horizon: int,
     states: np.ndarray | None = None,
+    params: Params | None = None,
 ) -> Trajectories:
-    """Step ``len(seeds)`` episodes together with ``act(t, obs[K, S]) -> actions[K, A]``.
+    """Step ``len(seeds)`` episodes together with ``act(t, obs[K, S], params) -> actions[K, A]``
+    (``params``: the episodes' task parameters, name -> ``[K, P]``).
 
-    An episode that ends early is padded with its last observation and zero actions;
-    ``lengths`` says where it ended.
+    ``states [K, S]`` and ``params`` replace the starting states and task parameters the
+    seeds would draw. An episode that ends early is padded with its last observation and
+    zero actions; ``lengths`` says where it ended.
     """
     if horizon < 1:
         raise InputError(f"horizon must be >= 1, got {horizon}")
@@ -44,9 +47,10 @@ def run_batched(
     actions = np.zeros((K, horizon, A), np.float32)
     lengths = np.full(K, horizon, np.int64)
     alive = np.ones(K, bool)
-    obs[:, 0] = batch.reset(np.asarray(seeds), states)
+    obs[:, 0] = batch.reset(np.asarray(seeds), states, check_params(params, K) or None)
+    task = batch.task_params()
     for t in range(horizon):
-        a = np.asarray(act(t, obs[:, t]), np.float32)
+        a = np.asarray(act(t, obs[:, t], task), np.float32)
         if a.shape != (K, A) and not (A == 1 and a.shape == (K,)):
             raise InputError(
                 f"the policy returned actions of shape {list(a.shape)}; the env takes [{K}, {A}]"
@@ -58,7 +62,7 @@ def run_batched(
         ended = alive & done
         lengths[ended] = t + 1
         alive &= ~done
-    return Trajectories(obs, actions, lengths)
+    return Trajectories(obs, actions, lengths, params=task)
 
 
 def collect(
@@ -88,7 +92,7 @@ def collect(
     space = env.action_space
     rng = np.random.default_rng([seed, 0xAC7])
 
-    def random_actions(t: int, obs: np.ndarray) -> np.ndarray:
+    def random_actions(t: int, obs: np.ndarray, params: Params) -> np.ndarray:
         return rng.uniform(space.low, space.high, (len(obs), *space.shape))
 
     data = run_batched(env, random_actions, episode_seeds(seed, n_episodes), horizon)
@@ -102,4 +106,4 @@ def collect(
         "action_low": space.low.tolist(),
         "action_high": space.high.tolist(),
     }
-    return Trajectories(data.obs, data.actions, data.lengths, meta)
+    return Trajectories(data.obs, data.actions, data.lengths, meta, data.params)

@@ -34,6 +34,7 @@ def save_trajectories(data: Trajectories, path: str | Path) -> Path:
                 actions=data.actions,
                 lengths=data.lengths,
                 meta=np.array(json.dumps(meta)),
+                **{f"param_{k}": v for k, v in data.params.items()},
             )
 
     return atomic_write(path, write)
@@ -54,6 +55,7 @@ def load_trajectories(path: str | Path, env_id: str | None = None) -> Trajectori
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             arrays = {k: z[k] for k in ("obs", "actions", "lengths")}
+            params = {k[6:]: z[k] for k in z.files if k.startswith("param_")}
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
         raise FileFormatError(f"{path} is not a competency data file ({e})") from None
     check_header(
@@ -61,4 +63,4 @@ def load_trajectories(path: str | Path, env_id: str | None = None) -> Trajectori
     )
     if env_id is not None and meta.get("env_id") != env_id:
         raise FileFormatError(f"{path} holds data of env {meta.get('env_id')!r}, not {env_id!r}")
-    return Trajectories(arrays["obs"], arrays["actions"], arrays["lengths"], meta)
+    return Trajectories(arrays["obs"], arrays["actions"], arrays["lengths"], meta, params)

@@ -56,16 +56,24 @@ def register_envs() -> None:
 class BatchedEnv(Protocol):
     """K episodes stepped together.
 
-    ``reset(seeds [K], states [K, S] | None) -> obs [K, S]``;
-    ``step(actions [K, A]) -> (obs [K, S], done [K])``. After ``done`` the caller ignores
-    that row.
+    ``reset(seeds [K], states [K, S] | None, params | None) -> obs [K, S]``;
+    ``step(actions [K, A]) -> (obs [K, S], done [K])``; ``task_params()`` the episodes' task
+    parameters, name -> ``[K, P]`` (``{}`` for an env without any). After ``done`` the caller
+    ignores that row.
     """
 
     num_envs: int
     state_dim: int
     action_dim: int
 
-    def reset(self, seeds: np.ndarray, states: np.ndarray | None = None) -> np.ndarray: ...
+    def reset(
+        self,
+        seeds: np.ndarray,
+        states: np.ndarray | None = None,
+        params: dict[str, np.ndarray] | None = None,
+    ) -> np.ndarray: ...
+
+    def task_params(self) -> dict[str, np.ndarray]: ...
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -96,14 +104,22 @@ class GymBatch:
         self._obs = np.zeros((num_envs, self.state_dim), np.float32)
         self._done = np.zeros(num_envs, bool)
 
-    def reset(self, seeds: np.ndarray, states: np.ndarray | None = None) -> np.ndarray:
-        if states is not None:
+    def reset(
+        self,
+        seeds: np.ndarray,
+        states: np.ndarray | None = None,
+        params: dict[str, np.ndarray] | None = None,
+    ) -> np.ndarray:
+        if states is not None or params:
             raise InputError("this env cannot be reset to a given state; use reset seeds")
         self._obs = np.stack(
             [e.reset(seed=int(s))[0] for e, s in zip(self.envs, seeds, strict=True)]
         )
         self._done[:] = False
         return self._obs.astype(np.float32)
+
+    def task_params(self) -> dict[str, np.ndarray]:
+        return {}
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         actions = np.clip(actions, self._low, self._high)

@@ -236,8 +236,15 @@ class CartPoleBatch:
         self._i = 0
         self.state = np.zeros((num_envs, 4))
 
-    def reset(self, seeds: np.ndarray, states: np.ndarray | None = None) -> np.ndarray:
+    def reset(
+        self,
+        seeds: np.ndarray,
+        states: np.ndarray | None = None,
+        params: dict[str, np.ndarray] | None = None,
+    ) -> np.ndarray:
         """Start K episodes: ``seeds [K]``, optional exact starting ``states [K, 4]``."""
+        if params:
+            raise InputError(f"CartPole has no task parameters, got {sorted(params)}")
         self._episodes = [
             _Episode(seeding.np_random(int(s))[0], self.params, self.noise) for s in seeds
         ]
@@ -248,6 +255,10 @@ class CartPoleBatch:
         self._noisy = np.flatnonzero(self._frac > 0)
         self._i = NOISE_BLOCK
         return self.state.astype(np.float32)
+
+    def task_params(self) -> dict[str, np.ndarray]:
+        """CartPole's task has no parameters."""
+        return {}
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Apply ``actions [K, 1]``; returns next obs ``[K, 4]`` and done ``[K]``."""

@@ -32,8 +32,9 @@ from torch import Tensor
 from competency.errors import InputError
 from competency.models.base import WorldModel, action_bounds
 
-Reward = Callable[[Tensor, Tensor], Tensor]
-"""``reward(states[..., H, S], actions[..., H, A]) -> [..., H]`` per-step rewards."""
+Reward = Callable[..., Tensor]
+"""``reward(states[k, M, H, S], actions[k, M, H, A], **params) -> [k, M, H]`` per-step
+rewards; each task parameter ``[k, P]`` arrives as ``[k, 1, 1, P]`` (the Pusher's target)."""
 
 
 @dataclass(frozen=True)
@@ -46,8 +47,9 @@ class MPCConfig:
     """M, action sequences sampled per problem and step [500-1000]."""
     gamma: float = 10.0
     """Reward-weighting temperature [0.5-20]; larger trusts the best candidate more."""
-    sigma: float = 0.9
-    """Std of the sampling noise, in action units [0.8-0.9]."""
+    sigma: float | None = None
+    """Std of the sampling noise, in action units [0.8-0.9]; None: the task's
+    (`competency.tasks.Task.planner_sigma`), else 0.9."""
     beta: float = 0.7
     """Filter coefficient in (0, 1] [0.6-0.9]; 1 disables the smoothing."""
     max_rows: int | None = None
@@ -61,7 +63,7 @@ class MPCConfig:
             raise InputError(f"MPC candidates M must be >= 1, got {self.candidates}")
         if not 0.0 < self.beta <= 1.0:
             raise InputError(f"MPC beta must lie in (0, 1], got {self.beta}")
-        if not self.sigma >= 0.0 or not self.gamma >= 0.0:
+        if not (self.sigma is None or self.sigma >= 0.0) or not self.gamma >= 0.0:
             raise InputError(f"MPC sigma and gamma must be >= 0, got {self.sigma}, {self.gamma}")
         if self.max_rows is not None and self.max_rows < 1:
             raise InputError(f"MPC max_rows must be >= 1, got {self.max_rows}")
@@ -72,13 +74,15 @@ class MPCCarry(NamedTuple):
 
     mean ``[K, H, A]`` warm start; prev ``[K, A]`` last executed action; model_state the
     planning model's state after the real history (its ``s`` is replaced by each new obs);
-    generator the planner's sampling stream.
+    generator the planner's sampling stream; params the problems' task parameters
+    (name -> ``[K, P]``, e.g. the Pusher's target) for the reward.
     """
 
     mean: Tensor
     prev: Tensor
     model_state: Any
     generator: torch.Generator
+    params: dict[str, Tensor]
 
 
 def map_state(fn: Callable[[Tensor], Tensor], state: Any) -> Any:
@@ -111,9 +115,13 @@ class MPCPolicy:
         self.seed = seed
 
     def reset(
-        self, s0: Tensor, task: Any = None, generator: torch.Generator | None = None
+        self,
+        s0: Tensor,
+        task: dict[str, Tensor] | None = None,
+        generator: torch.Generator | None = None,
     ) -> MPCCarry:
-        """Start K problems at ``s0 [K, S]``.
+        """Start K problems at ``s0 [K, S]`` with task parameters ``task`` (name ->
+        ``[K, P]``, given to the reward).
 
         ``generator`` is the planner's sampling stream (`forecast` passes its own, `rollout`
         one seeded by the episodes' seeds); without one, the stream is fixed by ``seed``
@@ -127,7 +135,16 @@ class MPCPolicy:
             stream = int(np.random.SeedSequence([self.seed, key]).generate_state(1)[0])
             generator = torch.Generator(device=s0.device).manual_seed(stream)
         zeros = s0.new_zeros(K, A)
-        return MPCCarry(s0.new_zeros(K, H, A), zeros, self.model.init_state(s0), generator)
+        params = {}
+        for name, value in (task or {}).items():
+            v = torch.as_tensor(value, dtype=s0.dtype, device=s0.device)
+            v = v[:, None] if v.ndim == 1 else v
+            if v.ndim != 2 or len(v) != K:
+                raise InputError(
+                    f"task parameter {name!r} must have shape [{K}, P], got {list(v.shape)}"
+                )
+            params[name] = v
+        return MPCCarry(s0.new_zeros(K, H, A), zeros, self.model.init_state(s0), generator, params)
 
     @torch.inference_mode()
     def act(self, carry: MPCCarry, obs: Tensor) -> tuple[MPCCarry, Tensor]:
@@ -146,17 +163,26 @@ class MPCPolicy:
                 carry.prev[i:j],
                 map_state(lambda x, i=i, j=j: x[i:j], state),
                 carry.generator,
+                {name: v[i:j] for name, v in carry.params.items()},
             )
         a = new_mean[:, 0]
         next_state, _ = self.model.step(state, a, None)  # follow the real history
-        return MPCCarry(new_mean, a, next_state, carry.generator), a
+        return carry._replace(mean=new_mean, prev=a, model_state=next_state), a
 
-    def _refine(self, mean: Tensor, prev: Tensor, state: Any, generator: torch.Generator) -> Tensor:
+    def _refine(
+        self,
+        mean: Tensor,
+        prev: Tensor,
+        state: Any,
+        generator: torch.Generator,
+        params: dict[str, Tensor],
+    ) -> Tensor:
         """One PDDM refinement for k problems: ``mean [k, H, A]`` -> new mean."""
         c = self.config
         k, H, A = mean.shape
         M = c.candidates
-        eps = c.sigma * torch.randn(k, M, H, A, generator=generator, device=mean.device)
+        sigma = 0.9 if c.sigma is None else c.sigma
+        eps = sigma * torch.randn(k, M, H, A, generator=generator, device=mean.device)
         cand = torch.empty_like(eps)
         last = prev[:, None].expand(k, M, A)
         for t in range(H):  # the action filter of PDDM's code
@@ -170,7 +196,11 @@ class MPCPolicy:
         for t in range(H):
             rows, s = self.model.step(rows, flat[:, t], None)
             states[:, t] = s
-        r = self.reward(states.reshape(k, M, H, -1), cand)
+        r = self.reward(
+            states.reshape(k, M, H, -1),
+            cand,
+            **{name: v[:, None, None] for name, v in params.items()},
+        )
         if r.shape != (k, M, H):
             raise InputError(
                 f"the task reward returned shape {list(r.shape)}; expected "

@@ -14,6 +14,7 @@ import numpy as np  # noqa: E402
 
 from competency._io import atomic_write  # noqa: E402
 from competency.evaluate import Evaluation  # noqa: E402
+from competency.outcomes import Outcome  # noqa: E402
 
 MODEL_NAMES = {
     "rvae": "Recurrent VAE",
@@ -84,6 +85,68 @@ def spread_plot(ev: Evaluation, path: Path) -> Path:
         ylabel="instances",
         title=f"Spread of true probabilities: {ev.task}",
     )
+    fig.tight_layout()
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
+    plt.close(fig)
+    return path
+
+
+def _never_bin(values: np.ndarray, top: float) -> np.ndarray:
+    """``values`` with inf ("never happened") moved to ``top``, the "never" bar."""
+    return np.where(np.isfinite(values), values, top)
+
+
+def outcome_histograms(
+    outcomes: tuple[Outcome, ...],
+    real: np.ndarray | dict[str, np.ndarray],
+    forecasts: dict[str, np.ndarray],
+    path: Path,
+    title: str = "",
+    horizon_s: float | None = None,
+    single: tuple[str, ...] = ("rnn",),
+) -> Path:
+    """One panel per outcome: the histogram of R real rollouts' values beside each model's
+    forecast values (paper Figure 5). A model in ``single`` (the deterministic RNN) is one
+    marker at its one forecast. Values of inf ("never", e.g. no contact) go to a "never"
+    bar past ``horizon_s``.
+
+    Args:
+        outcomes: the outcomes, one panel each.
+        real: outcome name -> ``[R]`` values of the real rollouts.
+        forecasts: model kind -> {outcome name -> ``[N]`` values}.
+    """
+    n = len(outcomes)
+    cols = 2 if n > 1 else 1
+    rows = (n + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(5.5 * cols, 3.6 * rows), squeeze=False)
+    colors = {"rvae": "tab:blue", "mlp": "tab:orange", "rnn": "tab:green"}
+    for ax, o in zip(axes.flat, outcomes, strict=False):
+        r = np.asarray(real[o.name], np.float64)
+        everything = [r] + [np.asarray(f[o.name], np.float64) for f in forecasts.values()]
+        finite = np.concatenate([v[np.isfinite(v)] for v in everything] + [np.zeros(1)])
+        never = any(np.isinf(v).any() for v in everything)
+        high = horizon_s if (never and horizon_s is not None) else float(finite.max())
+        high = max(high, float(finite.max()), 1e-6)
+        width = high / 20
+        top = high + width if never else high
+        bins = np.linspace(0.0, top + (width if never else 0.0), 22 if never else 21)
+        ax.hist(_never_bin(r, top), bins=bins, color="gray", alpha=0.5, label="real")
+        for kind, f in forecasts.items():
+            v = _never_bin(np.asarray(f[o.name], np.float64), top)
+            label = MODEL_NAMES.get(kind, kind)
+            if kind in single:
+                ax.plot([v[0]], [0], "D", ms=10, color=colors.get(kind), label=label, clip_on=False)
+            else:
+                ax.hist(v, bins=bins, histtype="step", lw=2, color=colors.get(kind), label=label)
+        ax.set(xlabel=f"{o.description} ({o.unit})", ylabel="runs")
+        if never:
+            ticks = list(np.linspace(0, high, 4).round(1)) + [top + width / 2]
+            ax.set_xticks(ticks, [f"{t:g}" for t in ticks[:-1]] + ["never"])
+        ax.legend(fontsize=7)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
     plt.close(fig)
