@@ -1,9 +1,12 @@
 """Pusher on MuJoCo: the env's physics, observation, batched twin, task and outcomes."""
 
+from dataclasses import replace
+
 import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+import torch
 from gymnasium.utils.env_checker import check_env
 
 import competency as cp
@@ -167,3 +170,74 @@ def test_reset_to_a_given_state_and_target_in_the_env_and_its_twin():
 def test_bad_reset_options_are_refused(options, match):
     with pytest.raises(cp.InputError, match=match):
         PusherEnv().reset(seed=0, options=options)
+
+
+def _still(T=10, ball=(0.1, 0.0)):
+    """``[T+1, 12]`` a folded-out arm at rest pointing along +y, the ball at rest at ``ball``."""
+    obs = np.zeros((T + 1, 12), np.float32)
+    obs[:, 0:2] = (0.0, 0.21)  # fingertip
+    obs[:, 2:4] = (0.0, 1.0)  # shoulder at +90 degrees
+    obs[:, 5:7] = (1.0, 0.0)  # elbow straight
+    obs[:, 8:10] = ball
+    return obs
+
+
+def test_pusher_outcomes_on_hand_made_trajectories():
+    task = cp.get_task("pusher-deterministic")
+    p, dt = cp.envs.PusherParams(), task.dt
+    T = 10
+    a = _still(T)  # ball rolls onto the target at step 6 and stops there
+    a[:, 8] = np.minimum(0.1 + 0.02 * np.arange(T + 1), 0.2)
+    a[:6, 10] = 0.2
+    b = _still(T, ball=(0.0, 0.23))  # ball touches the fingertip; elbow at its limit twice
+    b[3:5, 5:7] = (np.cos(2.99), np.sin(2.99))
+    b[7, 10:12] = (0.6, 0.8)  # a 1 m/s kick
+    obs = np.stack([a, b])
+    acts = np.zeros((2, T, 2), np.float32)
+    params = {"target": np.array([[0.2, 0.0], [0.2, 0.0]], np.float32)}
+    out = {o.name: o(obs, acts, params) for o in task.outcomes}
+    np.testing.assert_array_equal(task.success(obs, acts, params), [True, False])
+    # within 5 cm from step 2 on, but too fast (0.2 m/s) until step 6
+    np.testing.assert_allclose(out["time_to_target"], [6 * dt, np.inf])
+    np.testing.assert_allclose(out["stuck_time"], [0.0, 2 * dt])
+    np.testing.assert_allclose(out["first_contact"], [np.inf, 0.0])
+    np.testing.assert_allclose(out["max_speed"], [0.2, 1.0], atol=1e-6)
+    # the same criterion on a forecast [B, N, ...] takes the target [B, 2]
+    fc = cp.Forecast(
+        np.stack([obs, obs]).transpose(1, 0, 2, 3), np.zeros((2, 2, T, 2)), "x", params
+    )
+    np.testing.assert_array_equal(cp.probability(fc, task.success), [1.0, 0.0])
+    assert p.success_radius == 0.05
+
+
+def test_the_planner_reward_takes_each_problems_target():
+    task = cp.get_task("pusher-deterministic")
+    states = torch.zeros(2, 3, 4, 12)
+    states[..., 8:10] = torch.tensor([0.1, 0.0])
+    target = torch.tensor([[0.1, 0.0], [-0.1, 0.0]])[:, None, None]
+    r = task.reward(states, torch.zeros(2, 3, 4, 2), target=target)
+    assert r.shape == (2, 3, 4) and bool((r[0] > r[1]).all())
+
+
+def test_a_pusher_target_outside_the_arena_is_refused_by_forecast_and_env():
+    env = PusherEnv()
+    batch = env.batched(1)
+    with pytest.raises(cp.InputError, match="outside the arena"):
+        batch.reset(np.array([0]), params={"target": np.array([[0.0, 0.35]])})
+
+
+def test_pusher_end_to_end_with_the_mpc_agent_on_the_tiny_preset(tiny):
+    from competency.pipeline import run_experiment
+
+    task = cp.get_task("pusher-partially-observable")
+    preset = replace(tiny, n_instances=3, n_real=2, n_samples=2)
+    exp = run_experiment(task, preset, seed=0, progress=False)
+    ev = exp.evaluation
+    assert ev.agent == "mpc" and ev.params["target"].shape == (3, 2)
+    assert set(ev.scores) == {"rvae", "rnn", "mlp"}
+    for s in ev.scores.values():
+        assert s.probabilities.shape == (3,) and 0.0 <= s.brier <= 1.0
+    # the real targets are the ones the seeds draw
+    s0, params = task.instances(ev.instance_seeds)
+    np.testing.assert_allclose(params["target"], ev.params["target"])
+    np.testing.assert_allclose(s0, ev.s0)
