@@ -452,6 +452,37 @@ def histogram(
     )
 
 
+@app.command("reproduce")
+def reproduce_cmd(
+    preset: PresetOpt = "quick",
+    out: Annotated[
+        Path, typer.Option(help="Folder of every stage's artefacts and the report.")
+    ] = Path("reproduce"),
+    variant: Annotated[
+        list[str] | None, typer.Option(help="Only these variants (repeatable); default: all five.")
+    ] = None,
+    seed: Seed = 0,
+    device: Device = "cpu",
+) -> None:
+    """The paper's experiments on all five variants: data, the three models and the planner,
+    ground truth with the agent in the loop, forecasts, tables, figures, an HTML report.
+    Stages are cached under OUT: a rerun (after a kill, say) skips what is finished."""
+    from competency.reproduce import VARIANTS, reproduce
+
+    _seed_everything(seed)
+    dev = _device(device)
+    path = reproduce(
+        get_preset(preset),
+        out,
+        seed,
+        dev,
+        tuple(variant) if variant else VARIANTS,
+        command=f"competency {' '.join(sys.argv[1:])}",
+        log=lambda line: console.print(line, highlight=False, soft_wrap=True),
+    )
+    console.print(f"report -> {path} and {path.with_suffix('.html')}")
+
+
 @app.command()
 def demo(
     out: Annotated[Path, typer.Option(help="Report folder.")] = Path("demo-report"),

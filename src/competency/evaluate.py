@@ -179,6 +179,8 @@ class ModelScore:
     ece: float
     calibration: tuple[np.ndarray, np.ndarray]
     seconds: float
+    decomposition: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Brier = reliability - resolution + uncertainty (`brier_decomposition`)."""
 
 
 @dataclass
@@ -283,17 +285,45 @@ def score_model(
         model, policy, ev.s0, task.horizon, n_samples, seed, device=device, params=ev.params
     )
     f = probability(fc, task.success)
+    return score_probabilities(ev, f, name or model.kind, n_samples, time.perf_counter() - t0, seed)
+
+
+def brier_decomposition(f: np.ndarray, o: np.ndarray) -> tuple[float, float, float]:
+    """Murphy's decomposition of the Brier score, (reliability, resolution, uncertainty),
+    over the distinct forecast values (k / N), so that Brier = rel - res + unc exactly."""
+    f, o = np.asarray(f, np.float64), np.asarray(o, np.float64)
+    base = o.mean()
+    values, which = np.unique(f, return_inverse=True)
+    counts = np.bincount(which, minlength=len(values))
+    freq = np.bincount(which, weights=o, minlength=len(values)) / counts
+    rel = float(np.sum(counts * (values - freq) ** 2) / len(f))
+    res = float(np.sum(counts * (freq - base) ** 2) / len(f))
+    return rel, res, float(base * (1 - base))
+
+
+def score_probabilities(
+    ev: Evaluation,
+    f: np.ndarray,
+    name: str,
+    n_samples: int,
+    seconds: float = 0.0,
+    seed: int = 0,
+) -> ModelScore:
+    """Score forecast probabilities ``f [B]`` of model ``name`` against ``ev``'s outcomes
+    (Brier, its bootstrap interval, ECE, calibration curve, decomposition); kept in ``ev``."""
+    f = np.asarray(f, np.float64)
     o = ev.outcomes.astype(np.float64)
     sq = (f - o) ** 2
     frac, mean_pred = calibration_curve(o, f, n_bins=10, strategy="uniform")
     score = ModelScore(
-        name or model.kind,
+        name,
         f,
         brier_score(f, ev.outcomes),
         bootstrap_interval(sq, seed=seed),
         expected_calibration_error(f, o),
         (mean_pred, frac),
-        time.perf_counter() - t0,
+        seconds,
+        brier_decomposition(f, o),
     )
     ev.scores[score.model] = score
     ev.n_samples = n_samples

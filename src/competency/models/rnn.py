@@ -27,6 +27,9 @@ class RNNConfig:
     """Width of the output MLP's hidden layers."""
     head_layers: int = 1
     """Hidden layers of the output MLP (one keeps a planner step close to a bare GRU step)."""
+    free_running: bool = False
+    """Train on the model's own predictions fed back (the loss of an open-loop rollout
+    over each training window) instead of one-step teacher forcing."""
 
 
 class DeterministicRNN(WorldModel):
@@ -55,6 +58,21 @@ class DeterministicRNN(WorldModel):
         self, batch: Batch, anneal: float = 1.0, generator: torch.Generator | None = None
     ) -> tuple[Tensor, dict[str, float]]:
         s, s_next = batch.obs[:, :-1], batch.obs[:, 1:]
+        if self.config.free_running:
+            return self._free_running_loss(batch)
         h, _ = self.gru(self.norm.inputs(s, batch.actions))
         mse = masked_mean(((self.out(h) - self.norm.delta(s, s_next)) ** 2).sum(-1), batch.mask)
+        return mse, {"mse": mse.item()}
+
+    def _free_running_loss(self, batch: Batch) -> tuple[Tensor, dict[str, float]]:
+        """Squared error of an open-loop rollout from each window's first state, in units of
+        the per-step change's std (so it matches the one-step loss at the first step)."""
+        obs, actions = batch.obs, batch.actions
+        Bt, T, _ = actions.shape
+        state = self.init_state(obs[:, 0])
+        errs = []
+        for t in range(T):
+            state, s = self.step(state, actions[:, t])
+            errs.append((((s - obs[:, t + 1]) / self.norm.d_std) ** 2).sum(-1))
+        mse = masked_mean(torch.stack(errs, 1), batch.mask)
         return mse, {"mse": mse.item()}

@@ -1,0 +1,229 @@
+"""The report of `competency.reproduce`: the paper's tables per environment (Brier with a
+95% bootstrap interval and the oracle's floor, ECE, Murphy's decomposition), its figures
+(calibration per variant, outcome histograms, spread of true probabilities), competency
+statements next to what happened, and how long each stage took. One Markdown summary with
+PNGs beside it, and one self-contained HTML file with the same content (figures embedded).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import platform
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from competency._io import atomic_write
+from competency.evaluate import bootstrap_interval
+from competency.outcomes import statement
+from competency.report import MODEL_NAMES, calibration_plot, spread_plot
+from competency.tasks import get_task
+from competency.version import __version__
+
+COLUMNS = ("rvae", "mlp", "rnn")
+"""Table columns in the paper's order, then the oracle."""
+
+
+def _env_tables(results: dict[str, Any], env: str, variants: list[str]) -> list[list[str]]:
+    """Markdown tables (as lists of lines) for one environment: Brier, ECE, decomposition."""
+    head = ["variant", *(MODEL_NAMES[k] for k in COLUMNS), "Oracle (floor)"]
+    brier, ece, dec = [head], [head[:-1]], [head[:-1]]
+    pooled: dict[str, list[np.ndarray]] = {k: [] for k in COLUMNS}
+    oracle = []
+    for v in variants:
+        ev = results[v].evaluation
+        o = ev.outcomes.astype(np.float64)
+        row, row_ece, row_dec = [v], [v], [v]
+        best = min(ev.scores[k].brier for k in COLUMNS if k in ev.scores)
+        for k in COLUMNS:
+            s = ev.scores.get(k)
+            if s is None:
+                row += ["-"]
+                row_ece += ["-"]
+                row_dec += ["-"]
+                continue
+            cell = f"{s.brier:.3f} [{s.brier_interval[0]:.3f}-{s.brier_interval[1]:.3f}]"
+            row.append(f"**{cell}**" if s.brier == best else cell)
+            row_ece.append(f"{s.ece:.3f}")
+            rel, res, unc = s.decomposition
+            row_dec.append(f"{rel:.3f} / {res:.3f} / {unc:.3f}")
+            pooled[k].append((s.probabilities - o) ** 2)
+        row.append(f"{ev.oracle:.3f}")
+        oracle.append(ev.oracle)
+        brier.append(row)
+        ece.append(row_ece)
+        dec.append(row_dec)
+    if len(variants) > 1:
+        avg = [f"{env} average"]
+        for k in COLUMNS:
+            if len(pooled[k]) == len(variants):
+                sq = np.concatenate(pooled[k])
+                lo, hi = bootstrap_interval(sq)
+                avg.append(f"{sq.mean():.3f} [{lo:.3f}-{hi:.3f}]")
+            else:
+                avg.append("-")
+        avg.append(f"{np.mean(oracle):.3f}")
+        brier.append(avg)
+    return [brier, ece, dec]
+
+
+def _markdown_table(rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(rows[0]) + " |", "|---" * len(rows[0]) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows[1:]]
+    return "\n".join(lines)
+
+
+def _statements(ev: Any, description: str, n: int = 2) -> list[str]:
+    """Each model's statement for the ``n`` instances with true p nearest a half."""
+    lines = []
+    which = np.argsort(np.abs(ev.true_p - 0.5), kind="stable")[:n]
+    for i in which:
+        lines.append(f"Instance {int(ev.instance_seeds[i])}:")
+        for k, s in ev.scores.items():
+            hits = int(round(s.probabilities[i] * ev.n_samples))
+            text = statement(hits, ev.n_samples, description).text
+            lines.append(f"  {MODEL_NAMES.get(k, k)}: {text}")
+        real = statement(int(ev.true_successes[i]), ev.n_real, description, runs="real runs")
+        lines.append(
+            f"  Real environment: {real.text.replace('confidence', 'of runs')}; the scored "
+            f"run {'succeeded' if ev.outcomes[i] else 'failed'}"
+        )
+    return lines
+
+
+def _html(markdown: str, out: Path) -> str:
+    """A self-contained HTML rendering of our own Markdown (tables, images, headings,
+    code blocks, paragraphs), with the images embedded."""
+    parts, in_code, table = [], False, []
+
+    def flush_table() -> None:
+        if not table:
+            return
+        cells = [[c.strip() for c in r.strip("|").split("|")] for r in table]
+        body = "".join(
+            "<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>" for r in cells[2:]
+        )
+        head = "".join(f"<th>{_inline(c)}</th>" for c in cells[0])
+        parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+        table.clear()
+
+    def _inline(text: str) -> str:
+        text = html.escape(text)
+        text = re.sub(r"\*\*(.+?)\*\*", r"<b>\1</b>", text)
+        return re.sub(r"`(.+?)`", r"<code>\1</code>", text)
+
+    for line in markdown.splitlines():
+        if line.startswith("```"):
+            flush_table()
+            parts.append("</pre>" if in_code else "<pre>")
+            in_code = not in_code
+            continue
+        if in_code:
+            parts.append(html.escape(line))
+            continue
+        if line.startswith("|"):
+            table.append(line)
+            continue
+        flush_table()
+        image = re.fullmatch(r"!\[(.*?)\]\((.+?)\)", line.strip())
+        if image:
+            data = base64.b64encode((out / image.group(2)).read_bytes()).decode()
+            parts.append(
+                f'<figure><img alt="{html.escape(image.group(1))}" '
+                f'src="data:image/png;base64,{data}"><figcaption>'
+                f"{html.escape(image.group(1))}</figcaption></figure>"
+            )
+        elif line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            parts.append(f"<h{level}>{_inline(line.lstrip('#').strip())}</h{level}>")
+        elif line.strip():
+            parts.append(f"<p>{_inline(line)}</p>")
+    flush_table()
+    style = (
+        "body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
+        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;"
+        "padding:4px 8px;text-align:right}td:first-child,th:first-child{text-align:left}"
+        "img{max-width:100%}figure{display:inline-block;margin:0.5em}pre{background:#f6f6f6;"
+        "padding:1em;overflow-x:auto}"
+    )
+    return (
+        f"<!doctype html><html><head><meta charset='utf-8'><title>competency reproduce"
+        f"</title><style>{style}</style></head><body>{''.join(parts)}</body></html>\n"
+    )
+
+
+def write_paper_report(
+    results: dict[str, Any],
+    out: Path,
+    preset: Any,
+    seed: int,
+    device: torch.device,
+    command: str,
+    wall: float,
+    stages: Any,
+) -> Path:
+    """Write ``report.md``, ``report.html`` and the figures under ``out``; returns the
+    Markdown file."""
+    from competency.reproduce import ENVIRONMENTS
+
+    machine = (
+        f"{platform.machine()}, {torch.get_num_threads()} torch threads"
+        if device.type == "cpu"
+        else torch.cuda.get_device_name(device)
+    )
+    done = len(stages.ran)
+    md = [
+        "# Competency assessment: the paper's experiments",
+        f"Command: `{command or 'competency reproduce'}`; preset `{preset.name}`, seed {seed}, "
+        f"competency {__version__}, device {device} ({machine}). Wall time of this run "
+        f"{wall:.0f} s ({done} stages run, {len(stages.skipped)} reused from an earlier run).",
+        f"Sizes: {preset.n_episodes} random-action episodes x {preset.collect_horizon} steps "
+        f"per variant; {preset.n_instances} instances, N = {preset.n_samples} forecasts and "
+        f"R = {preset.n_real} real rollouts per instance; agent: "
+        f"{preset.agent or 'the task default'}; planner M = {preset.mpc.candidates}, "
+        f"H = {preset.mpc.horizon}.",
+        "Each cell: Brier score [95% bootstrap interval over instances]; lowest in bold. The "
+        "oracle is the floor: the mean over instances of an unbiased estimate of p(1 - p) "
+        "from the R real rollouts.",
+    ]
+    for env, variants in ENVIRONMENTS.items():
+        variants = [v for v in variants if v in results]
+        if not variants:
+            continue
+        brier, ece, dec = _env_tables(results, env, variants)
+        md += [
+            f"## {env}",
+            f"### Brier score ({env})",
+            _markdown_table(brier),
+            "### Expected calibration error (10 bins)",
+            _markdown_table(ece),
+            "### Brier decomposition: reliability / resolution / uncertainty",
+            _markdown_table(dec),
+        ]
+        for v in variants:
+            r = results[v]
+            ev = r.evaluation
+            calibration_plot(ev, out / v / "calibration.png")
+            spread_plot(ev, out / v / "true_probabilities.png")
+            middle = np.mean((ev.true_p > 0.05) & (ev.true_p < 0.95))
+            md += [
+                f"### {v}",
+                f"Real success rate {ev.outcomes.mean():.1%}; {middle:.0%}"
+                " of instances have a true probability strictly between 5% and 95%. Stage "
+                "times: " + ", ".join(f"{k} {t:.0f} s" for k, t in ev.seconds.items()) + ".",
+                f"![calibration {v}]({v}/calibration.png)",
+                f"![true probabilities {v}]({v}/true_probabilities.png)",
+            ]
+            if r.histogram is not None:
+                md.append(f"![outcomes {v}]({v}/{r.histogram.name})")
+            lines = _statements(ev, get_task(v).success.description)
+            md += ["```", *lines, "```"]
+    text = "\n\n".join(md) + "\n"
+    path = atomic_write(out / "report.md", lambda tmp: tmp.write_text(text))
+    page = _html(text, out)
+    atomic_write(out / "report.html", lambda tmp: tmp.write_text(page))
+    return path
