@@ -1,0 +1,81 @@
+"""`competency reproduce`: cached, resumable stages and the report they leave."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import competency as cp
+from competency import reproduce as rp
+from competency.presets import get_preset
+from competency.report.paper import _env_tables
+
+VARIANTS = ("cartpole-stochastic", "pusher-stochastic")
+
+
+@pytest.fixture(scope="module")
+def small():
+    return replace(get_preset("tiny"), n_instances=4, n_real=2, n_samples=2)
+
+
+def test_a_killed_run_resumes_without_redoing_finished_stages(tmp_path, small, monkeypatch):
+    out = tmp_path / "run"
+    real_truth = rp._save_truth
+    calls = {"n": 0}
+
+    def killed_in_the_second_truth(ev, path):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt  # as if the process were killed mid-stage
+        real_truth(ev, path)
+
+    monkeypatch.setattr(rp, "_save_truth", killed_in_the_second_truth)
+    with pytest.raises(KeyboardInterrupt):
+        rp.reproduce(small, out, variants=VARIANTS, log=lambda line: None)
+    first = {p.relative_to(out): p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
+    assert not (out / "pusher-stochastic" / "truth.npz").exists()  # the stage in progress
+    assert not list(out.rglob(".*.npz"))  # ... left no torn temporary file
+    monkeypatch.setattr(rp, "_save_truth", real_truth)
+
+    log: list[str] = []
+    path = rp.reproduce(small, out, variants=VARIANTS, log=log.append)
+    # every artefact of the first run is untouched; the rest ran once
+    for rel, mtime in first.items():
+        assert (out / rel).stat().st_mtime_ns == mtime, rel
+    skipped = [line for line in log if "skipped" in line]
+    assert len(skipped) == len([p for p in first if str(p).endswith(".stage.json")])
+    assert any("pusher-stochastic/truth.npz:" in line for line in log)
+    text = path.read_text()
+    assert "| cartpole-stochastic |" in text and "| pusher-stochastic |" in text
+    assert (out / "pusher-stochastic" / "outcomes.png").stat().st_size > 10_000
+    page = (out / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == 2 * 2 + 1  # calibration, spread; histogram
+
+    # a third run redoes nothing; a changed size redoes the stages that depend on it
+    log.clear()
+    rp.reproduce(small, out, variants=VARIANTS, log=log.append)
+    assert not [line for line in log if line.endswith(" ...")]
+    log.clear()
+    rp.reproduce(replace(small, n_samples=3), out, variants=VARIANTS[:1], log=log.append)
+    redone = [line.split()[0] for line in log if line.endswith(" ...")]
+    assert redone == [f"cartpole-stochastic/forecast-{k}.npy" for k in ("rvae", "rnn", "mlp")]
+
+
+def test_the_tables_hold_every_model_and_the_oracle(tmp_path, small):
+    stages = rp.Stages(tmp_path, log=lambda line: None)
+    result = rp.run_variant("cartpole-deterministic", small, stages)
+    ev = result.evaluation
+    assert set(ev.scores) == {"rvae", "rnn", "mlp"} and ev.oracle >= 0
+    for s in ev.scores.values():
+        rel, res, unc = s.decomposition
+        assert rel - res + unc == pytest.approx(s.brier, abs=1e-9)
+    brier, ece, dec = _env_tables(
+        {"cartpole-deterministic": result}, "CartPole", ["cartpole-deterministic"]
+    )
+    assert brier[0][-1] == "Oracle (floor)" and len(brier) == 2 and len(ece) == len(dec) == 2
+    assert np.isfinite(float(brier[1][1].split()[0].strip("*")))
+
+
+def test_unknown_variant_is_refused(tmp_path, small):
+    with pytest.raises(cp.UnknownNameError, match="unknown variant 'pusher-windy'"):
+        rp.reproduce(small, tmp_path, variants=("pusher-windy",))
