@@ -24,7 +24,7 @@ from competency.evaluate import Evaluation, outcome_samples
 from competency.forecast import forecast
 from competency.models import MODELS, WorldModel, load_model, make_model, train
 from competency.outcomes import statement, statements
-from competency.pipeline import run_experiment, train_models
+from competency.pipeline import run_experiment, train_models, train_planner
 from competency.policies import Policy
 from competency.presets import PRESETS, get_preset
 from competency.report import (
@@ -433,7 +433,7 @@ def histogram(
         if not models:
             models, _ = train_models(data, p, seed=seed, device=dev)
         if needs_plan:
-            plan = train_models(data, p, ("rnn",), seed + 1, dev)[0]["rnn"]
+            plan = train_planner(data, p, seed, dev)
     policy = task.make_agent(agent, plan, p.mpc if agent in PLANNING_AGENTS else None)
     values, forecasts = outcome_samples(task, policy, models, instance, real, samples, seed, dev)
     s0, params = task.instances([instance])

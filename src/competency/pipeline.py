@@ -47,6 +47,20 @@ def train_models(
     return models, seconds
 
 
+def train_planner(
+    data: Trajectories,
+    preset: Preset,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    progress: bool = True,
+) -> WorldModel:
+    """The MPC agent's planning RNN (``preset.planner``), trained on the same random-action
+    data as the PWMs with its own seed ``seed + 1`` (paper section III-B)."""
+    model = make_model("rnn", data, preset.planner, seed=seed + 1)
+    train(model, data, preset.train, seed=seed + 1, device=device, progress=progress)
+    return model
+
+
 def run_experiment(
     task: Task,
     preset: Preset,
@@ -82,10 +96,9 @@ def run_experiment(
         models, train_s = train_models(data, preset, seed=seed, device=device, progress=progress)
         seconds.update({f"train {k}": v for k, v in train_s.items()})
     if agent in PLANNING_AGENTS and planner is None:
-        # the planning model is its own deterministic RNN, trained on the same random-action
-        # data as the PWMs with another seed (paper section III-B)
-        planners, train_s = train_models(data, preset, ("rnn",), seed + 1, device, progress)
-        planner, seconds["train planner"] = planners["rnn"], train_s["rnn"]
+        t0 = time.perf_counter()
+        planner = train_planner(data, preset, seed, device, progress)
+        seconds["train planner"] = time.perf_counter() - t0
     policy = task.make_agent(agent, planner, preset.mpc if agent in PLANNING_AGENTS else None)
     ev = ground_truth(task, policy, preset.n_instances, preset.n_real, seed=seed, device=device)
     ev.seconds = {**seconds, **ev.seconds}

@@ -44,6 +44,10 @@ class Preset:
     """The agent assessed (None: the task's default, the LQR on CartPole)."""
     mpc: MPCConfig = field(default_factory=MPCConfig)
     """Planner settings when the agent is ``"mpc"``."""
+    planner: RNNConfig = field(default_factory=lambda: RNNConfig(l1=True))
+    """The MPC agent's planning RNN (its own, trained on the same data with another seed).
+    An absolute-error loss: with squared error the Pusher's resting ball drifted 4 cm in
+    8 planned steps, with absolute error 2 mm (median, on the agent's own trajectories)."""
 
     def model_config(self, kind: str) -> object:
         """The config of model ``kind`` in this preset."""
@@ -65,6 +69,7 @@ PRESETS: dict[str, Preset] = {
             rvae=RVAEConfig(hidden=16, latent=2, head=16),
             rnn=RNNConfig(hidden=16, head=16),
             mlp=MLPConfig(hidden=16, layers=2),
+            planner=RNNConfig(hidden=16, head=16, l1=True),
             n_instances=6,
             n_samples=8,
             n_real=6,
@@ -78,6 +83,7 @@ PRESETS: dict[str, Preset] = {
             rvae=RVAEConfig(hidden=64, head=64),
             rnn=RNNConfig(hidden=64, head=64),
             mlp=MLPConfig(hidden=64),
+            planner=RNNConfig(hidden=64, head=64, l1=True),
             n_instances=200,
             n_samples=100,
             n_real=100,

@@ -167,10 +167,10 @@ def run_variant(
         ),
     )
 
-    def trainer(kind: str, model_seed: int) -> Callable[[Path], None]:
+    def trainer(kind: str, model_seed: int, config: Any) -> Callable[[Path], None]:
         def make(path: Path) -> None:
             data = load_trajectories(data_path, env_id=task.env_id)
-            model = make_model(kind, data, preset.model_config(kind), seed=model_seed)
+            model = make_model(kind, data, config, seed=model_seed)
             state = path.with_name(path.name + ".train-state")
             train(
                 model,
@@ -186,26 +186,22 @@ def run_variant(
 
         return make
 
-    def train_config(kind: str, model_seed: int) -> dict[str, Any]:
-        return {
+    def training(name: str, kind: str, model_seed: int, config: Any) -> tuple[Path, str]:
+        key = {
             "stage": "train",
             "data": data_key,
             "kind": kind,
-            "model": asdict(preset.model_config(kind)),
+            "model": asdict(config),
             "train": asdict(preset.train),
             "seed": model_seed,
         }
+        return stages.run(f"{variant}/{name}.pt", key, trainer(kind, model_seed, config))
 
-    model_paths = {
-        kind: stages.run(f"{variant}/{kind}.pt", train_config(kind, seed), trainer(kind, seed))
-        for kind in kinds
-    }
+    model_paths = {kind: training(kind, kind, seed, preset.model_config(kind)) for kind in kinds}
     planner, planner_key = None, None
     if agent in PLANNING_AGENTS:
         # the agent's own planning RNN: the same data, another seed (paper section III-B)
-        path, planner_key = stages.run(
-            f"{variant}/planner.pt", train_config("rnn", seed + 1), trainer("rnn", seed + 1)
-        )
+        path, planner_key = training("planner", "rnn", seed + 1, preset.planner)
         planner = load_model(path, device=device, env_id=task.env_id)
     options = preset.mpc if agent in PLANNING_AGENTS else None
     policy = task.make_agent(agent, planner, options)

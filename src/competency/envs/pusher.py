@@ -101,7 +101,7 @@ class PusherParams:
     """m."""
     ball_density: float = 1000.0
     """kg/m^3 (a 34 g ball)."""
-    ball_damping: float = 0.1
+    ball_damping: float = 0.4
     """Viscous damping of the ball's slide joints, N s/m (it slows with a 0.34 s constant)."""
     ball_friction: float = 0.01
     """Dry friction of the ball's slide joints, N (it stops)."""

@@ -27,6 +27,10 @@ class RNNConfig:
     """Width of the output MLP's hidden layers."""
     head_layers: int = 1
     """Hidden layers of the output MLP (one keeps a planner step close to a bare GRU step)."""
+    l1: bool = False
+    """Absolute instead of squared error of the normalised change: its minimiser is the
+    conditional median, so a part of the state that is usually still (a ball at rest)
+    is predicted exactly still rather than drifting by a fraction of its typical motion."""
     free_running: bool = False
     """Train on the model's own predictions fed back (the loss of an open-loop rollout
     over each training window) instead of one-step teacher forcing."""
@@ -61,7 +65,11 @@ class DeterministicRNN(WorldModel):
         if self.config.free_running:
             return self._free_running_loss(batch)
         h, _ = self.gru(self.norm.inputs(s, batch.actions))
-        mse = masked_mean(((self.out(h) - self.norm.delta(s, s_next)) ** 2).sum(-1), batch.mask)
+        err = self.out(h) - self.norm.delta(s, s_next)
+        if self.config.l1:
+            mae = masked_mean(err.abs().sum(-1), batch.mask)
+            return mae, {"mae": mae.item()}
+        mse = masked_mean((err**2).sum(-1), batch.mask)
         return mse, {"mse": mse.item()}
 
     def _free_running_loss(self, batch: Batch) -> tuple[Tensor, dict[str, float]]:
