@@ -1,6 +1,8 @@
 """Named presets that size every stage: ``tiny`` (tests, seconds), ``demo`` (the README's
-main job, about a minute), ``quick`` (CPU, about 5 minutes with the LQR agent, the paper's
-1000 instances), ``paper`` (more data and epochs, the MPC agent at PDDM's sizes: GPU).
+main job, about a minute), ``quick`` (`competency reproduce` on a 2-core CPU within an hour:
+five variants with the MPC agent, 200 instances, N = R = 20, a small planner),
+``cartpole-lqr`` (CartPole with the LQR agent at the paper's 1000 instances and N = R = 100,
+about 5 minutes), ``paper`` (the paper's sizes, the MPC agent at PDDM's M and H: GPU).
 
 A preset holds each component's own config; library functions take only their component's.
 """
@@ -91,6 +93,18 @@ PRESETS: dict[str, Preset] = {
         ),
         Preset(
             "quick",
+            n_episodes=6000,
+            collect_horizon=20,
+            train=TrainConfig(epochs=20, batch_size=32),
+            n_instances=200,
+            n_samples=20,
+            n_real=20,
+            agent="mpc",
+            mpc=MPCConfig(horizon=8, candidates=32),
+            planner=RNNConfig(hidden=64, head=64, l1=True),
+        ),
+        Preset(
+            "cartpole-lqr",
             n_episodes=10000,
             collect_horizon=20,
             train=TrainConfig(epochs=30, batch_size=32),

@@ -109,7 +109,7 @@ class PusherParams:
     """The ball starts at rest at a uniform angle and a radius in this range, m."""
     target_region: tuple[float, float] = (0.05, 0.2)
     """The target lies at a uniform angle and a radius in this range, m."""
-    success_radius: float = 0.05
+    success_radius: float = 0.08
     """Success: the ball's centre within this distance of the target, m ..."""
     success_speed: float = 0.1
     """... and slower than this, m/s, at some step of the episode."""
