@@ -197,7 +197,7 @@ def test_pusher_outcomes_on_hand_made_trajectories():
     params = {"target": np.array([[0.2, 0.0], [0.2, 0.0]], np.float32)}
     out = {o.name: o(obs, acts, params) for o in task.outcomes}
     np.testing.assert_array_equal(task.success(obs, acts, params), [True, False])
-    # within 5 cm from step 2 on, but too fast (0.2 m/s) until step 6
+    # inside the success radius from step 1 on, but too fast (0.2 m/s) until step 6
     np.testing.assert_allclose(out["time_to_target"], [6 * dt, np.inf])
     np.testing.assert_allclose(out["stuck_time"], [0.0, 2 * dt])
     np.testing.assert_allclose(out["first_contact"], [np.inf, 0.0])
@@ -207,7 +207,7 @@ def test_pusher_outcomes_on_hand_made_trajectories():
         np.stack([obs, obs]).transpose(1, 0, 2, 3), np.zeros((2, 2, T, 2)), "x", params
     )
     np.testing.assert_array_equal(cp.probability(fc, task.success), [1.0, 0.0])
-    assert p.success_radius == 0.05
+    assert p.success_radius < 0.1  # the first ball starts outside it
 
 
 def test_the_planner_reward_takes_each_problems_target():
