@@ -302,6 +302,17 @@ def test_a_write_that_dies_midway_leaves_the_old_file(files, data, monkeypatch):
     assert not [p for p in files.iterdir() if p.name.startswith(".keep.npz")]
 
 
+def test_written_files_get_the_usual_permissions_not_the_temporary_files(files, data):
+    import os
+
+    mask = os.umask(0o022)
+    try:
+        path = cp.save_trajectories(data, files / "shared.npz")
+    finally:
+        os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o644  # readable by others, as open() would make
+
+
 @pytest.mark.parametrize(
     "call,message",
     [

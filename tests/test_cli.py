@@ -181,3 +181,43 @@ def test_a_killed_training_resumes_and_ends_as_an_unbroken_run(tmp_path):
     whole, cut = load_file(tmp_path / "whole.pt"), load_file(tmp_path / "cut.pt")
     for k in whole:
         torch.testing.assert_close(whole[k], cut[k], rtol=0, atol=0)
+
+
+def test_histogram_and_assess_on_the_pusher(tmp_path):
+    r = run(
+        "histogram",
+        "--variant",
+        "pusher-stochastic",
+        "--instance",
+        "3",
+        "--preset",
+        "tiny",
+        "--real",
+        "4",
+        "--samples",
+        "4",
+        "--out",
+        "outcomes.png",
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    png = tmp_path / "outcomes.png"
+    assert png.read_bytes()[:4] == b"\x89PNG" and png.stat().st_size > 20_000
+    for name in ("time for the ball to reach the target", "the ball's top speed"):
+        assert name in r.stdout
+    assert "target (" in r.stdout  # the instance's task parameter is shown
+    r = run("collect", "--variant", "pusher-stochastic", "--preset", "tiny", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    for kind, out in (("rvae", "rvae.pt"), ("rnn", "planner.pt")):
+        r = run(
+            "train", "data.npz", "--model", kind, "--preset", "tiny", "--out", out, cwd=tmp_path
+        )
+        assert r.returncode == 0, r.stderr
+    base = ("assess", "rvae.pt", "--planner", "planner.pt", "--preset", "tiny", "--samples", "4")
+    r = run(*base, "--state", ",".join(["0"] * 12), "--param", "target=0.1,0.1", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "confidence" in r.stdout and "target (0.100, 0.100)" in r.stdout
+    r = run(*base, "--state", ",".join(["0"] * 12), cwd=tmp_path)
+    assert r.returncode == 1 and "--param target=" in r.stderr
+    r = run(*base, "--state", ",".join(["0"] * 12), "--param", "target=0.5,0", cwd=tmp_path)
+    assert r.returncode == 1 and "outside the arena" in r.stderr and "Traceback" not in r.stderr

@@ -8,7 +8,15 @@ from competency.errors import CompetencyError, FileFormatError, InputError, Unkn
 from competency.evaluate import brier_score, oracle_brier, rollout
 from competency.forecast import forecast
 from competency.models import MODELS, DivergenceError, load_model, make_model, train
-from competency.outcomes import Criterion, Outcome, probability, statement, statements
+from competency.outcomes import (
+    Criterion,
+    Outcome,
+    met,
+    probability,
+    statement,
+    statements,
+    values,
+)
 from competency.tasks import TASKS, Task, get_task
 from competency.types import Forecast, Trajectories
 from competency.version import __version__
@@ -36,6 +44,7 @@ __all__ = [
     "load_model",
     "load_trajectories",
     "make_model",
+    "met",
     "oracle_brier",
     "policies",
     "probability",
@@ -44,4 +53,5 @@ __all__ = [
     "statement",
     "statements",
     "train",
+    "values",
 ]

@@ -109,7 +109,7 @@ def _parse_params(texts: list[str] | None, task: Task) -> Params:
         raise InputError(
             f"{task.name} needs its task parameters with --state: --param {missing[0]}=..."
         )
-    return out
+    return task.check_params(out) if task.check_params else out
 
 
 def _describe(s0: np.ndarray, params: Params) -> str:

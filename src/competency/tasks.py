@@ -17,7 +17,7 @@ from torch import Tensor
 
 from competency.envs import CARTPOLE_ID, PUSHER_ID, make_batched, register_envs
 from competency.envs.cartpole import CartPoleParams, within_bounds
-from competency.envs.pusher import PusherParams
+from competency.envs.pusher import PusherParams, check_target
 from competency.errors import InputError, unknown
 from competency.models.base import WorldModel
 from competency.outcomes import Criterion, Outcome
@@ -43,6 +43,8 @@ class Task:
             (MPC), ``options`` the agent's config (an `MPCConfig`) or None for its defaults.
         reward: ``reward(states[k, M, H, S], actions[k, M, H, A], **params) -> [k, M, H]``
             torch per-step rewards for a planner (task parameters arrive ``[k, 1, 1, P]``).
+        check_params: refuses task parameters the task cannot hold (a target outside the
+            arena) with a one-line error; returns them checked.
         planner_sigma: the planner's sampling std where its config leaves it open
             (PDDM's 0.9 suits CartPole; the Pusher's gear-200 arm needs gentler candidates).
         summary: one line for help texts.
@@ -59,6 +61,7 @@ class Task:
         default_factory=dict
     )
     reward: Reward | None = None
+    check_params: Callable[[Params], Params] | None = None
     planner_sigma: float = 0.9
     summary: str = ""
 
@@ -243,6 +246,10 @@ def _pusher_task(
         ),
         agents={"mpc": _mpc_agent},
         reward=push_reward,
+        check_params=lambda params: {
+            **params,
+            "target": check_target(params["target"], p).astype(np.float32),
+        },
         planner_sigma=0.3,  # true-simulator MPC: 63% at 0.3, 40% at 0.5, 13% at 0.9
         summary=summary,
     )
