@@ -20,6 +20,7 @@ import torch
 from sklearn.calibration import calibration_curve
 from sklearn.metrics import brier_score_loss
 
+from competency._progress import progress_bar
 from competency.data.collect import run_batched
 from competency.envs import EnvLike
 from competency.errors import InputError
@@ -43,6 +44,7 @@ def rollout(
     states: np.ndarray | None = None,
     params: Params | None = None,
     device: str | torch.device = "cpu",
+    progress: bool = False,
 ) -> Trajectories:
     """Real episodes of ``policy`` in ``env``, all K stepped together.
 
@@ -55,6 +57,7 @@ def rollout(
         params: optional task parameters, name -> ``[K, P]`` (the Pusher's target), in
             place of those the seeds draw.
         device: where the policy runs.
+        progress: show a progress bar with ETA.
 
     Returns:
         `Trajectories` obs ``[K, T+1, S]``, actions ``[K, T, A]``, the task parameters
@@ -78,7 +81,8 @@ def rollout(
         carry, a = policy.act(carry, x)
         return check_actions(a, len(obs), x, "the policy").cpu().numpy()
 
-    return run_batched(env, act, seeds, horizon, states, params)
+    with progress_bar("real rollouts", horizon, progress) as advance:
+        return run_batched(env, act, seeds, horizon, states, params, advance)
 
 
 def oracle_seeds(instance_seeds: np.ndarray, n_real: int) -> np.ndarray:
@@ -98,6 +102,7 @@ def real_successes(
     horizon: int,
     device: str | torch.device = "cpu",
     params: Params | None = None,
+    progress: bool = False,
 ) -> np.ndarray:
     """``[B]`` successes in R real rollouts from each starting state ``s0 [B, S]`` with its
     task parameters (name -> ``[B, P]``), with fresh hidden draws (seeds from
@@ -117,6 +122,7 @@ def real_successes(
             states=np.repeat(s0[i:j], n_real, 0),
             params={k: np.repeat(v[i:j], n_real, 0) for k, v in params.items()},
             device=device,
+            progress=progress,
         )
         out[i:j] = met(criterion, traj).reshape(j - i, n_real).sum(1)  # [(j-i) R]
     return out
@@ -238,8 +244,10 @@ def ground_truth(
     n_real: int,
     seed: int = 0,
     device: str | torch.device = "cpu",
+    progress: bool = False,
 ) -> Evaluation:
-    """Draw the instances and their real outcomes: one scored rollout each, R for p."""
+    """Draw the instances and their real outcomes: one scored rollout each, R for p
+    (``progress``: bars with ETA)."""
     if n_instances < 1:
         raise InputError(f"n_instances must be >= 1, got {n_instances}")
     if n_real < 2:
@@ -247,11 +255,11 @@ def ground_truth(
     env = task.make_env()
     t0 = time.perf_counter()
     seeds = np.arange(n_instances, dtype=np.int64) + 1_000_000 * (seed + 1)
-    real = rollout(env, policy, seeds, task.horizon, device=device)
+    real = rollout(env, policy, seeds, task.horizon, device=device, progress=progress)
     o = met(task.success, real)
     s0 = real.obs[:, 0]
     k = real_successes(
-        env, policy, task.success, s0, seeds, n_real, task.horizon, device, real.params
+        env, policy, task.success, s0, seeds, n_real, task.horizon, device, real.params, progress
     )
     ev = Evaluation(
         task.name,

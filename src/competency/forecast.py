@@ -9,9 +9,12 @@ network is not used (its decoder samples ``z_t`` from the prior).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import torch
 
+from competency._progress import progress_bar
 from competency.errors import InputError
 from competency.models.base import WorldModel, action_bounds, check_states
 from competency.policies.base import Policy, check_actions, reset_policy
@@ -30,9 +33,11 @@ def forecast_rows(
     horizon: int,
     generator: torch.Generator | None,
     task: Params | None = None,
+    on_step: Callable[[], None] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Roll K independent forecasts forward from ``s0 [K, S]`` (already on the device);
-    ``task`` holds the rows' task parameters (``[K, P]`` tensors) for ``policy.reset``.
+    ``task`` holds the rows' task parameters (``[K, P]`` tensors) for ``policy.reset``;
+    ``on_step()`` is called after every step (a progress bar).
 
     Returns:
         obs ``[K, T+1, S]`` and actions ``[K, T, A]`` as tensors on the model's device.
@@ -54,6 +59,8 @@ def forecast_rows(
         a = torch.clamp(a, low, high)
         state, s = model.step(state, a, generator)
         obs[:, t + 1], actions[:, t] = s, a
+        if on_step is not None:
+            on_step()
     if not torch.isfinite(actions).all():
         raise InputError("the policy returned NaN or inf actions during the forecast")
     if not torch.isfinite(obs).all():
@@ -75,6 +82,7 @@ def forecast(
     device: str | torch.device | None = None,
     chunk_size: int | None = None,
     params: Params | None = None,
+    progress: bool = False,
 ) -> Forecast:
     """Forecast ``n_samples`` trajectories from each starting state (Algorithm 1).
 
@@ -91,6 +99,7 @@ def forecast(
             a GPU).
         params: the instances' task parameters, name -> ``[B, P]`` (the Pusher's target),
             given to ``policy.reset`` and kept in the `Forecast` for its criteria.
+        progress: show a progress bar with ETA.
 
     Returns:
         `Forecast` with obs ``[B, N, T+1, S]``, actions ``[B, N, T, A]`` (numpy) and params.
@@ -116,10 +125,14 @@ def forecast(
     task = {k: torch.as_tensor(v, device=device).repeat_interleave(N, 0) for k, v in params.items()}
     obs = np.empty((B * N, horizon + 1, S), np.float32)
     actions = np.empty((B * N, horizon, model.action_dim), np.float32)
-    for i in range(0, B * N, chunk_size):
-        chunk = {k: v[i : i + chunk_size] for k, v in task.items()}
-        o, a = forecast_rows(model, policy, rows[i : i + chunk_size], horizon, generator, chunk)
-        obs[i : i + chunk_size], actions[i : i + chunk_size] = o.cpu().numpy(), a.cpu().numpy()
+    n_chunks = -(-B * N // chunk_size)
+    with progress_bar(f"forecast {model.kind}", n_chunks * horizon, progress) as advance:
+        for i in range(0, B * N, chunk_size):
+            chunk = {k: v[i : i + chunk_size] for k, v in task.items()}
+            rows_i = rows[i : i + chunk_size]
+            o, a = forecast_rows(model, policy, rows_i, horizon, generator, chunk, advance)
+            obs[i : i + chunk_size] = o.cpu().numpy()
+            actions[i : i + chunk_size] = a.cpu().numpy()
     obs = obs.reshape(B, N, horizon + 1, S)
     actions = actions.reshape(B, N, horizon, model.action_dim)
     if N != n_samples:  # deterministic model and policy: every sample is the same trajectory

@@ -218,7 +218,10 @@ def run_variant(
             "seed": seed,
         },
         lambda path: _save_truth(
-            ground_truth(task, policy, preset.n_instances, preset.n_real, seed, device), path
+            ground_truth(
+                task, policy, preset.n_instances, preset.n_real, seed, device, progress=True
+            ),
+            path,
         ),
     )
     ev = _load_truth(truth_path)
@@ -236,6 +239,7 @@ def run_variant(
                 seed,
                 device=device,
                 params=ev.params,
+                progress=True,
             )
             f = probability(fc, task.success)
             atomic_write(out, lambda tmp: np.save(tmp, f, allow_pickle=False))

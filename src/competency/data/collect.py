@@ -24,6 +24,7 @@ def run_batched(
     horizon: int,
     states: np.ndarray | None = None,
     params: Params | None = None,
+    on_step: Callable[[], None] | None = None,
 ) -> Trajectories:
     """Step ``len(seeds)`` episodes together with ``act(t, obs[K, S], params) -> actions[K, A]``
     (``params``: the episodes' task parameters, name -> ``[K, P]``).
@@ -62,6 +63,8 @@ def run_batched(
         ended = alive & done
         lengths[ended] = t + 1
         alive &= ~done
+        if on_step is not None:
+            on_step()
     return Trajectories(obs, actions, lengths, params=task)
 
 

@@ -12,7 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 from competency._io import atomic_write, existing_file
 from competency.errors import CompetencyError, FileFormatError, InputError
@@ -198,6 +204,8 @@ def train(
         TextColumn("{task.completed}/{task.total} epochs"),
         TextColumn("{task.fields[losses]}"),
         TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
     ]
     with Progress(*columns, disable=not progress, transient=False) as bar:
         task = bar.add_task("train", total=n_epochs, losses="", completed=start)
