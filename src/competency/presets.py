@@ -1,6 +1,6 @@
 """Named presets that size every stage: ``tiny`` (tests, seconds), ``demo`` (the README's
 main job, about a minute), ``quick`` (`competency reproduce` on a 2-core CPU within an hour:
-five variants with the MPC agent, 200 instances, N = R = 20, a small planner),
+five variants with the MPC agent, 160 instances, N = R = 20, a small planner),
 ``cartpole-lqr`` (CartPole with the LQR agent at the paper's 1000 instances and N = R = 100,
 about 5 minutes), ``paper`` (the paper's sizes, the MPC agent at PDDM's M and H: GPU).
 
@@ -95,8 +95,8 @@ PRESETS: dict[str, Preset] = {
             "quick",
             n_episodes=6000,
             collect_horizon=20,
-            train=TrainConfig(epochs=20, batch_size=32),
-            n_instances=200,
+            train=TrainConfig(epochs=16, batch_size=32),
+            n_instances=160,
             n_samples=20,
             n_real=20,
             agent="mpc",
