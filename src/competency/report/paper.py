@@ -147,12 +147,14 @@ def _html(markdown: str, out: Path) -> str:
         "body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
         "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;"
         "padding:4px 8px;text-align:right}td:first-child,th:first-child{text-align:left}"
-        "img{max-width:100%}figure{display:inline-block;margin:0.5em}pre{background:#f6f6f6;"
-        "padding:1em;overflow-x:auto}"
+        "img{width:100%}figure{display:inline-block;width:47%;margin:0.5em;vertical-align:top}"
+        "figcaption{font-size:small;color:#555}pre{background:#f6f6f6;padding:1em;"
+        "overflow-x:auto;white-space:pre-wrap}"
     )
+    body = "\n".join(parts).replace("<pre>\n", "<pre>").replace("\n</pre>", "</pre>")
     return (
         f"<!doctype html><html><head><meta charset='utf-8'><title>competency reproduce"
-        f"</title><style>{style}</style></head><body>{''.join(parts)}</body></html>\n"
+        f"</title><style>{style}</style></head><body>\n{body}\n</body></html>\n"
     )
 
 
@@ -176,11 +178,13 @@ def write_paper_report(
         else torch.cuda.get_device_name(device)
     )
     done = len(stages.ran)
+    total = sum(stages.seconds.values())
     md = [
         "# Competency assessment: the paper's experiments",
         f"Command: `{command or 'competency reproduce'}`; preset `{preset.name}`, seed {seed}, "
-        f"competency {__version__}, device {device} ({machine}). Wall time of this run "
-        f"{wall:.0f} s ({done} stages run, {len(stages.skipped)} reused from an earlier run).",
+        f"competency {__version__}, device {device} ({machine}). The stages took {total:.0f} s "
+        f"in all ({total / 60:.1f} min: what a run from scratch takes, setup aside); this "
+        f"invocation ran {done} of them and reused {len(stages.skipped)} in {wall:.0f} s.",
         f"Sizes: {preset.n_episodes} random-action episodes x {preset.collect_horizon} steps "
         f"per variant; {preset.n_instances} instances, N = {preset.n_samples} forecasts and "
         f"R = {preset.n_real} real rollouts per instance; agent: "
