@@ -81,3 +81,18 @@ def test_trained_models_are_scored_against_the_truth(trained, task):
 def test_bad_instance_counts_are_refused(task):
     with pytest.raises(cp.InputError, match="n_instances"):
         ground_truth(task, task.make_agent(), n_instances=0, n_real=4)
+
+
+def test_the_rerun_brier_is_the_mean_over_reruns_and_the_oracle_is_its_floor():
+    from competency.evaluate import rerun_brier
+
+    rng = np.random.default_rng(0)
+    R = 7
+    outcomes = rng.random((5, R)) < 0.4  # [B, R]
+    f = np.array([0.0, 0.3, 0.5, 0.9, 1.0])
+    direct = ((f[:, None] - outcomes) ** 2).mean(1)
+    np.testing.assert_allclose(rerun_brier(f, outcomes.sum(1), R), direct)
+    # forecasting the true p: the rerun Brier's mean is the oracle's floor in expectation
+    p = rng.uniform(0, 1, 20000)
+    k = rng.binomial(R, p)
+    assert rerun_brier(p, k, R).mean() == pytest.approx(cp.oracle_brier(k, R), abs=3e-3)

@@ -69,10 +69,11 @@ def test_the_tables_hold_every_model_and_the_oracle(tmp_path, small):
     for s in ev.scores.values():
         rel, res, unc = s.decomposition
         assert rel - res + unc == pytest.approx(s.brier, abs=1e-9)
-    brier, ece, dec = _env_tables(
+    brier, rerun, ece, dec = _env_tables(
         {"cartpole-deterministic": result}, "CartPole", ["cartpole-deterministic"]
     )
     assert brier[0][-1] == "Oracle (floor)" and len(brier) == 2 and len(ece) == len(dec) == 2
+    assert rerun[1][-1] == brier[1][-1]  # the same floor
     assert np.isfinite(float(brier[1][1].split()[0].strip("*")))
 
 

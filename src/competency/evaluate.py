@@ -154,6 +154,18 @@ def oracle_brier(k: np.ndarray, n_real: int) -> float:
     return float(np.mean(k * (n_real - k) / (n_real * (n_real - 1))))
 
 
+def rerun_brier(f: np.ndarray, k: np.ndarray, n_real: int) -> np.ndarray:
+    """``[B]`` each instance's Brier score averaged over its R real re-runs instead of the
+    one scored run: mean_r (f - o_r)^2 = f^2 - 2 f k / R + k / R, from ``k [B]`` successes.
+
+    Its expectation is the same as the scored Brier's, (f - p)^2 + p (1 - p), but it averages
+    R outcomes instead of one, so it is far less noisy, and the oracle's floor is its floor:
+    its mean minus `oracle_brier` estimates mean (f - p)^2 without bias."""
+    f = np.asarray(f, np.float64)
+    q = np.asarray(k, np.float64) / n_real
+    return f**2 - 2 * f * q + q
+
+
 def bootstrap_interval(
     sq_err: np.ndarray, n_boot: int = 1000, seed: int = 0
 ) -> tuple[float, float]:

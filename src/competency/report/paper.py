@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from competency._io import atomic_write
-from competency.evaluate import bootstrap_interval
+from competency.evaluate import bootstrap_interval, rerun_brier
 from competency.outcomes import statement
 from competency.report import MODEL_NAMES, calibration_plot, spread_plot
 from competency.tasks import get_task
@@ -31,21 +31,31 @@ COLUMNS = ("rvae", "mlp", "rnn")
 def _env_tables(results: dict[str, Any], env: str, variants: list[str]) -> list[list[str]]:
     """Markdown tables (as lists of lines) for one environment: Brier, ECE, decomposition."""
     head = ["variant", *(MODEL_NAMES[k] for k in COLUMNS), "Oracle (floor)"]
-    brier, ece, dec = [head], [head[:-1]], [head[:-1]]
+    brier, ece, dec, rerun = [head], [head[:-1]], [head[:-1]], [head]
     pooled: dict[str, list[np.ndarray]] = {k: [] for k in COLUMNS}
     oracle = []
     for v in variants:
         ev = results[v].evaluation
         o = ev.outcomes.astype(np.float64)
-        row, row_ece, row_dec = [v], [v], [v]
+        row, row_ece, row_dec, row_rerun = [v], [v], [v], [v]
         best = min(ev.scores[k].brier for k in COLUMNS if k in ev.scores)
+        reruns = {
+            k: rerun_brier(ev.scores[k].probabilities, ev.true_successes, ev.n_real)
+            for k in COLUMNS
+            if k in ev.scores
+        }
+        best_rerun = min(x.mean() for x in reruns.values())
         for k in COLUMNS:
             s = ev.scores.get(k)
             if s is None:
                 row += ["-"]
                 row_ece += ["-"]
                 row_dec += ["-"]
+                row_rerun += ["-"]
                 continue
+            lo, hi = bootstrap_interval(reruns[k])
+            cell = f"{reruns[k].mean():.3f} [{lo:.3f}-{hi:.3f}]"
+            row_rerun.append(f"**{cell}**" if reruns[k].mean() == best_rerun else cell)
             cell = f"{s.brier:.3f} [{s.brier_interval[0]:.3f}-{s.brier_interval[1]:.3f}]"
             row.append(f"**{cell}**" if s.brier == best else cell)
             row_ece.append(f"{s.ece:.3f}")
@@ -53,8 +63,10 @@ def _env_tables(results: dict[str, Any], env: str, variants: list[str]) -> list[
             row_dec.append(f"{rel:.3f} / {res:.3f} / {unc:.3f}")
             pooled[k].append((s.probabilities - o) ** 2)
         row.append(f"{ev.oracle:.3f}")
+        row_rerun.append(f"{ev.oracle:.3f}")
         oracle.append(ev.oracle)
         brier.append(row)
+        rerun.append(row_rerun)
         ece.append(row_ece)
         dec.append(row_dec)
     if len(variants) > 1:
@@ -68,7 +80,7 @@ def _env_tables(results: dict[str, Any], env: str, variants: list[str]) -> list[
                 avg.append("-")
         avg.append(f"{np.mean(oracle):.3f}")
         brier.append(avg)
-    return [brier, ece, dec]
+    return [brier, rerun, ece, dec]
 
 
 def _markdown_table(rows: list[list[str]]) -> str:
@@ -198,11 +210,16 @@ def write_paper_report(
         variants = [v for v in variants if v in results]
         if not variants:
             continue
-        brier, ece, dec = _env_tables(results, env, variants)
+        brier, rerun, ece, dec = _env_tables(results, env, variants)
         md += [
             f"## {env}",
             f"### Brier score ({env})",
             _markdown_table(brier),
+            "### Brier score against the R real re-runs",
+            "The same forecasts scored against each instance's R re-runs instead of its one "
+            "scored run: the same expectation, (f - p)^2 + p(1 - p), with far less noise, "
+            "and the oracle's floor is its floor in expectation.",
+            _markdown_table(rerun),
             "### Expected calibration error (10 bins)",
             _markdown_table(ece),
             "### Brier decomposition: reliability / resolution / uncertainty",
