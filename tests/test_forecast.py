@@ -117,3 +117,22 @@ def test_nan_actions_later_in_the_forecast_are_caught(trained):
 
     with pytest.raises(cp.InputError, match="NaN or inf actions during the forecast"):
         cp.forecast(trained["mlp"], GoesBad(), np.zeros((2, 4)), 6, 2)
+
+
+def test_a_model_driven_off_its_data_stays_finite_and_the_planner_still_acts(trained, task, data):
+    import copy
+
+    from competency.forecast import STATE_BOUND
+
+    mlp = copy.deepcopy(trained["mlp"])
+    with torch.no_grad():  # a model that runs away from its data
+        for p in mlp.parameters():
+            p.mul_(50.0)
+    agent = task.make_agent("mpc", trained["rnn"], cp.policies.mpc.MPCConfig(4, 8))
+    fc = cp.forecast(mlp, agent, data.obs[:3, 0], horizon=30, n_samples=2, seed=0)
+    assert np.all(np.isfinite(fc.obs)) and np.all(np.isfinite(fc.actions))
+    low = (mlp.norm.s_mean - STATE_BOUND * mlp.norm.s_std).numpy()
+    high = (mlp.norm.s_mean + STATE_BOUND * mlp.norm.s_std).numpy()
+    assert np.all((fc.obs[:, :, 1:] >= low - 1e-4) & (fc.obs[:, :, 1:] <= high + 1e-4))
+    assert np.any(np.isclose(fc.obs, high) | np.isclose(fc.obs, low))  # it did run away
+    assert np.all(np.abs(fc.actions) <= 1.0)

@@ -16,7 +16,7 @@ import torch
 
 from competency._progress import progress_bar
 from competency.errors import InputError
-from competency.models.base import WorldModel, action_bounds, check_states
+from competency.models.base import WorldModel, action_bounds, check_states, map_state_s
 from competency.policies.base import Policy, check_actions, reset_policy
 from competency.types import Forecast, Params, check_params
 
@@ -48,6 +48,7 @@ def forecast_rows(
     actions = s0.new_empty(K, horizon, model.action_dim)
     obs[:, 0] = s0
     state, s = model.init_state(s0), s0
+    s_low, s_high = state_bounds(model)
     carry = reset_policy(policy, s0, task or {}, generator)
     for t in range(horizon):
         carry, a = policy.act(carry, s)
@@ -58,6 +59,9 @@ def forecast_rows(
             )
         a = torch.clamp(a, low, high)
         state, s = model.step(state, a, generator)
+        if s_low is not None:  # a model driven off its data cannot overflow
+            s = torch.maximum(torch.minimum(s, s_high), s_low)
+            state = map_state_s(state, s)
         obs[:, t + 1], actions[:, t] = s, a
         if on_step is not None:
             on_step()
@@ -69,6 +73,21 @@ def forecast_rows(
             "trained on this env?)"
         )
     return obs, actions
+
+
+STATE_BOUND = 20.0
+"""Forecast states are kept within this many training-data stds of its mean, per dim."""
+
+
+def state_bounds(model: WorldModel) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """``[S]`` low and high bounds of forecast states (None for a model without a
+    normaliser): mean +- `STATE_BOUND` std of the training data, far beyond anything seen
+    there, so that a trajectory extrapolating off the data stays finite instead of
+    overflowing into NaN (such a trajectory meets no success criterion anyway)."""
+    norm = getattr(model, "norm", None)
+    if norm is None:
+        return None, None
+    return norm.s_mean - STATE_BOUND * norm.s_std, norm.s_mean + STATE_BOUND * norm.s_std
 
 
 def forecast(

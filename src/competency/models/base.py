@@ -182,6 +182,13 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], dict[str, Tensor]
     return header, tensors
 
 
+def map_state_s(state: Any, s: Tensor) -> Any:
+    """The model state with its current state ``s`` replaced (a bare tensor state is ``s``)."""
+    if isinstance(state, Tensor):
+        return s
+    return state._replace(s=s)
+
+
 def action_bounds(model: WorldModel, device: torch.device) -> tuple[Tensor, Tensor]:
     """``[A]`` low and high action bounds the model was trained within, on ``device``."""
     low = torch.tensor(model.info.action_low, dtype=torch.float32, device=device)

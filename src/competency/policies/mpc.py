@@ -30,7 +30,7 @@ import torch
 from torch import Tensor
 
 from competency.errors import InputError
-from competency.models.base import WorldModel, action_bounds
+from competency.models.base import WorldModel, action_bounds, map_state_s
 
 Reward = Callable[..., Tensor]
 """``reward(states[k, M, H, S], actions[k, M, H, A], **params) -> [k, M, H]`` per-step
@@ -92,13 +92,6 @@ def map_state(fn: Callable[[Tensor], Tensor], state: Any) -> Any:
     return type(state)(*(map_state(fn, x) for x in state))
 
 
-def observe(state: Any, obs: Tensor) -> Any:
-    """The model state with its current state ``s`` replaced by the observation."""
-    if isinstance(state, Tensor):
-        return obs
-    return state._replace(s=obs)
-
-
 class MPCPolicy:
     """PDDM's planner over K problems at once; a `competency.policies.Policy`."""
 
@@ -150,7 +143,7 @@ class MPCPolicy:
     def act(self, carry: MPCCarry, obs: Tensor) -> tuple[MPCCarry, Tensor]:
         c = self.config
         K, S = obs.shape
-        state = observe(carry.model_state, obs)
+        state = map_state_s(carry.model_state, obs)
         # warm start: shift the previous mean one step, repeat its last action
         mean = torch.cat([carry.mean[:, 1:], carry.mean[:, -1:]], 1)  # [K, H, A]
         max_rows = c.max_rows or (2**20 if obs.device.type == "cuda" else 16384)
@@ -206,6 +199,8 @@ class MPCPolicy:
                 f"the task reward returned shape {list(r.shape)}; expected "
                 f"per-step rewards [{k}, {M}, {H}]"
             )
-        ret = r.sum(-1)  # [k, M]
+        # a candidate whose predicted return is not finite (a model driven off its data)
+        # weighs nothing; where none is finite the weights are uniform
+        ret = torch.nan_to_num(r.sum(-1), nan=-1e30, posinf=-1e30, neginf=-1e30)  # [k, M]
         w = torch.softmax(c.gamma * (ret - ret.max(1, keepdim=True).values), 1)  # [k, M]
         return torch.einsum("km,kmha->kha", w, cand)
