@@ -126,7 +126,7 @@ def outcome_histograms(
         finite = np.concatenate([v[np.isfinite(v)] for v in everything] + [np.zeros(1)])
         never = any(np.isinf(v).any() for v in everything)
         high = horizon_s if (never and horizon_s is not None) else float(finite.max())
-        high = max(high, float(finite.max()), 1e-6)
+        high = max(high, float(finite.max()), 1.0 if o.unit == "s" else 1e-3)
         width = high / 20
         top = high + width if never else high
         bins = np.linspace(0.0, top + (width if never else 0.0), 22 if never else 21)
@@ -140,7 +140,7 @@ def outcome_histograms(
                 ax.hist(v, bins=bins, histtype="step", lw=2, color=colors.get(kind), label=label)
         ax.set(xlabel=f"{o.description} ({o.unit})", ylabel="runs")
         if never:
-            ticks = list(np.linspace(0, high, 4).round(1)) + [top + width / 2]
+            ticks = list(np.linspace(0, high, 4)[:-1].round(1)) + [top + width / 2]
             ax.set_xticks(ticks, [f"{t:g}" for t in ticks[:-1]] + ["never"])
         ax.legend(fontsize=7)
     for ax in list(axes.flat)[n:]:
