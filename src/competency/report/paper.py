@@ -242,7 +242,7 @@ def write_paper_report(
             if r.histogram is not None:
                 md.append(f"![outcomes {v}]({v}/{r.histogram.name})")
             lines = _statements(ev, get_task(v).success.description)
-            md += ["```", *lines, "```"]
+            md.append("```\n" + "\n".join(lines) + "\n```")
     text = "\n\n".join(md) + "\n"
     path = atomic_write(out / "report.md", lambda tmp: tmp.write_text(text))
     page = _html(text, out)
