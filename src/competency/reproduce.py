@@ -5,7 +5,8 @@ Per variant: collect random-action data; train the three PWMs and the planning R
 the instances and their ground truth with the agent in the loop; forecast every instance
 with every model; for a Pusher variant, the outcome histograms of one starting state. Each
 stage writes its artefact atomically under ``out/<variant>/`` beside a ``.stage.json`` that
-holds the hash of everything the artefact depends on (its config and its inputs' hashes).
+holds the hash of everything the artefact depends on (its config, the device and its
+inputs' hashes).
 A rerun skips every stage whose artefact and hash are in place, so killing the run loses at
 most the stage in progress (and a killed training resumes from its last epoch). The report
 (Markdown and a self-contained HTML file) is rebuilt from the artefacts every time.
@@ -194,6 +195,7 @@ def run_variant(
             "model": asdict(config),
             "train": asdict(preset.train),
             "seed": model_seed,
+            "device": device.type,  # another device trains other weights
         }
         return stages.run(f"{variant}/{name}.pt", key, trainer(kind, model_seed, config))
 
@@ -216,6 +218,7 @@ def run_variant(
             "instances": preset.n_instances,
             "real": preset.n_real,
             "seed": seed,
+            "device": device.type,
         },
         lambda path: _save_truth(
             ground_truth(
@@ -252,6 +255,7 @@ def run_variant(
                 "model": model_key,
                 "samples": preset.n_samples,
                 "seed": seed,
+                "device": device.type,
             },
             make,
         )
@@ -286,7 +290,10 @@ def run_variant(
                 "truth": truth_key,
                 "models": [k for _, k in model_paths.values()],
                 "instance": instance,
+                "samples": preset.n_samples,
+                "real": preset.n_real,
                 "seed": seed,
+                "device": device.type,
             },
             histogram,
         )
