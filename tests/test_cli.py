@@ -221,3 +221,7 @@ def test_histogram_and_assess_on_the_pusher(tmp_path):
     assert r.returncode == 1 and "--param target=" in r.stderr
     r = run(*base, "--state", ",".join(["0"] * 12), "--param", "target=0.5,0", cwd=tmp_path)
     assert r.returncode == 1 and "outside the arena" in r.stderr and "Traceback" not in r.stderr
+    r = run(*base, "--state", ",".join(["0"] * 12), "--param", "target=0.1", cwd=tmp_path)
+    assert r.returncode == 1 and "--param target needs 2 finite numbers" in r.stderr
+    r = run(*base, "--param", "target=0.1,0.1", cwd=tmp_path)
+    assert r.returncode == 1 and "--param goes with --state" in r.stderr

@@ -241,3 +241,40 @@ def test_pusher_end_to_end_with_the_mpc_agent_on_the_tiny_preset(tiny):
     s0, params = task.instances(ev.instance_seeds)
     np.testing.assert_allclose(params["target"], ev.params["target"])
     np.testing.assert_allclose(s0, ev.s0)
+
+
+@pytest.mark.parametrize(
+    "call,match",
+    [
+        (
+            lambda t, b: t.success(np.zeros((2, 5, 12)), np.zeros((2, 4, 2))),
+            "needs the task parameter 'target'",
+        ),
+        (
+            lambda t, b: t.outcome_map["time_to_target"](np.zeros((2, 5, 12)), np.zeros((2, 4, 2))),
+            "needs the task parameter 'target'",
+        ),
+        (
+            lambda t, b: b.reset(np.arange(2), params={"goal": np.zeros((2, 2))}),
+            "task parameter is 'target', not 'goal'",
+        ),
+        (lambda t, b: b.reset(np.arange(2), params={"target": np.zeros((2, 3))}), "is \\(x, y\\)"),
+        (lambda t, b: b.reset(np.arange(2), params={"target": np.zeros((3, 2))}), "need 2 Pusher"),
+    ],
+)
+def test_missing_or_malformed_targets_are_named(call, match):
+    task = cp.get_task("pusher-stochastic")
+    with pytest.raises(cp.InputError, match=match):
+        call(task, PusherEnv().batched(2))
+
+
+def test_a_forecast_without_its_targets_is_refused_by_the_planner(tiny):
+    task = cp.get_task("pusher-deterministic")
+    data = cp.collect(task.make_env(), 8, 5, seed=0)
+    planner = cp.make_model("rnn", data, tiny.planner)
+    agent = task.make_agent("mpc", planner, cp.policies.mpc.MPCConfig(2, 4))
+    s0, params = task.instances([0])
+    with pytest.raises(cp.InputError, match="reward needs the task parameter 'target'"):
+        cp.forecast(planner, agent, s0, horizon=2, n_samples=1)
+    fc = cp.forecast(planner, agent, s0, horizon=2, n_samples=1, params=params)
+    assert fc.params["target"].shape == (1, 2)

@@ -37,10 +37,18 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     return path
 
 
-def _umask() -> int:
+def _read_umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+_UMASK = _read_umask()
+"""Read once at import: changing the umask to read it races with other threads' files."""
+
+
+def _umask() -> int:
+    return _UMASK
 
 
 def check_header(header: dict, path: Path, kind: str, version: int, what: str, remedy: str) -> None:

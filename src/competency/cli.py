@@ -24,6 +24,7 @@ from competency.evaluate import Evaluation, outcome_samples
 from competency.forecast import forecast
 from competency.models import MODELS, WorldModel, load_model, make_model, train
 from competency.outcomes import statement, statements
+from competency.outcomes import values as outcome_values
 from competency.pipeline import run_experiment, train_models, train_planner
 from competency.policies import Policy
 from competency.presets import PRESETS, get_preset
@@ -100,9 +101,15 @@ def _parse_params(texts: list[str] | None, task: Task) -> Params:
         name, _, values = text.partition("=")
         if name not in expected:
             raise unknown(f"task parameter of {task.name}", name, expected)
-        p = _parse_state(values, expected[name].shape[1]) if values else None
-        if p is None:
-            raise InputError(f"--param {name} needs values: --param {name}=x,y")
+        dim = expected[name].shape[1]
+        try:
+            p = np.array([float(v) for v in values.replace(",", " ").split()], np.float32)
+        except ValueError:
+            p = np.zeros(0, np.float32)
+        if p.shape != (dim,) or not np.all(np.isfinite(p)):
+            raise InputError(
+                f"--param {name} needs {dim} finite numbers, e.g. --param {name}=0.1,-0.1"
+            )
         out[name] = p[None]
     missing = sorted(set(expected) - set(out))
     if missing:
@@ -266,6 +273,8 @@ def assess(
         raise InputError(
             f"{model} is a model of {m.info.env_id}, task {task.name} runs {task.env_id}"
         )
+    if param and state is None:
+        raise InputError("--param goes with --state; an --instance draws its own parameters")
     if state is not None:
         s0, params = _parse_state(state, m.state_dim), _parse_params(param, task)
     else:
@@ -278,19 +287,21 @@ def assess(
         if planner is not None
         else None
     )
-    policy = task.make_agent(agent, plan, get_preset(preset).mpc if agent == "mpc" else None)
+    agent = agent or next(iter(task.agents))  # the task's own default agent
+    mpc = get_preset(preset).mpc if agent in PLANNING_AGENTS else None
+    policy = task.make_agent(agent, plan, mpc)
     fc = forecast(
         m, policy, s0[None], task.horizon, samples, seed, device=_device(device), params=params
     )
     console.print(
         f"{MODEL_NAMES.get(m.kind, m.kind)} forecasts of {task.name} from "
-        f"{_describe(s0, params)} with agent {agent or next(iter(task.agents))}:",
+        f"{_describe(s0, params)} with agent {agent}:",
         soft_wrap=True,
         highlight=False,
     )
     console.print(f"  {statements(fc, task.success)[0]}", soft_wrap=True, highlight=False)
     for outcome in task.outcomes:
-        values = outcome(fc.obs, fc.actions, fc.params)[0]
+        values = outcome_values(outcome, fc)[0]
         finite = values[np.isfinite(values)]
         never = (
             "" if len(finite) == len(values) else f", never in {1 - len(finite) / len(values):.0%}"

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.stats import binomtest
 
 from competency.errors import InputError
-from competency.types import Forecast, Params, Trajectories, align_params
+from competency.types import Forecast, Params, Trajectories, align_params, missing_params
 
 CriterionFn = Callable[..., np.ndarray]
 """``fn(obs, actions, **params) -> [...]``."""
@@ -61,6 +61,7 @@ class Outcome:
     def __call__(
         self, obs: np.ndarray, actions: np.ndarray, params: Params | None = None
     ) -> np.ndarray:
+        _require(self.fn, params, f"outcome {self.name!r}")
         values = np.asarray(
             self.fn(obs, actions, **align_params(params or {}, obs)), dtype=np.float64
         )
@@ -80,6 +81,15 @@ class Outcome:
             f"{self.name}<={value:g}",
             lambda o, a, **p: self.fn(o, a, **p) <= value,
             description,
+        )
+
+
+def _require(fn: CriterionFn, params: Params | None, name: str) -> None:
+    missing = missing_params(fn, params or {})
+    if missing:
+        raise InputError(
+            f"{name} needs the task parameter {missing[0]!r} of the runs (pass params=, or "
+            "use cp.met / cp.values on Trajectories or a Forecast that carry them)"
         )
 
 
@@ -105,6 +115,7 @@ def evaluate_criterion(
     (``obs.shape[:-2]``); ``params`` name -> ``[K, P]``, aligned against ``obs`` here."""
     if isinstance(fn, Criterion):
         fn, name = fn.fn, fn.name
+    _require(fn, params, name)
     values = np.asarray(fn(obs, actions, **align_params(params or {}, obs)))
     values = _per_trajectory(values, obs, name, "bool")
     if values.dtype != bool:

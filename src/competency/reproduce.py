@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -130,7 +131,7 @@ def _load_truth(path: Path) -> Evaluation:
                 float(meta["oracle"]),
                 params,
             )
-    except (OSError, ValueError, KeyError) as e:
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
         raise FileFormatError(f"{path} is not a ground-truth file of reproduce ({e})") from None
 
 
@@ -168,11 +169,15 @@ def run_variant(
         ),
     )
 
-    def trainer(kind: str, model_seed: int, config: Any) -> Callable[[Path], None]:
+    def trainer(kind: str, model_seed: int, config: Any, key: str) -> Callable[[Path], None]:
         def make(path: Path) -> None:
             data = load_trajectories(data_path, env_id=task.env_id)
             model = make_model(kind, data, config, seed=model_seed)
-            state = path.with_name(path.name + ".train-state")
+            # a killed training resumes only if it trained exactly this stage
+            state = path.with_name(f"{path.name}.{key}.train-state")
+            for stale in path.parent.glob(f"{path.name}.*.train-state"):
+                if stale != state:
+                    stale.unlink()
             train(
                 model,
                 data,
@@ -197,7 +202,8 @@ def run_variant(
             "seed": model_seed,
             "device": device.type,  # another device trains other weights
         }
-        return stages.run(f"{variant}/{name}.pt", key, trainer(kind, model_seed, config))
+        make = trainer(kind, model_seed, config, _digest(key))
+        return stages.run(f"{variant}/{name}.pt", key, make)
 
     model_paths = {kind: training(kind, kind, seed, preset.model_config(kind)) for kind in kinds}
     planner, planner_key = None, None

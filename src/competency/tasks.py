@@ -22,7 +22,7 @@ from competency.errors import InputError, unknown
 from competency.models.base import WorldModel
 from competency.outcomes import Criterion, Outcome
 from competency.policies import CartPoleLQR, Policy
-from competency.policies.mpc import MPCConfig, MPCPolicy, Reward
+from competency.policies.mpc import DEFAULT_SIGMA, MPCConfig, MPCPolicy, Reward
 from competency.types import Params
 
 
@@ -62,7 +62,7 @@ class Task:
     )
     reward: Reward | None = None
     check_params: Callable[[Params], Params] | None = None
-    planner_sigma: float = 0.9
+    planner_sigma: float = DEFAULT_SIGMA
     summary: str = ""
 
     def make_env(self) -> gym.Env:

@@ -34,6 +34,24 @@ def check_params(params: Params | None, K: int, what: str = "task parameters") -
     return out
 
 
+def missing_params(fn: Any, params: Params) -> list[str]:
+    """Names that ``fn(obs, actions, **params)`` requires beyond its first two arguments and
+    ``params`` lacks (a Pusher criterion called without the runs' targets)."""
+    import inspect
+
+    try:
+        signature = inspect.signature(fn)
+    except (TypeError, ValueError):
+        return []
+    kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    required = [
+        p.name
+        for p in list(signature.parameters.values())[2:]
+        if p.kind in kinds and p.default is inspect.Parameter.empty
+    ]
+    return [name for name in required if name not in params]
+
+
 def align_params(params: Params, x: Any) -> Params:
     """Each ``[K, P]`` parameter reshaped to broadcast against ``x [K, ..., L, D]``: K, then
     a singleton for every axis between, then P (``[B, 1, 1, 2]`` against ``[B, N, T+1, S]``).

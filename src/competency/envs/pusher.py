@@ -142,7 +142,7 @@ class PusherParams:
 def check_target(target: Any, p: PusherParams) -> np.ndarray:
     """``target [K, 2]`` as floats, or a one-line error when one lies outside the arena."""
     t = np.asarray(target, dtype=np.float64)
-    t = t.reshape(-1, 2) if t.size % 2 == 0 and t.size else t
+    t = t[None] if t.ndim == 1 else t
     if t.ndim != 2 or t.shape[1] != 2 or not np.all(np.isfinite(t)):
         raise InputError(f"a Pusher target is (x, y), got {np.asarray(target).tolist()}")
     if np.any(np.abs(t) > p.reach):
@@ -157,7 +157,7 @@ def joint_state(obs: Any, p: PusherParams) -> tuple[np.ndarray, np.ndarray]:
     """``qpos, qvel [K, 4]`` from observations ``[K, 12]`` (the inverse of `observe`; the
     fingertip is redundant), or a one-line error for a state the arena cannot hold."""
     o = np.asarray(obs, dtype=np.float64)
-    o = o.reshape(-1, 12) if o.size and o.size % 12 == 0 else o
+    o = o[None] if o.ndim == 1 else o
     if o.ndim != 2 or o.shape[1] != 12 or not np.all(np.isfinite(o)):
         raise InputError(
             f"a Pusher state is the 12 finite numbers of its observation, got shape "
@@ -404,8 +404,14 @@ class PusherBatch:
         self.targets = np.stack([e.target for e in eps])
         if states is not None:
             qpos, qvel = joint_state(np.asarray(states).reshape(K, 12), self.p)
+        unknown = sorted(set(params or {}) - {"target"})
+        if unknown:
+            raise InputError(f"the Pusher's task parameter is 'target', not {unknown[0]!r}")
         if params and params.get("target") is not None:
-            self.targets = check_target(np.asarray(params["target"]).reshape(K, 2), self.p)
+            targets = check_target(params["target"], self.p)
+            if len(targets) != K:
+                raise InputError(f"need {K} Pusher targets, got {len(targets)}")
+            self.targets = targets
         d = self.datas[0]
         mujoco.mj_resetData(self.model, d)
         mujoco.mj_getState(self.model, d, self.state[0], self.SPEC)

@@ -31,9 +31,6 @@ class RNNConfig:
     """Absolute instead of squared error of the normalised change: its minimiser is the
     conditional median, so a part of the state that is usually still (a ball at rest)
     is predicted exactly still rather than drifting by a fraction of its typical motion."""
-    free_running: bool = False
-    """Train on the model's own predictions fed back (the loss of an open-loop rollout
-    over each training window) instead of one-step teacher forcing."""
 
 
 class DeterministicRNN(WorldModel):
@@ -62,25 +59,10 @@ class DeterministicRNN(WorldModel):
         self, batch: Batch, anneal: float = 1.0, generator: torch.Generator | None = None
     ) -> tuple[Tensor, dict[str, float]]:
         s, s_next = batch.obs[:, :-1], batch.obs[:, 1:]
-        if self.config.free_running:
-            return self._free_running_loss(batch)
         h, _ = self.gru(self.norm.inputs(s, batch.actions))
         err = self.out(h) - self.norm.delta(s, s_next)
         if self.config.l1:
             mae = masked_mean(err.abs().sum(-1), batch.mask)
             return mae, {"mae": mae.item()}
         mse = masked_mean((err**2).sum(-1), batch.mask)
-        return mse, {"mse": mse.item()}
-
-    def _free_running_loss(self, batch: Batch) -> tuple[Tensor, dict[str, float]]:
-        """Squared error of an open-loop rollout from each window's first state, in units of
-        the per-step change's std (so it matches the one-step loss at the first step)."""
-        obs, actions = batch.obs, batch.actions
-        Bt, T, _ = actions.shape
-        state = self.init_state(obs[:, 0])
-        errs = []
-        for t in range(T):
-            state, s = self.step(state, actions[:, t])
-            errs.append((((s - obs[:, t + 1]) / self.norm.d_std) ** 2).sum(-1))
-        mse = masked_mean(torch.stack(errs, 1), batch.mask)
         return mse, {"mse": mse.item()}

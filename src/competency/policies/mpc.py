@@ -31,6 +31,10 @@ from torch import Tensor
 
 from competency.errors import InputError
 from competency.models.base import WorldModel, action_bounds, map_state_s
+from competency.types import check_params, missing_params
+
+DEFAULT_SIGMA = 0.9
+"""PDDM's sampling std, where neither the config nor the task sets one."""
 
 Reward = Callable[..., Tensor]
 """``reward(states[k, M, H, S], actions[k, M, H, A], **params) -> [k, M, H]`` per-step
@@ -128,15 +132,21 @@ class MPCPolicy:
             stream = int(np.random.SeedSequence([self.seed, key]).generate_state(1)[0])
             generator = torch.Generator(device=s0.device).manual_seed(stream)
         zeros = s0.new_zeros(K, A)
+        task = task or {}
+        missing = missing_params(self.reward, task)
+        if missing:
+            raise InputError(
+                f"the planner's reward needs the task parameter {missing[0]!r} (forecast and "
+                "rollout take params=)"
+            )
+        shapes = {
+            k: v.detach().cpu().numpy() if isinstance(v, Tensor) else v for k, v in task.items()
+        }
+        check_params(shapes, K, "the planner's task parameters")
         params = {}
-        for name, value in (task or {}).items():
+        for name, value in task.items():
             v = torch.as_tensor(value, dtype=s0.dtype, device=s0.device)
-            v = v[:, None] if v.ndim == 1 else v
-            if v.ndim != 2 or len(v) != K:
-                raise InputError(
-                    f"task parameter {name!r} must have shape [{K}, P], got {list(v.shape)}"
-                )
-            params[name] = v
+            params[name] = v[:, None] if v.ndim == 1 else v
         return MPCCarry(s0.new_zeros(K, H, A), zeros, self.model.init_state(s0), generator, params)
 
     @torch.inference_mode()
@@ -174,7 +184,7 @@ class MPCPolicy:
         c = self.config
         k, H, A = mean.shape
         M = c.candidates
-        sigma = 0.9 if c.sigma is None else c.sigma
+        sigma = DEFAULT_SIGMA if c.sigma is None else c.sigma
         eps = sigma * torch.randn(k, M, H, A, generator=generator, device=mean.device)
         cand = torch.empty_like(eps)
         last = prev[:, None].expand(k, M, A)

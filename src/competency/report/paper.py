@@ -184,11 +184,10 @@ def write_paper_report(
     Markdown file."""
     from competency.reproduce import ENVIRONMENTS
 
-    machine = (
-        f"{platform.machine()}, {torch.get_num_threads()} torch threads"
-        if device.type == "cpu"
-        else torch.cuda.get_device_name(device)
-    )
+    machine = {
+        "cpu": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
+        "cuda": torch.cuda.get_device_name(device) if device.type == "cuda" else "",
+    }.get(device.type, device.type)
     done = len(stages.ran)
     total = sum(stages.seconds.values())
     md = [
