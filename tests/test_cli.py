@@ -225,3 +225,23 @@ def test_histogram_and_assess_on_the_pusher(tmp_path):
     assert r.returncode == 1 and "--param target needs 2 finite numbers" in r.stderr
     r = run(*base, "--param", "target=0.1,0.1", cwd=tmp_path)
     assert r.returncode == 1 and "--param goes with --state" in r.stderr
+
+
+def test_reproduce_command_writes_the_report_and_names_a_bad_variant(tmp_path):
+    r = run(
+        "reproduce",
+        "--preset",
+        "tiny",
+        "--variant",
+        "cartpole-deterministic",
+        "--out",
+        "out",
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "out" / "report.md").exists() and "report.html" in r.stdout
+    html = (tmp_path / "out" / "report.html").read_text()
+    assert html.startswith("<!doctype html>") and html.count("data:image/png;base64,") == 2
+    r = run("reproduce", "--preset", "tiny", "--variant", "pusher-windy", cwd=tmp_path)
+    assert r.returncode == 1 and "unknown variant 'pusher-windy'" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
