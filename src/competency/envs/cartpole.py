@@ -16,7 +16,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 
-from competency.envs.hidden import draw, hidden_range
+from competency.envs.hidden import NoiseBlocks, draw, hidden_range
 from competency.errors import InputError
 
 NOISE_BLOCK = 256
@@ -109,15 +109,10 @@ class _Episode:
         high = np.asarray(p.init_high, dtype=np.float64)
         self.s0 = rng.uniform(-high, high)
         self.noise_frac = draw(rng, noise)
-        self._block = np.empty(0)
-        self._i = 0
+        self._noise = NoiseBlocks(rng, NOISE_BLOCK)
 
     def normal(self) -> float:
-        if self._i == len(self._block):
-            self._block = self.rng.standard_normal(NOISE_BLOCK)
-            self._i = 0
-        self._i += 1
-        return float(self._block[self._i - 1])
+        return float(self._noise.next()[0])
 
 
 class CartPoleContinuousEnv(gym.Env):

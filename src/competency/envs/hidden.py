@@ -28,3 +28,22 @@ def hidden_range(
 def draw(rng: np.random.Generator, bounds: tuple[float, float]) -> float:
     """A uniform draw from ``bounds``; a fixed value draws nothing from ``rng``."""
     return float(rng.uniform(*bounds)) if bounds[1] > bounds[0] else bounds[0]
+
+
+class NoiseBlocks:
+    """An episode's action noise: standard normals drawn from its rng ``block`` at a time
+    and handed out ``width`` per step, so that a scalar env and its batched twin consume the
+    stream identically whichever of them steps the episode."""
+
+    def __init__(self, rng: np.random.Generator, block: int, width: int = 1):
+        self.rng, self.block, self.width = rng, block, width
+        self._rows = np.empty((0, width))
+        self._i = 0
+
+    def next(self) -> np.ndarray:
+        """``[width]`` the next step's normals."""
+        if self._i == len(self._rows):
+            self._rows = self.rng.standard_normal(self.block).reshape(-1, self.width)
+            self._i = 0
+        self._i += 1
+        return self._rows[self._i - 1]

@@ -26,7 +26,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from mujoco import rollout
 
-from competency.envs.hidden import draw, hidden_range
+from competency.envs.hidden import NoiseBlocks, draw, hidden_range
 from competency.errors import InputError
 
 PUSHER_XML = """
@@ -193,16 +193,11 @@ class Episode:
         self.qpos = np.array([arm[0], arm[1], rad * math.cos(ang), rad * math.sin(ang)])
         self.qvel = np.zeros(4)
         self.target = np.array([t_rad * math.cos(t_ang), t_rad * math.sin(t_ang)])
-        self._block = np.empty((0, 2))
-        self._i = 0
+        self._noise = NoiseBlocks(rng, NOISE_BLOCK, 2)
 
     def normal(self) -> np.ndarray:
         """The next two standard normals of this episode's action noise."""
-        if self._i == len(self._block):
-            self._block = self.rng.standard_normal(NOISE_BLOCK).reshape(-1, 2)
-            self._i = 0
-        self._i += 1
-        return self._block[self._i - 1]
+        return self._noise.next()
 
 
 def observe(qpos: np.ndarray, qvel: np.ndarray, p: PusherParams | None = None) -> np.ndarray:
