@@ -28,6 +28,7 @@ import torch
 
 from competency._io import atomic_write
 from competency.data import collect, load_trajectories, save_trajectories
+from competency.data.store import param_arrays, read_params
 from competency.errors import FileFormatError, InputError, unknown
 from competency.evaluate import (
     Evaluation,
@@ -108,7 +109,7 @@ def _save_truth(ev: Evaluation, path: Path) -> None:
                 outcomes=ev.outcomes,
                 true_successes=ev.true_successes,
                 meta=np.array(json.dumps(meta)),
-                **{f"param_{k}": v for k, v in ev.params.items()},
+                **param_arrays(ev.params),
             )
 
     atomic_write(path, write)
@@ -118,7 +119,7 @@ def _load_truth(path: Path) -> Evaluation:
     try:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
-            params = {k[6:]: z[k] for k in z.files if k.startswith("param_")}
+            params = read_params(z)
             return Evaluation(
                 meta["task"],
                 meta["agent"],
@@ -169,12 +170,22 @@ def run_variant(
         ),
     )
 
-    def trainer(kind: str, model_seed: int, config: Any, key: str) -> Callable[[Path], None]:
+    def training(name: str, kind: str, model_seed: int, config: Any) -> tuple[Path, str]:
+        key = {
+            "stage": "train",
+            "data": data_key,
+            "kind": kind,
+            "model": asdict(config),
+            "train": asdict(preset.train),
+            "seed": model_seed,
+            "device": device.type,  # another device trains other weights
+        }
+
         def make(path: Path) -> None:
             data = load_trajectories(data_path, env_id=task.env_id)
             model = make_model(kind, data, config, seed=model_seed)
             # a killed training resumes only if it trained exactly this stage
-            state = path.with_name(f"{path.name}.{key}.train-state")
+            state = path.with_name(f"{path.name}.{_digest(key)}.train-state")
             for stale in path.parent.glob(f"{path.name}.*.train-state"):
                 if stale != state:
                     stale.unlink()
@@ -190,19 +201,6 @@ def run_variant(
             model.save(path)
             state.unlink(missing_ok=True)
 
-        return make
-
-    def training(name: str, kind: str, model_seed: int, config: Any) -> tuple[Path, str]:
-        key = {
-            "stage": "train",
-            "data": data_key,
-            "kind": kind,
-            "model": asdict(config),
-            "train": asdict(preset.train),
-            "seed": model_seed,
-            "device": device.type,  # another device trains other weights
-        }
-        make = trainer(kind, model_seed, config, _digest(key))
         return stages.run(f"{variant}/{name}.pt", key, make)
 
     model_paths = {kind: training(kind, kind, seed, preset.model_config(kind)) for kind in kinds}

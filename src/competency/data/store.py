@@ -5,16 +5,30 @@ from __future__ import annotations
 import json
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from competency._io import atomic_write, check_header, existing_file
 from competency.errors import FileFormatError
-from competency.types import Trajectories
+from competency.types import Params, Trajectories
 from competency.version import __version__
 
 FORMAT_VERSION = 1
 """Bumped whenever the layout of a data file changes; other versions are refused."""
+
+PARAM_PREFIX = "param_"
+"""A task parameter ``name`` is stored as the array ``param_<name>`` of an ``.npz``."""
+
+
+def param_arrays(params: Params) -> dict[str, np.ndarray]:
+    """Task parameters (name -> ``[K, P]``) as ``.npz`` entries."""
+    return {PARAM_PREFIX + k: np.asarray(v) for k, v in params.items()}
+
+
+def read_params(z: Any) -> Params:
+    """The task parameters stored in an open ``.npz`` by `param_arrays`."""
+    return {k[len(PARAM_PREFIX) :]: z[k] for k in z.files if k.startswith(PARAM_PREFIX)}
 
 
 def save_trajectories(data: Trajectories, path: str | Path) -> Path:
@@ -34,7 +48,7 @@ def save_trajectories(data: Trajectories, path: str | Path) -> Path:
                 actions=data.actions,
                 lengths=data.lengths,
                 meta=np.array(json.dumps(meta)),
-                **{f"param_{k}": v for k, v in data.params.items()},
+                **param_arrays(data.params),
             )
 
     return atomic_write(path, write)
@@ -55,7 +69,7 @@ def load_trajectories(path: str | Path, env_id: str | None = None) -> Trajectori
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             arrays = {k: z[k] for k in ("obs", "actions", "lengths")}
-            params = {k[6:]: z[k] for k in z.files if k.startswith("param_")}
+            params = read_params(z)
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
         raise FileFormatError(f"{path} is not a competency data file ({e})") from None
     check_header(
