@@ -6,13 +6,24 @@ target change ``s_{t+1} - s_t``, as a conditional VAE's recognition network must
 output it explains, or ``z_t`` carries nothing and the model collapses to its mean.
 
 Generative network: ``z_t ~ N(0, I)`` (the prior), ``h_dec_t = GRU_dec([s_t, a_t, z_t],
-h_dec_{t-1})``, ``p(s_{t+1} | h_dec_t)`` a diagonal Gaussian over the normalised change of
-state. By default the decoder's std is one learned value per state dim, not a function of
-``h_dec``: a state-dependent std can absorb the noise itself, and then ``z`` is left unused
-(posterior collapse; on CartPole it happened at one of two head widths, Brier 0.25 against
-0.04), whereas with a global std the noise that varies with the state or the episode must go
-through ``z``, where the decoder can also correlate it across dims. The decoder's memory
-lets it infer hidden per-episode factors (a noise level) from the states it generated.
+h_dec_{t-1})``, and ``p(s_{t+1} | ...)`` a diagonal Gaussian over the normalised change of
+state. Its mean is an MLP of ``[h_dec_t, s_t, a_t, z_t]``: the step's own inputs skip past
+the GRU, so the decoder need not carry the current state through its memory over a
+150-step forecast when it trained on 20-step episodes. Its std is an MLP of ``[s_t, a_t]``
+only (``std="input"``). That is how the noise can depend on the state (a resting ball has
+none, a swinging arm much) while the noise that varies by episode (a hidden noise level, a
+hidden arm strength) must still pass through ``z`` and the decoder's memory, which is what
+the RVAE is for. The two other forms we measured lose:
+
+- one learned std per state dim (``std="global"``, the former default) puts the arm's noise
+  on the resting ball too, whose forecast then drifts: Brier 0.191 on ``pusher-stochastic``
+  against 0.060 with ``"input"`` (first 80 instances of the quick run; the probabilistic
+  MLP 0.055). Under the MPC agent on ``cartpole-stochastic``: 0.071 against 0.044 (RNN
+  0.065, MLP 0.104);
+- a std computed from ``h_dec`` can absorb the episode's noise itself and leave ``z``
+  unused: on CartPole with the LQR agent it collapsed at one of two head widths (Brier 0.25
+  against 0.04), and on ``pusher-stochastic`` it scored 0.076 with the skip and 0.096
+  without.
 
 Loss (paper eq. 9): ``sum_t NLL(s_{t+1}) + beta KL(q(z_t) || N(0, I))``, with ``beta``
 annealed linearly from 0 to ``beta_max > 1`` over the first ``warmup`` of training.
@@ -35,7 +46,8 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from competency.models._nn import gaussian_head, gaussian_nll, gru_step, masked_mean, mlp
+from competency.errors import unknown
+from competency.models._nn import gaussian_nll, gru_step, masked_mean, mlp
 from competency.models.base import Batch, ModelInfo, WorldModel
 
 
@@ -55,8 +67,17 @@ class RVAEConfig:
     """Fraction of training over which beta ramps from 0 to beta_max."""
     min_std: float = 1e-3
     """Floor on the decoder's std, in normalised units."""
-    state_std: bool = False
-    """Decoder std computed from ``h_dec`` (True) or one learned std per state dim (False)."""
+    std: str = "input"
+    """The decoder's std: ``"input"``, an MLP of ``[s_t, a_t]``; ``"global"``, one learned
+    value per state dim (see the module doc)."""
+
+    def __post_init__(self) -> None:
+        if self.std not in STD_FORMS:
+            raise unknown("decoder std form", self.std, STD_FORMS)
+
+
+STD_FORMS = ("input", "global")
+"""The decoder std's forms (`RVAEConfig.std`)."""
 
 
 class RecurrentState(NamedTuple):
@@ -77,8 +98,12 @@ class RecurrentVAE(WorldModel):
         self.encoder = nn.GRU(2 * S + A, H, batch_first=True)
         self.posterior = nn.Linear(H, 2 * Z)
         self.decoder = nn.GRU(S + A + Z, H, batch_first=True)
-        self.out = mlp(H, config.head, 2 * S if config.state_std else S)
-        self.log_std = nn.Parameter(torch.zeros(S)) if not config.state_std else None
+        self.out = mlp(H + S + A + Z, config.head, S)  # the mean, from [h_dec, s, a, z]
+        if config.std == "input":
+            self.std_net: nn.Module | None = mlp(S + A, config.head, S)
+            self.log_std = None
+        else:
+            self.std_net, self.log_std = None, nn.Parameter(torch.zeros(S))
 
     def init_state(self, s0: Tensor) -> RecurrentState:
         return RecurrentState(s0.new_zeros(len(s0), self.config.hidden), s0)
@@ -92,8 +117,9 @@ class RecurrentVAE(WorldModel):
             z = x.new_zeros(K, self.config.latent)
         else:
             z = torch.randn(K, self.config.latent, generator=generator, device=a.device)
-        h = gru_step(self.decoder, torch.cat([x, z], -1), state.h)
-        mean, std = self._head(h)
+        xz = torch.cat([x, z], -1)
+        h = gru_step(self.decoder, xz, state.h)
+        mean, std = self._head(h, xz)
         delta = (
             mean
             if generator is None
@@ -102,12 +128,15 @@ class RecurrentVAE(WorldModel):
         s_next = self.norm.next_state(state.s, delta)
         return RecurrentState(h, s_next), s_next
 
-    def _head(self, h: Tensor) -> tuple[Tensor, Tensor]:
-        """Mean and std of the normalised change of state from ``h_dec [..., H]``."""
-        if self.log_std is None:
-            return gaussian_head(self.out(h), self.config.min_std)
-        mean = self.out(h)
-        return mean, (self.config.min_std + F.softplus(self.log_std)).expand_as(mean)
+    def _head(self, h: Tensor, xz: Tensor) -> tuple[Tensor, Tensor]:
+        """Mean and std of the normalised change of state from ``h_dec [..., H]`` and the
+        step's normalised inputs ``xz = [s, a, z]`` (``[..., S+A+Z]``)."""
+        mean = self.out(torch.cat([h, xz], -1))
+        if self.std_net is not None:
+            raw_std = self.std_net(xz[..., : self.info.state_dim + self.info.action_dim])
+        else:
+            raw_std = self.log_std
+        return mean, (self.config.min_std + F.softplus(raw_std)).expand_as(mean)
 
     def beta(self, anneal: float) -> float:
         c = self.config
@@ -123,8 +152,9 @@ class RecurrentVAE(WorldModel):
         mu, log_std = self.posterior(h_enc).chunk(2, -1)  # [Bt, T, Z] each
         eps = torch.randn(mu.shape, generator=generator, device=mu.device)
         z = mu + log_std.exp() * eps  # reparameterised
-        h_dec, _ = self.decoder(torch.cat([x, z], -1))
-        mean, std = self._head(h_dec)
+        xz = torch.cat([x, z], -1)
+        h_dec, _ = self.decoder(xz)
+        mean, std = self._head(h_dec, xz)
         nll = masked_mean(gaussian_nll(target, mean, std), batch.mask)
         kl_t = 0.5 * (mu**2 + (2 * log_std).exp() - 1 - 2 * log_std).sum(-1)  # [Bt, T]
         kl = masked_mean(kl_t, batch.mask)
