@@ -52,6 +52,37 @@ def test_same_seed_gives_identical_training(kind, data, tiny):
     torch.testing.assert_close(run(), run(), rtol=0, atol=0)
 
 
+def test_the_rvae_decoder_noise_follows_the_state():
+    """Where one state dim is noisy only while another is positive (an arm that moves the
+    ball only when it touches it), the RVAE's one-step forecasts spread there and stay put
+    elsewhere: its std is a function of the step's state and action (models/rvae.py)."""
+    rng = np.random.default_rng(0)
+    E, T = 300, 10
+    obs = np.zeros((E, T + 1, 2), np.float32)
+    actions = rng.uniform(-1, 1, (E, T, 1)).astype(np.float32)
+    obs[:, 0, 0] = rng.uniform(-1, 1, E)
+    for t in range(T):
+        x = obs[:, t, 0]
+        obs[:, t + 1, 0] = np.clip(x + 0.1 * actions[:, t, 0], -1, 1)
+        obs[:, t + 1, 1] = obs[:, t, 1] + np.where(x > 0, 0.3, 0.0) * rng.standard_normal(E)
+    meta = {"env_id": "synthetic", "action_low": [-1.0], "action_high": [1.0]}
+    data = cp.Trajectories(obs, actions, np.full(E, T), meta)
+    config = cp.models.RVAEConfig(hidden=16, latent=2, head=16)
+    assert config.std == "input"
+    m = cp.make_model("rvae", data, config, seed=0)
+    cp.train(m, data, cp.models.TrainConfig(epochs=30, batch_size=16, patience=30), progress=False)
+    s0 = torch.tensor([[0.5, 0.0], [-0.5, 0.0]]).repeat(100, 1)
+    with torch.no_grad():
+        _, nxt = m.step(m.init_state(s0), torch.zeros(200, 1), torch.Generator().manual_seed(0))
+    noisy, quiet = nxt[:, 1].reshape(100, 2).std(0).tolist()
+    assert 0.15 < noisy < 0.6 and quiet < noisy / 10
+
+
+def test_an_unknown_decoder_std_form_is_one_line():
+    with pytest.raises(cp.UnknownNameError, match="unknown decoder std form 'hidden'"):
+        cp.models.RVAEConfig(std="hidden")
+
+
 def test_rvae_kl_weight_anneals_from_zero_to_above_one(trained):
     m = trained["rvae"]
     assert m.beta(0.0) == 0.0

@@ -1,5 +1,5 @@
 """Named presets that size every stage: ``tiny`` (tests, seconds), ``demo`` (the README's
-main job, about a minute), ``quick`` (`competency reproduce` on a 2-core CPU within an hour:
+main job, about two minutes), ``quick`` (`competency reproduce` on a 2-core CPU within an hour:
 five variants with the MPC agent, 160 instances, N = R = 20, a small planner),
 ``cartpole-lqr`` (CartPole with the LQR agent at the paper's 1000 instances and N = R = 100,
 about 5 minutes), ``paper`` (the paper's sizes, the MPC agent at PDDM's M and H: GPU).
