@@ -9,7 +9,7 @@ Generative network: ``z_t ~ N(0, I)`` (the prior), ``h_dec_t = GRU_dec([s_t, a_t
 h_dec_{t-1})``, and ``p(s_{t+1} | ...)`` a diagonal Gaussian over the normalised change of
 state. Its mean is an MLP of ``[h_dec_t, s_t, a_t, z_t]``: the step's own inputs skip past
 the GRU, so the decoder need not carry the current state through its memory over a
-150-step forecast when it trained on 20-step episodes. Its std is an MLP of ``[s_t, a_t]``
+forecast of 150-200 steps when it trained on episodes of 20. Its std is an MLP of ``[s_t, a_t]``
 only (``std="input"``). That is how the noise can depend on the state (a resting ball has
 none, a swinging arm much) while the noise that varies by episode (a hidden noise level, a
 hidden arm strength) must still pass through ``z`` and the decoder's memory, which is what
@@ -60,7 +60,7 @@ class RVAEConfig:
     latent: int = 8
     """Dimension of z_t."""
     head: int = 128
-    """Width of the decoder's two-layer output MLP."""
+    """Width of the decoder's two-layer MLPs (its mean, and its std where it is ``"input"``)."""
     beta_max: float = 1.5
     """Final KL weight; the paper anneals from 0 to a value above 1 (see the module doc)."""
     warmup: float = 0.3
@@ -99,11 +99,8 @@ class RecurrentVAE(WorldModel):
         self.posterior = nn.Linear(H, 2 * Z)
         self.decoder = nn.GRU(S + A + Z, H, batch_first=True)
         self.out = mlp(H + S + A + Z, config.head, S)  # the mean, from [h_dec, s, a, z]
-        if config.std == "input":
-            self.std_net: nn.Module | None = mlp(S + A, config.head, S)
-            self.log_std = None
-        else:
-            self.std_net, self.log_std = None, nn.Parameter(torch.zeros(S))
+        self.std_net = mlp(S + A, config.head, S) if config.std == "input" else None
+        self.log_std = nn.Parameter(torch.zeros(S)) if config.std == "global" else None
 
     def init_state(self, s0: Tensor) -> RecurrentState:
         return RecurrentState(s0.new_zeros(len(s0), self.config.hidden), s0)
