@@ -1,5 +1,6 @@
 """Named presets that size every stage: ``tiny`` (tests, seconds), ``demo`` (the README's
-main job, about two minutes), ``quick`` (`competency reproduce` on a 2-core CPU within an hour:
+main job, about four minutes: ``cartpole-stochastic`` with the MPC agent, planning on a
+32-wide RNN), ``quick`` (`competency reproduce` on a 2-core CPU within an hour:
 five variants with the MPC agent, 160 instances, N = R = 20, a small planner),
 ``cartpole-lqr`` (CartPole with the LQR agent at the paper's 1000 instances and N = R = 100,
 about 5 minutes), ``paper`` (the paper's sizes, the MPC agent at PDDM's M and H: GPU).
@@ -79,17 +80,15 @@ PRESETS: dict[str, Preset] = {
         ),
         Preset(
             "demo",
-            n_episodes=5000,
+            n_episodes=6000,
             collect_horizon=20,
-            train=TrainConfig(epochs=20, batch_size=32),
-            rvae=RVAEConfig(hidden=64, head=64),
-            rnn=RNNConfig(hidden=64, head=64),
-            mlp=MLPConfig(hidden=64),
-            planner=RNNConfig(hidden=64, head=64, l1=True),
-            n_instances=200,
-            n_samples=100,
-            n_real=100,
-            mpc=CPU_MPC,
+            train=TrainConfig(epochs=16, batch_size=32),
+            planner=RNNConfig(hidden=32, head=32, l1=True),
+            n_instances=120,
+            n_samples=20,
+            n_real=20,
+            agent="mpc",
+            mpc=MPCConfig(horizon=8, candidates=32),
         ),
         Preset(
             "quick",
