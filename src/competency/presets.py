@@ -10,7 +10,7 @@ A preset holds each component's own config; library functions take only their co
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from competency.errors import unknown
 from competency.models import MLPConfig, RNNConfig, RVAEConfig, TrainConfig
@@ -61,6 +61,20 @@ CPU_MPC = MPCConfig(horizon=8, candidates=50)
 """A planner small enough for a CPU: it still keeps the pole up from Gymnasium's starting
 states in 100 of 100 episodes (PDDM's M = 500, H = 15 is GPU work inside a forecast)."""
 
+QUICK = Preset(
+    "quick",
+    n_episodes=6000,
+    collect_horizon=20,
+    train=TrainConfig(epochs=16, batch_size=32),
+    n_instances=160,
+    n_samples=20,
+    n_real=20,
+    agent="mpc",
+    mpc=MPCConfig(horizon=8, candidates=32),
+    planner=RNNConfig(hidden=64, head=64, l1=True),
+)
+"""`competency reproduce` on a 2-core CPU within an hour."""
+
 PRESETS: dict[str, Preset] = {
     p.name: p
     for p in (
@@ -78,30 +92,10 @@ PRESETS: dict[str, Preset] = {
             n_real=6,
             mpc=MPCConfig(horizon=4, candidates=16),
         ),
-        Preset(
-            "demo",
-            n_episodes=6000,
-            collect_horizon=20,
-            train=TrainConfig(epochs=16, batch_size=32),
-            planner=RNNConfig(hidden=32, head=32, l1=True),
-            n_instances=120,
-            n_samples=20,
-            n_real=20,
-            agent="mpc",
-            mpc=MPCConfig(horizon=8, candidates=32),
+        replace(  # quick's data and models, fewer instances, a planner 3x cheaper per step
+            QUICK, name="demo", n_instances=120, planner=RNNConfig(hidden=32, head=32, l1=True)
         ),
-        Preset(
-            "quick",
-            n_episodes=6000,
-            collect_horizon=20,
-            train=TrainConfig(epochs=16, batch_size=32),
-            n_instances=160,
-            n_samples=20,
-            n_real=20,
-            agent="mpc",
-            mpc=MPCConfig(horizon=8, candidates=32),
-            planner=RNNConfig(hidden=64, head=64, l1=True),
-        ),
+        QUICK,
         Preset(
             "cartpole-lqr",
             n_episodes=10000,
