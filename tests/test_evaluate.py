@@ -96,3 +96,19 @@ def test_the_rerun_brier_is_the_mean_over_reruns_and_the_oracle_is_its_floor():
     p = rng.uniform(0, 1, 20000)
     k = rng.binomial(R, p)
     assert rerun_brier(p, k, R).mean() == pytest.approx(cp.oracle_brier(k, R), abs=3e-3)
+
+
+def test_the_paired_interval_sees_a_small_shared_shift_that_unpaired_intervals_miss():
+    from competency.evaluate import bootstrap_interval
+
+    rng = np.random.default_rng(0)
+    shared = rng.uniform(0, 0.5, 200)  # instance difficulty both models share
+    a, b = shared, shared + 0.01 + rng.normal(0, 0.002, 200)
+    mean, lo, hi = cp.paired_interval(a, b)
+    assert mean == pytest.approx(-0.01, abs=1e-3)
+    assert lo < mean < hi < 0  # paired: measurably lower
+    a_lo, a_hi = bootstrap_interval(a)
+    b_lo, b_hi = bootstrap_interval(b)
+    assert a_hi > b_lo  # unpaired intervals overlap
+    with pytest.raises(cp.InputError, match="same length"):
+        cp.paired_interval(a, b[:10])

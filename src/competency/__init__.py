@@ -5,7 +5,7 @@ from competency import policies
 from competency.data import collect, load_trajectories, save_trajectories
 from competency.envs import register_envs
 from competency.errors import CompetencyError, FileFormatError, InputError, UnknownNameError
-from competency.evaluate import brier_score, oracle_brier, rollout
+from competency.evaluate import brier_score, oracle_brier, paired_interval, rerun_brier, rollout
 from competency.forecast import forecast
 from competency.models import MODELS, DivergenceError, load_model, make_model, train
 from competency.outcomes import (
@@ -46,8 +46,10 @@ __all__ = [
     "make_model",
     "met",
     "oracle_brier",
+    "paired_interval",
     "policies",
     "probability",
+    "rerun_brier",
     "rollout",
     "save_trajectories",
     "statement",

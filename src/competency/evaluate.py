@@ -176,6 +176,29 @@ def bootstrap_interval(
     return float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))
 
 
+def paired_interval(
+    a: np.ndarray, b: np.ndarray, n_boot: int = 2000, seed: int = 0
+) -> tuple[float, float, float]:
+    """Mean of the per-instance differences ``a - b`` (two models' per-instance scores on the
+    same instances, ``[B]`` each) and its 95% paired bootstrap interval: the instances are
+    resampled together, so the instance-to-instance spread both models share cancels and an
+    interval entirely below 0 means ``a`` is measurably lower.
+
+    Returns:
+        ``(mean, low, high)``.
+    """
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.shape != b.shape or a.ndim != 1 or len(a) == 0:
+        raise InputError(
+            f"paired scores must be two non-empty vectors of the same length, got "
+            f"{list(a.shape)} and {list(b.shape)}"
+        )
+    d = a - b
+    rng = np.random.default_rng(seed)
+    means = d[rng.integers(0, len(d), (n_boot, len(d)))].mean(1)
+    return float(d.mean()), float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))
+
+
 def expected_calibration_error(p: np.ndarray, o: np.ndarray, n_bins: int = 10) -> float:
     """Bin-weighted mean |observed frequency - mean forecast| over equal-width bins."""
     bins = np.minimum((p * n_bins).astype(int), n_bins - 1)
