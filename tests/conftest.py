@@ -12,7 +12,7 @@ from competency.presets import get_preset
 
 torch.set_num_threads(1)
 
-KINDS = ["rvae", "rnn", "mlp"]
+KINDS = ["rvae", "rnn", "mlp", "rvae-paper"]
 
 
 @pytest.fixture(scope="session")

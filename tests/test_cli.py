@@ -70,9 +70,22 @@ def test_evaluate_scores_given_checkpoints_and_writes_a_report(workdir):
     results = json.loads((workdir / "report" / "results.json").read_text())
     assert set(results["models"]) == {"rvae", "rnn", "mlp"}
     assert 0 <= results["oracle"] <= 0.25
+    for m in results["models"].values():
+        lo, hi = m["rerun_interval"]
+        assert lo <= m["rerun_brier"] <= hi and m["rerun_brier"] >= 0
+    paired = results["paired"]
+    assert paired["reference"] == "rvae"
+    for score in ("rerun_brier", "brier"):
+        assert set(paired[score]) == {"rnn", "mlp"}
+    for other, d in paired["rerun_brier"].items():
+        gap = results["models"]["rvae"]["rerun_brier"] - results["models"][other]["rerun_brier"]
+        assert d["mean"] == pytest.approx(gap) and d["low"] <= d["mean"] <= d["high"]
     png = (workdir / "report" / "calibration.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "| Oracle (floor) |" in (workdir / "report" / "report.md").read_text()
+    report = (workdir / "report" / "report.md").read_text()
+    assert "| Oracle (floor) |" in report and "| Brier vs R re-runs [95%] |" in report
+    for row in ("| RVAE - RNN |", "| RVAE - MLP |"):
+        assert row in report
 
 
 def test_demo_runs_end_to_end_on_the_tiny_preset(tmp_path):
@@ -80,6 +93,8 @@ def test_demo_runs_end_to_end_on_the_tiny_preset(tmp_path):
     assert r.returncode == 0, r.stderr
     assert r.stdout.count("Starting state") == 2 and "Real environment" in r.stdout
     assert (tmp_path / "rep" / "calibration.png").exists()
+    assert "| RVAE - MLP |" in (tmp_path / "rep" / "report.md").read_text()
+    assert "re-runs" in r.stdout and "RVAE - MLP" in r.stdout  # the printed table, too
 
 
 @pytest.mark.parametrize(

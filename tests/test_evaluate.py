@@ -75,7 +75,7 @@ def test_trained_models_are_scored_against_the_truth(trained, task):
         s = score_model(ev, task, m, task.make_agent(), n_samples=4)
         assert 0.0 <= s.brier <= 1.0 and s.probabilities.shape == (6,)
         assert s.brier_interval[0] <= s.brier <= s.brier_interval[1]
-    assert [r["model"] for r in ev.table()] == ["rvae", "rnn", "mlp", "oracle"]
+    assert [r["model"] for r in ev.table()] == [*trained, "oracle"]
 
 
 def test_bad_instance_counts_are_refused(task):

@@ -63,12 +63,11 @@ def test_the_rvae_decoder_noise_follows_the_state():
     obs[:, 0, 0] = rng.uniform(-1, 1, E)
     for t in range(T):
         x = obs[:, t, 0]
-        obs[:, t + 1, 0] = np.clip(x + 0.1 * actions[:, t, 0], -1, 1)
+        obs[:, t + 1, 0] = np.clip(x + 0.5 * actions[:, t, 0], -1, 1)  # crosses 0 often
         obs[:, t + 1, 1] = obs[:, t, 1] + np.where(x > 0, 0.3, 0.0) * rng.standard_normal(E)
     meta = {"env_id": "synthetic", "action_low": [-1.0], "action_high": [1.0]}
     data = cp.Trajectories(obs, actions, np.full(E, T), meta)
-    config = cp.models.RVAEConfig(hidden=16, latent=2, head=16)
-    assert config.std == "input"
+    config = cp.models.RVAEConfig(hidden=32, layers=2, episode_latent=2, step_latent=2)
     m = cp.make_model("rvae", data, config, seed=0)
     cp.train(m, data, cp.models.TrainConfig(epochs=30, batch_size=16, patience=30), progress=False)
     s0 = torch.tensor([[0.5, 0.0], [-0.5, 0.0]]).repeat(100, 1)
@@ -78,16 +77,27 @@ def test_the_rvae_decoder_noise_follows_the_state():
     assert 0.15 < noisy < 0.6 and quiet < noisy / 10
 
 
-def test_an_unknown_decoder_std_form_is_one_line():
+def test_an_unknown_decoder_std_form_of_the_paper_rvae_is_one_line():
     with pytest.raises(cp.UnknownNameError, match="unknown decoder std form 'hidden'"):
-        cp.models.RVAEConfig(std="hidden")
+        cp.models.PaperRVAEConfig(std="hidden")
 
 
-def test_rvae_kl_weight_anneals_from_zero_to_above_one(trained):
+def test_bad_rvae_sizes_are_one_line():
+    with pytest.raises(cp.InputError, match="bad rvae sizes: hidden 0"):
+        cp.models.RVAEConfig(hidden=0)
+
+
+def test_rvae_kl_weight_is_the_elbos_from_the_start_unless_annealed(trained, data):
     m = trained["rvae"]
+    assert m.beta(0.0) == m.beta(1.0) == m.config.beta == 1.0
+    annealed = cp.make_model("rvae", data, replace(m.config, warmup=0.5))
+    assert annealed.beta(0.0) == 0.0 and annealed.beta(0.25) == 0.5 and annealed.beta(1.0) == 1.0
+
+
+def test_the_paper_rvae_kl_weight_anneals_from_zero_to_above_one(trained):
+    m = trained["rvae-paper"]
     assert m.beta(0.0) == 0.0
     assert m.beta(1.0) == m.config.beta_max > 1.0
-    assert 0 < m.beta(m.config.warmup / 2) < m.config.beta_max
 
 
 def test_mlp_recovers_a_linear_system():
@@ -272,3 +282,36 @@ def test_divergence_stops_with_the_epoch_and_term_and_keeps_the_last_good_state(
     saved = torch.load(state, weights_only=True)
     assert json.loads(saved["header"])["epoch"] == 1  # the last good epoch is on disk
     assert all(torch.isfinite(p).all() for p in model.parameters())
+
+
+def test_the_rvae_keeps_a_hidden_per_episode_noise_level_through_a_forecast():
+    """Half the episodes are still, half are noisy, and nothing in the state says which: the
+    RVAE's episode latent is drawn once per forecast, so its forecasts are still or noisy
+    throughout (like the real episodes), while the Markovian MLP mixes both at every step."""
+    rng = np.random.default_rng(0)
+    E, T = 400, 20
+    level = np.where(rng.random(E) < 0.5, 0.0, 0.3)  # the hidden factor, one per episode
+    obs = np.zeros((E, T + 1, 1), np.float32)
+    actions = rng.uniform(-1, 1, (E, T, 1)).astype(np.float32)
+    for t in range(T):
+        obs[:, t + 1, 0] = obs[:, t, 0] + level * rng.standard_normal(E)
+    meta = {"env_id": "synthetic", "action_low": [-1.0], "action_high": [1.0]}
+    data = cp.Trajectories(obs, actions, np.full(E, T), meta)
+    config = cp.models.TrainConfig(epochs=40, batch_size=32, patience=40)
+    spread = {}
+    for kind, sizes in (("rvae", {"hidden": 32, "layers": 2}), ("mlp", {"hidden": 32})):
+        m = cp.make_model(kind, data, seed=0, **sizes)
+        cp.train(m, data, config, seed=0, progress=False)
+        fc = cp.forecast(
+            m,
+            cp.policies.from_callable(lambda o: np.zeros((len(o), 1))),
+            np.zeros((1, 1)),
+            horizon=T,
+            n_samples=400,
+            seed=0,
+        )
+        steps = np.abs(np.diff(fc.obs[0, :, :, 0], axis=1)).mean(1)  # [N] per forecast
+        spread[kind] = steps
+    still = (spread["rvae"] < 0.05).mean()
+    assert 0.3 < still < 0.7  # about half the RVAE's forecasts are still episodes
+    assert (spread["mlp"] < 0.05).mean() < 0.05  # the MLP's are all alike

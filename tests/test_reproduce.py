@@ -11,6 +11,7 @@ from competency.presets import get_preset
 from competency.report.paper import _env_tables
 
 VARIANTS = ("cartpole-stochastic", "pusher-stochastic")
+KINDS = ("rvae", "mlp", "rnn")
 
 
 @pytest.fixture(scope="module")
@@ -47,9 +48,12 @@ def test_a_killed_run_resumes_without_redoing_finished_stages(tmp_path, small, m
     assert any("pusher-stochastic/truth.npz:" in line for line in log)
     text = path.read_text()
     assert "| cartpole-stochastic |" in text and "| pusher-stochastic |" in text
+    assert text.count("| variant | RVAE - MLP | RVAE - RNN |") == 2 * 2  # re-runs, scored run
+    assert "95% paired bootstrap interval" in text
     assert (out / "pusher-stochastic" / "outcomes.png").stat().st_size > 10_000
     page = (out / "report.html").read_text()
     assert page.count("data:image/png;base64,") == 2 * 2 + 1  # calibration, spread; histogram
+    assert "<th>RVAE - MLP</th>" in page
 
     # a third run redoes nothing; a changed size redoes the stages that depend on it
     log.clear()
@@ -69,12 +73,43 @@ def test_the_tables_hold_every_model_and_the_oracle(tmp_path, small):
     for s in ev.scores.values():
         rel, res, unc = s.decomposition
         assert rel - res + unc == pytest.approx(s.brier, abs=1e-9)
-    brier, rerun, ece, dec = _env_tables(
-        {"cartpole-deterministic": result}, "CartPole", ["cartpole-deterministic"]
-    )
+    tables = _env_tables({"cartpole-deterministic": result}, "CartPole", ["cartpole-deterministic"])
+    brier, rerun, ece, dec = tables.brier, tables.rerun, tables.ece, tables.decomposition
     assert brier[0][-1] == "Oracle (floor)" and len(brier) == 2 and len(ece) == len(dec) == 2
     assert rerun[1][-1] == brier[1][-1]  # the same floor
     assert np.isfinite(float(brier[1][1].split()[0].strip("*")))
+
+    # the paired table: RVAE - MLP and RVAE - RNN, from the forecasts stored on disk
+    assert tables.paired_rerun[0] == ["variant", "RVAE - MLP", "RVAE - RNN"]
+    f = {k: np.load(tmp_path / "cartpole-deterministic" / f"forecast-{k}.npy") for k in KINDS}
+    rerun_b = {k: cp.rerun_brier(f[k], ev.true_successes, ev.n_real) for k in KINDS}
+    scored = {k: (f[k] - ev.outcomes) ** 2 for k in KINDS}
+    for table, per_instance in ((tables.paired_rerun, rerun_b), (tables.paired_brier, scored)):
+        for col, other in enumerate(("mlp", "rnn"), start=1):
+            mean, lo, hi = cp.paired_interval(per_instance["rvae"], per_instance[other])
+            cell = f"{mean:+.3f} [{lo:+.3f}, {hi:+.3f}]"
+            marked = f"**{cell}** {'lower' if hi < 0 else 'higher'}"
+            assert table[1][col] == (cell if lo <= 0 <= hi else marked)
+
+
+def test_the_tables_survive_a_missing_model_and_an_extra_kind(tmp_path, small):
+    stages = rp.Stages(tmp_path, log=lambda line: None)
+    result = rp.run_variant("cartpole-stochastic", small, stages, kinds=("rvae", "mlp"))
+    ev = result.evaluation
+    ev.scores["rvae-x"] = replace(ev.scores["rvae"], model="rvae-x")  # no display name
+    tables = _env_tables({"cartpole-stochastic": result}, "CartPole", ["cartpole-stochastic"])
+    assert tables.brier[0] == ["variant", "Recurrent VAE", "Probabilistic MLP"] + [
+        "Deterministic RNN",
+        "rvae-x",
+        "Oracle (floor)",
+    ]
+    assert tables.brier[1][3] == "-"  # no RNN
+    assert tables.paired_rerun[0] == ["variant", "RVAE - MLP", "RVAE - RNN", "RVAE - rvae-x"]
+    assert tables.paired_rerun[1][2] == "-"
+    assert tables.paired_rerun[1][3] == "+0.000 [+0.000, +0.000]"  # the same forecasts
+    del ev.scores["rvae"]  # no reference: no paired numbers, and still no crash
+    tables = _env_tables({"cartpole-stochastic": result}, "CartPole", ["cartpole-stochastic"])
+    assert tables.paired_rerun[1][1:] == ["-", "-", "-"]
 
 
 def test_unknown_variant_is_refused(tmp_path, small):

@@ -134,7 +134,7 @@ def _print_table(ev: Evaluation) -> None:
     for col in TABLE_HEADER:
         table.add_column(col, justify="left" if col == "model" else "right")
     for row in table_cells(ev):
-        table.add_row(*row)
+        table.add_row(*(escape(c) for c in row))  # "[-0.002, +0.010]" is no markup
     console.print(table)
 
 

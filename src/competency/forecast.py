@@ -16,7 +16,13 @@ import torch
 
 from competency._progress import progress_bar
 from competency.errors import InputError
-from competency.models.base import WorldModel, action_bounds, check_states, map_state_s
+from competency.models.base import (
+    WorldModel,
+    action_bounds,
+    check_states,
+    init_model_state,
+    map_state_s,
+)
 from competency.policies.base import Policy, check_actions, reset_policy
 from competency.types import Forecast, Params, check_params
 
@@ -47,7 +53,7 @@ def forecast_rows(
     obs = s0.new_empty(K, horizon + 1, S)
     actions = s0.new_empty(K, horizon, model.action_dim)
     obs[:, 0] = s0
-    state, s = model.init_state(s0), s0
+    state, s = init_model_state(model, s0, generator), s0
     s_low, s_high = state_bounds(model)
     carry = reset_policy(policy, s0, task or {}, generator)
     for t in range(horizon):

@@ -10,7 +10,7 @@ import torch
 
 from competency.data import collect
 from competency.evaluate import Evaluation, ground_truth, score_model
-from competency.models import MODELS, WorldModel, make_model, train
+from competency.models import COMPARED, WorldModel, make_model, train
 from competency.policies import Policy
 from competency.presets import Preset
 from competency.tasks import PLANNING_AGENTS, Task
@@ -32,7 +32,7 @@ class Experiment:
 def train_models(
     data: Trajectories,
     preset: Preset,
-    kinds: Sequence[str] = tuple(MODELS),
+    kinds: Sequence[str] = COMPARED,
     seed: int = 0,
     device: str | torch.device = "cpu",
     progress: bool = True,

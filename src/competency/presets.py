@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 from competency.errors import unknown
-from competency.models import MLPConfig, RNNConfig, RVAEConfig, TrainConfig
+from competency.models import MLPConfig, PaperRVAEConfig, RNNConfig, RVAEConfig, TrainConfig
 from competency.policies.mpc import MPCConfig
 
 
@@ -37,6 +37,8 @@ class Preset:
     """Deterministic RNN sizes."""
     mlp: MLPConfig = field(default_factory=MLPConfig)
     """Probabilistic MLP sizes."""
+    rvae_paper: PaperRVAEConfig = field(default_factory=PaperRVAEConfig)
+    """The paper's recurrent VAE sizes (model ``"rvae-paper"``)."""
     n_instances: int = 200
     """Starting conditions scored (B)."""
     n_samples: int = 100
@@ -54,7 +56,12 @@ class Preset:
 
     def model_config(self, kind: str) -> object:
         """The config of model ``kind`` in this preset."""
-        return {"rvae": self.rvae, "rnn": self.rnn, "mlp": self.mlp}[kind]
+        return {
+            "rvae": self.rvae,
+            "rnn": self.rnn,
+            "mlp": self.mlp,
+            "rvae-paper": self.rvae_paper,
+        }[kind]
 
 
 CPU_MPC = MPCConfig(horizon=8, candidates=50)
@@ -83,7 +90,8 @@ PRESETS: dict[str, Preset] = {
             n_episodes=48,
             collect_horizon=20,
             train=TrainConfig(epochs=2, batch_size=16, patience=2),
-            rvae=RVAEConfig(hidden=16, latent=2, head=16),
+            rvae=RVAEConfig(hidden=16, layers=2, episode_latent=2, step_latent=2, encoder=16),
+            rvae_paper=PaperRVAEConfig(hidden=16, latent=2, head=16),
             rnn=RNNConfig(hidden=16, head=16),
             mlp=MLPConfig(hidden=16, layers=2),
             planner=RNNConfig(hidden=16, head=16, l1=True),

@@ -37,7 +37,7 @@ from competency.evaluate import (
     score_probabilities,
 )
 from competency.forecast import forecast
-from competency.models import MODELS, load_model, make_model, train
+from competency.models import COMPARED, load_model, make_model, train
 from competency.outcomes import probability
 from competency.presets import Preset
 from competency.tasks import PLANNING_AGENTS, get_task
@@ -150,7 +150,7 @@ def run_variant(
     stages: Stages,
     seed: int = 0,
     device: str | torch.device = "cpu",
-    kinds: Sequence[str] = tuple(MODELS),
+    kinds: Sequence[str] = COMPARED,
 ) -> VariantResult:
     """Every stage of one variant (see the module docstring), cached in ``stages``."""
     task, device = get_task(variant), torch.device(device)

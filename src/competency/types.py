@@ -17,12 +17,25 @@ Params = dict[str, Any]
 """Task parameters of K episodes or instances: name -> ``[K, P]`` array (numpy or torch),
 e.g. the Pusher's ``{"target": [K, 2]}``; CartPole has none (``{}``)."""
 
+SIM_STATE = "sim_state"
+"""The task parameter holding each episode's simulator snapshot at reset (``[K, P]``
+float64), which a Gymnasium env stepped as copies (`competency.envs.GymBatch`) records so
+that re-runs can start from the exact simulator state behind an observation. It belongs to
+the env, not the task: it travels with the runs and back into ``reset`` but is never given
+to criteria, outcomes, rewards or policies (`task_only`)."""
+
+
+def task_only(params: Params) -> Params:
+    """``params`` without the env's own `SIM_STATE`: what criteria and policies receive."""
+    return {k: v for k, v in params.items() if k != SIM_STATE}
+
 
 def check_params(params: Params | None, K: int, what: str = "task parameters") -> Params:
-    """``params`` as float32 ``[K, P]`` numpy arrays, or a one-line error naming the bad one."""
+    """``params`` as float32 ``[K, P]`` numpy arrays (the `SIM_STATE` snapshot float64, so a
+    restored simulator is exact), or a one-line error naming the bad one."""
     out: Params = {}
     for name, value in (params or {}).items():
-        v = np.asarray(value, dtype=np.float32)
+        v = np.asarray(value, dtype=np.float64 if name == SIM_STATE else np.float32)
         v = v[:, None] if v.ndim == 1 else v
         if v.ndim != 2 or len(v) != K:
             raise InputError(
@@ -56,8 +69,12 @@ def align_params(params: Params, x: Any) -> Params:
     """Each ``[K, P]`` parameter reshaped to broadcast against ``x [K, ..., L, D]``: K, then
     a singleton for every axis between, then P (``[B, 1, 1, 2]`` against ``[B, N, T+1, S]``).
 
-    Criteria, outcomes and planner rewards receive their task parameters shaped so."""
-    return {k: v.reshape(v.shape[0], *([1] * (x.ndim - 2)), v.shape[-1]) for k, v in params.items()}
+    Criteria, outcomes and planner rewards receive their task parameters shaped so; the
+    env's `SIM_STATE` is left out, so a criterion ``fn(obs, actions)`` works on any env."""
+    return {
+        k: v.reshape(v.shape[0], *([1] * (x.ndim - 2)), v.shape[-1])
+        for k, v in task_only(params).items()
+    }
 
 
 @dataclass(frozen=True)

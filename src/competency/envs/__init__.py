@@ -2,7 +2,8 @@
 
 `BatchedEnv` is what `collect` and `rollout` drive. Our envs provide a native vectorised
 twin through ``env.unwrapped.batched(K)``; any other Gymnasium env with Box spaces is
-stepped as K copies (`GymBatch`).
+stepped as K copies (`GymBatch`), which can restart MuJoCo and classic-control envs from
+the simulator snapshots it records at reset (`competency.envs.restore`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 
 from competency.envs.cartpole import CartPoleBatch, CartPoleContinuousEnv, CartPoleParams
 from competency.envs.pusher import PusherEnv, PusherParams
+from competency.envs.restore import SIM_STATE, mechanism, restore, snapshot
 from competency.errors import InputError, UnknownNameError
 
 __all__ = [
@@ -27,6 +29,7 @@ __all__ = [
     "GymBatch",
     "PusherEnv",
     "PusherParams",
+    "SIM_STATE",
     "as_env",
     "env_id",
     "env_config",
@@ -93,7 +96,17 @@ def _box_dims(env: gym.Env) -> tuple[int, int]:
 
 
 class GymBatch:
-    """K copies of any Gymnasium env with 1-D Box spaces, stepped one by one."""
+    """K copies of any Gymnasium env with 1-D Box spaces, stepped one by one.
+
+    Where the env can be restored (MuJoCo's ``set_state`` or a classic ``state``,
+    `competency.envs.restore`), each reset records the episodes' simulator snapshots as the
+    task parameter `SIM_STATE` ``[K, P]``, which `run_batched` keeps in
+    ``Trajectories.params``. A reset given those snapshots (and the starting ``states``
+    they belong to) seeds each copy with its own seed, so that every wrapper draws its
+    hidden factors afresh, then restores the snapshot and checks that the observation is
+    the given state. Without snapshots, ``states`` are restored directly where the
+    observation is the simulator state (MountainCar, InvertedPendulum).
+    """
 
     def __init__(self, factory: Callable[[], gym.Env], num_envs: int):
         self.envs = [factory() for _ in range(num_envs)]
@@ -103,6 +116,8 @@ class GymBatch:
         self._high = self.envs[0].action_space.high
         self._obs = np.zeros((num_envs, self.state_dim), np.float32)
         self._done = np.zeros(num_envs, bool)
+        self._snapshots: np.ndarray | None = None
+        self.name = env_id(self.envs[0])
 
     def reset(
         self,
@@ -110,16 +125,48 @@ class GymBatch:
         states: np.ndarray | None = None,
         params: dict[str, np.ndarray] | None = None,
     ) -> np.ndarray:
-        if states is not None or params:
-            raise InputError("this env cannot be reset to a given state; use reset seeds")
-        self._obs = np.stack(
-            [e.reset(seed=int(s))[0] for e, s in zip(self.envs, seeds, strict=True)]
-        )
+        params = dict(params or {})
+        snaps = params.pop(SIM_STATE, None)
+        if params:
+            raise InputError(
+                f"{self.name} takes no task parameters besides {SIM_STATE!r}, got "
+                f"{sorted(params)[0]!r}"
+            )
+        obs = []
+        for k, (env, seed) in enumerate(zip(self.envs, seeds, strict=True)):
+            o = env.reset(seed=int(seed))[0]  # the seed's hidden draws, then the given state
+            if snaps is not None:
+                o = restore(env, snaps[k])
+            elif states is not None:
+                o = self._restore_observed(env, states[k])
+            if states is not None and not np.allclose(o, states[k], rtol=1e-5, atol=1e-6):
+                gap = float(np.max(np.abs(np.asarray(o, np.float64) - states[k])))
+                raise InputError(
+                    f"{self.name} did not restart at the given state (episode {k}'s "
+                    f"observation is off by up to {gap:.3g}); do the states and their "
+                    "simulator snapshots belong together?"
+                )
+            obs.append(o)
+        self._obs = np.stack(obs).astype(np.float32)
+        restorable = mechanism(self.envs[0]) is not None  # a classic env's state exists once reset
+        self._snapshots = np.stack([snapshot(e) for e in self.envs]) if restorable else None
         self._done[:] = False
-        return self._obs.astype(np.float32)
+        return self._obs.copy()
+
+    def _restore_observed(self, env: gym.Env, state: np.ndarray) -> np.ndarray:
+        """Restore a state given only as an observation: possible where the observation
+        is the simulator state itself."""
+        size = len(snapshot(env))
+        if size != self.state_dim:
+            raise InputError(
+                f"{self.name} cannot restart from an observation alone (its simulator state "
+                f"has {size} numbers, the observation {self.state_dim}); pass the runs' "
+                f"{SIM_STATE!r} task parameter (Trajectories.params) with the states"
+            )
+        return restore(env, state)
 
     def task_params(self) -> dict[str, np.ndarray]:
-        return {}
+        return {} if self._snapshots is None else {SIM_STATE: self._snapshots.copy()}
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         actions = np.clip(actions, self._low, self._high)
@@ -159,12 +206,22 @@ def make_batched(env: EnvLike, num_envs: int) -> BatchedEnv:
     if isinstance(env, str):
         factory: Callable[[], gym.Env] = lambda: gym.make(env)  # noqa: E731
     elif isinstance(env, gym.Env):
-        factory = (
-            (lambda: gym.make(env.spec)) if env.spec is not None else (lambda: copy.deepcopy(env))
-        )
+        factory = (lambda: gym.make(env.spec)) if _remakeable(env) else (lambda: copy.deepcopy(env))
     else:
         factory = env
     return GymBatch(factory, num_envs)
+
+
+def _remakeable(env: gym.Env) -> bool:
+    """Whether ``gym.make(env.spec)`` recreates ``env``: not where a wrapper that does not
+    record its constructor arguments wraps it (a user's wrapper); such an env is copied."""
+    if env.spec is None:
+        return False
+    try:
+        gym.make(env.spec).close()
+    except (gym.error.Error, ValueError, TypeError):
+        return False
+    return True
 
 
 def env_id(env: EnvLike) -> str:

@@ -14,6 +14,7 @@ from competency.models.base import Batch, ModelInfo, WorldModel, read_checkpoint
 from competency.models.gaussian_mlp import MLPConfig, ProbabilisticMLP
 from competency.models.rnn import DeterministicRNN, RNNConfig
 from competency.models.rvae import RecurrentVAE, RVAEConfig
+from competency.models.rvae_paper import PaperRVAE, PaperRVAEConfig
 from competency.models.train import DivergenceError, TrainConfig, TrainResult, train
 from competency.types import Trajectories
 
@@ -21,14 +22,22 @@ MODELS: dict[str, type[WorldModel]] = {
     "rvae": RecurrentVAE,
     "rnn": DeterministicRNN,
     "mlp": ProbabilisticMLP,
+    "rvae-paper": PaperRVAE,
 }
-"""Model kinds by name: recurrent VAE, deterministic RNN, probabilistic MLP."""
+"""Model kinds by name: recurrent VAE, deterministic RNN, probabilistic MLP, and the paper's
+own recurrent VAE."""
+
+COMPARED = ("rvae", "rnn", "mlp")
+"""The kinds every evaluation compares by default: the paper's three (``"rvae-paper"`` on
+request)."""
 
 __all__ = [
+    "COMPARED",
     "MODELS",
     "Batch",
     "DivergenceError",
     "MLPConfig",
+    "PaperRVAEConfig",
     "ModelInfo",
     "RNNConfig",
     "RVAEConfig",
@@ -53,7 +62,7 @@ def make_model(
     """A new world model of ``kind`` sized for ``data`` and normalised on it.
 
     Args:
-        kind: ``"rvae"``, ``"rnn"`` or ``"mlp"``.
+        kind: ``"rvae"``, ``"rnn"``, ``"mlp"`` or ``"rvae-paper"``.
         data: training `Trajectories`; the state and action dims and the normalisation
             statistics come from it.
         config: the kind's config dataclass (e.g. `RVAEConfig`); defaults where omitted.

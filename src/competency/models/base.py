@@ -1,7 +1,8 @@
 """The WorldModel protocol, the shared normalisation, and checkpoints that cannot run code.
 
 A world model is steppable, so that Algorithm 1 can interleave it with the policy:
-``init_state(s0[K, S]) -> state``, ``step(state, a[K, A], generator) -> (state, s_next[K, S])``,
+``init_state(s0[K, S], generator) -> state``,
+``step(state, a[K, A], generator) -> (state, s_next[K, S])``,
 ``loss(batch, anneal, generator) -> (scalar, metrics)``. States in and out are in the env's
 own units; each model normalises inside and predicts the normalised change of state.
 ``step`` with ``generator=None`` is the model's deterministic mode (its mean prediction,
@@ -10,6 +11,7 @@ the latent at the prior's mode), which is how a planner uses any model.
 
 from __future__ import annotations
 
+import inspect
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -26,8 +28,9 @@ from competency.errors import FileFormatError, InputError
 from competency.types import Trajectories
 from competency.version import __version__
 
-CHECKPOINT_FORMAT = 1
-"""Bumped whenever the layout of a checkpoint changes; other versions are refused."""
+CHECKPOINT_FORMAT = 2
+"""Bumped whenever the layout of a checkpoint changes; other versions are refused (2: the
+``"rvae"`` kind is the episode-latent model, the paper's is ``"rvae-paper"``)."""
 
 
 class Batch(NamedTuple):
@@ -39,6 +42,13 @@ class Batch(NamedTuple):
     obs: Tensor
     actions: Tensor
     mask: Tensor
+
+
+class RecurrentState(NamedTuple):
+    """A recurrent model's state: GRU hidden ``h [K, H]`` and current state ``s [K, S]``."""
+
+    h: Tensor
+    s: Tensor
 
 
 class Normaliser(nn.Module):
@@ -129,8 +139,9 @@ class WorldModel(nn.Module):
     def device(self) -> torch.device:
         return self.norm.s_mean.device
 
-    def init_state(self, s0: Tensor) -> Any:
-        """The model's state for starting states ``s0 [K, S]``."""
+    def init_state(self, s0: Tensor, generator: torch.Generator | None = None) -> Any:
+        """The model's state for starting states ``s0 [K, S]``; a model with a latent drawn
+        once per trajectory draws it here with ``generator`` (``None``: the prior's mode)."""
         raise NotImplementedError
 
     def step(self, state: Any, a: Tensor, generator: torch.Generator | None) -> tuple[Any, Tensor]:
@@ -145,6 +156,10 @@ class WorldModel(nn.Module):
     ) -> tuple[Tensor, dict[str, float]]:
         """Training loss on ``batch``; ``anneal`` in [0, 1] is the training progress."""
         raise NotImplementedError
+
+    def fit_prior(self, batch: Batch) -> None:
+        """Called by `train` with the training episodes once the kept weights are in place:
+        a model whose prior is fitted to the data (the RVAE's episode prior) fits it here."""
 
     def save(self, path: str | Path) -> Path:
         """Write weights, config, normalisation and provenance to one safetensors file."""
@@ -180,6 +195,16 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], dict[str, Tensor]
         ) from None
     check_header(header, path, "competency.model", CHECKPOINT_FORMAT, "checkpoint", "retrain it")
     return header, tensors
+
+
+def init_model_state(model: WorldModel, s0: Tensor, generator: torch.Generator | None) -> Any:
+    """``model.init_state(s0, generator)``, or ``init_state(s0)`` for a model written before
+    a model's state could hold a latent drawn once per trajectory."""
+    try:
+        takes = "generator" in inspect.signature(model.init_state).parameters
+    except (TypeError, ValueError):
+        takes = False
+    return model.init_state(s0, generator) if takes else model.init_state(s0)
 
 
 def map_state_s(state: Any, s: Tensor) -> Any:

@@ -37,7 +37,7 @@ class ProbabilisticMLP(WorldModel):
         S, A = info.state_dim, info.action_dim
         self.net = mlp(S + A, config.hidden, 2 * S, config.layers)
 
-    def init_state(self, s0: Tensor) -> Tensor:
+    def init_state(self, s0: Tensor, generator: torch.Generator | None = None) -> Tensor:
         return s0
 
     def step(

@@ -13,8 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from competency.models._nn import gru_step, masked_mean, mlp
-from competency.models.base import Batch, ModelInfo, WorldModel
-from competency.models.rvae import RecurrentState
+from competency.models.base import Batch, ModelInfo, RecurrentState, WorldModel
 
 
 @dataclass(frozen=True)
@@ -45,7 +44,7 @@ class DeterministicRNN(WorldModel):
         self.gru = nn.GRU(S + A, config.hidden, batch_first=True)
         self.out = mlp(config.hidden, config.head, S, config.head_layers)
 
-    def init_state(self, s0: Tensor) -> RecurrentState:
+    def init_state(self, s0: Tensor, generator: torch.Generator | None = None) -> RecurrentState:
         return RecurrentState(s0.new_zeros(len(s0), self.config.hidden), s0)
 
     def step(

@@ -1,40 +1,48 @@
-"""The recurrent conditional VAE world model (paper section III-A, Figures 2-3).
+"""The recurrent conditional VAE world model, our default (``"rvae"``): a Markovian
+probabilistic decoder as strong as the PETS-style MLP, and two latents for what a Markovian
+model cannot carry.
 
-Inference network (training only): ``h_enc_t = GRU_enc([s_t, a_t, s_{t+1} - s_t], h_enc_{t-1})``
-and ``q(z_t | h_enc_t)``. The paper's encoder sees ``s_{0:t}, a_{0:t}``; we also give it the
-target change ``s_{t+1} - s_t``, as a conditional VAE's recognition network must see the
-output it explains, or ``z_t`` carries nothing and the model collapses to its mean.
+Generative network (what forecasts run):
 
-Generative network: ``z_t ~ N(0, I)`` (the prior), ``h_dec_t = GRU_dec([s_t, a_t, z_t],
-h_dec_{t-1})``, and ``p(s_{t+1} | ...)`` a diagonal Gaussian over the normalised change of
-state. Its mean is an MLP of ``[h_dec_t, s_t, a_t, z_t]``: the step's own inputs skip past
-the GRU, so the decoder need not carry the current state through its memory over a
-forecast of 150-200 steps when it trained on episodes of 20. Its std is an MLP of ``[s_t, a_t]``
-only (``std="input"``). That is how the noise can depend on the state (a resting ball has
-none, a swinging arm much) while the noise that varies by episode (a hidden noise level, a
-hidden arm strength) must still pass through ``z`` and the decoder's memory, which is what
-the RVAE is for. The two other forms we measured lose:
+- an **episode latent** ``c ~ N(0, I)``, drawn once per trajectory (in `init_state`) and
+  held for all its steps;
+- a **step latent** ``z_t ~ N(0, I)``, drawn at every step;
+- ``p(s_{t+1} | s_t, a_t, c, z_t)``, a diagonal Gaussian over the normalised change of state
+  whose mean and std are one MLP of ``[s_t, a_t, c, z_t]``, as wide and deep as the
+  probabilistic MLP's (`MLPConfig`).
 
-- one learned std per state dim (``std="global"``, the former default) puts the arm's noise
-  on the resting ball too, whose forecast then drifts: Brier 0.191 on ``pusher-stochastic``
-  against 0.060 with ``"input"`` (first 80 instances of the quick run; the probabilistic
-  MLP 0.055). Under the MPC agent on ``cartpole-stochastic``: 0.071 against 0.044 (RNN
-  0.065, MLP 0.104);
-- a std computed from ``h_dec`` can absorb the episode's noise itself and leave ``z``
-  unused: on CartPole with the LQR agent it collapsed at one of two head widths (Brier 0.25
-  against 0.04), and on ``pusher-stochastic`` it scored 0.076 with the skip and 0.096
-  without.
+Inference network (training only): a GRU reads ``[s_t, a_t, s_{t+1} - s_t]`` over one half of
+an episode and its state after the half's last step gives ``q(c | half)``, which explains the
+steps of the other half (each half in turn). A factor fixed through the episode shows in both
+halves; the noise of one half's steps does not, so ``c`` cannot learn to memorise the
+episode's noise (inferred from the whole episode it did: its forecasts drawn from the prior
+then spread between the real noise levels instead of taking one). An MLP of
+``[s_t, a_t, s_{t+1} - s_t, c]`` gives ``q(z_t | ...)``: as in any conditional VAE, the
+recognition networks see the changes they explain.
 
-Loss (paper eq. 9): ``sum_t NLL(s_{t+1}) + beta KL(q(z_t) || N(0, I))``, with ``beta``
-annealed linearly from 0 to ``beta_max > 1`` over the first ``warmup`` of training.
+Loss: the negative ELBO per real step, ``sum_t [NLL(s_{t+1}) + beta KL(q(z_t) || N(0, I))] +
+beta KL(q(c) || N(0, I))`` over the real steps of the batch (``beta = 1``: the ELBO itself,
+from the first step).
 
-Why ``beta_max`` is 1.5 and not larger: where one random input (say an actuator's noise)
-moves several state dims at once, ``z_t`` can carry it, and each nat of precision it carries
-costs ``beta`` nats of KL but saves one nat of NLL in every dim it moves. On CartPole the
-force noise moves both velocities, so ``z`` pays only while ``beta < 2``; at ``beta = 2``
-the KL collapsed (0.002 nats a step), ``z`` went unused, and the decoder's diagonal
-Gaussian forecast the two velocities' noise as independent. At 1.25-1.5 ``z`` carries
-1-3 nats a step and the forecasts reproduce the correlated noise.
+Why this form and not the paper's (``"rvae-paper"``, `models/rvae_paper.py`), whose next
+state comes from a decoder GRU fed a fresh ``z_t`` at every step:
+
+- A hidden factor fixed through an episode (an actuator's noise level, an arm's strength)
+  is one draw per episode, so it is modelled as one: every step of a forecast sees the same
+  ``c``, a weak arm stays weak and a noisy episode stays noisy, which is what spreads the
+  outcomes of the re-runs. With a fresh ``z_t`` only, the decoder must rebuild the factor in
+  its memory at every step, and over forecasts ten times longer than its training episodes
+  that memory drifts.
+- Where there is no hidden factor, the KL makes the latents worthless to the model and it
+  is the probabilistic MLP: a Markovian step does not drift with the forecast's length.
+- ``z_t`` carries noise that moves several state dims together within a step (CartPole's
+  force noise moves both velocities), which a diagonal Gaussian cannot correlate. Through
+  the MLP it can bend as the dynamics do; a linear form, ``mu + W z_t`` integrated out
+  exactly, fit the data better and forecast worse (``docs/results/models.md``).
+
+This is the residual structure of the authors' follow-up (arXiv 2302.08669: a probabilistic
+base that carries what it can, a latent for what it cannot), with the episode latent inferred
+by a recurrent network from the history.
 """
 
 from __future__ import annotations
@@ -44,10 +52,9 @@ from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
-from torch.nn import functional as F
 
-from competency.errors import unknown
-from competency.models._nn import gaussian_nll, gru_step, masked_mean, mlp
+from competency.errors import InputError
+from competency.models._nn import gaussian_head, gaussian_nll, masked_mean, mlp
 from competency.models.base import Batch, ModelInfo, WorldModel
 
 
@@ -55,36 +62,55 @@ from competency.models.base import Batch, ModelInfo, WorldModel
 class RVAEConfig:
     """Recurrent VAE sizes and loss schedule."""
 
-    hidden: int = 128
-    """Width of the encoder and decoder GRUs."""
-    latent: int = 8
-    """Dimension of z_t."""
-    head: int = 128
-    """Width of the decoder's two-layer MLPs (its mean, and its std where it is ``"input"``)."""
-    beta_max: float = 1.5
-    """Final KL weight; the paper anneals from 0 to a value above 1 (see the module doc)."""
-    warmup: float = 0.3
-    """Fraction of training over which beta ramps from 0 to beta_max."""
+    hidden: int = 200
+    """Width of the decoder MLP's hidden layers (the probabilistic MLP's)."""
+    layers: int = 3
+    """Hidden layers of the decoder MLP."""
+    episode_latent: int = 4
+    """Dimension of the episode latent ``c`` (0: none)."""
+    step_latent: int = 4
+    """Dimension of the step latent ``z_t`` (0: none)."""
+    encoder: int = 64
+    """Width of the inference GRU and MLP (training only)."""
+    beta: float = 1.0
+    """Final KL weight (1: the ELBO)."""
+    warmup: float = 0.0
+    """Fraction of training over which the KL weight ramps from 0 to ``beta`` (none: a latent
+    free to carry anything early on teaches the decoder to depend on it, and then drawn from
+    the prior it adds noise to a world that has none)."""
     min_std: float = 1e-3
     """Floor on the decoder's std, in normalised units."""
-    std: str = "input"
-    """The decoder's std: ``"input"``, an MLP of ``[s_t, a_t]``; ``"global"``, one learned
-    value per state dim (see the module doc)."""
 
     def __post_init__(self) -> None:
-        if self.std not in STD_FORMS:
-            raise unknown("decoder std form", self.std, STD_FORMS)
+        if (
+            min(self.hidden, self.layers, self.encoder) < 1
+            or min(self.episode_latent, self.step_latent) < 0
+        ):
+            raise InputError(
+                f"bad rvae sizes: hidden {self.hidden}, layers {self.layers}, encoder "
+                f"{self.encoder}, latents {self.episode_latent} and {self.step_latent}"
+            )
 
 
-STD_FORMS = ("input", "global")
-"""The decoder std's forms (`RVAEConfig.std`)."""
+PRIOR_ROWS = 1024
+"""Posteriors kept as the episode prior (`RecurrentVAE.fit_prior`)."""
 
 
-class RecurrentState(NamedTuple):
-    """A recurrent model's state: GRU hidden ``h [K, H]`` and current state ``s [K, S]``."""
+class LatentState(NamedTuple):
+    """A forecast's state: the episode latent ``c [K, C]`` and the current state ``s [K, S]``."""
 
-    h: Tensor
+    c: Tensor
     s: Tensor
+
+
+def _sample(mu: Tensor, log_std: Tensor, generator: torch.Generator | None) -> Tensor:
+    """A reparameterised draw from ``N(mu, exp(log_std)^2)``."""
+    return mu + log_std.exp() * torch.randn(mu.shape, generator=generator, device=mu.device)
+
+
+def _kl(mu: Tensor, log_std: Tensor) -> Tensor:
+    """``[...]`` KL of ``N(mu, exp(log_std)^2)`` from ``N(0, I)``, summed over the last dim."""
+    return 0.5 * (mu**2 + (2 * log_std).exp() - 1 - 2 * log_std).sum(-1)
 
 
 class RecurrentVAE(WorldModel):
@@ -94,66 +120,118 @@ class RecurrentVAE(WorldModel):
     def __init__(self, info: ModelInfo, config: RVAEConfig | None = None):
         config = config or RVAEConfig()
         super().__init__(info, config)
-        S, A, H, Z = info.state_dim, info.action_dim, config.hidden, config.latent
-        self.encoder = nn.GRU(2 * S + A, H, batch_first=True)
-        self.posterior = nn.Linear(H, 2 * Z)
-        self.decoder = nn.GRU(S + A + Z, H, batch_first=True)
-        self.out = mlp(H + S + A + Z, config.head, S)  # the mean, from [h_dec, s, a, z]
-        self.std_net = mlp(S + A, config.head, S) if config.std == "input" else None
-        self.log_std = nn.Parameter(torch.zeros(S)) if config.std == "global" else None
+        S, A, C, Z, E = (
+            info.state_dim,
+            info.action_dim,
+            config.episode_latent,
+            config.step_latent,
+            config.encoder,
+        )
+        self.decoder = mlp(S + A + C + Z, config.hidden, 2 * S, config.layers)
+        self.encoder = nn.GRU(2 * S + A, E, batch_first=True) if C else None
+        self.episode_posterior = nn.Linear(E, 2 * C) if C else None
+        self.step_posterior = mlp(2 * S + A + C, E, 2 * Z) if Z else None
+        # the episode prior: q(c | half) of training halves, (mean, log std) [M, 2, C];
+        # N(0, I) in every row until `fit_prior`
+        self.register_buffer("episode_prior", torch.zeros(PRIOR_ROWS, 2, C))
 
-    def init_state(self, s0: Tensor) -> RecurrentState:
-        return RecurrentState(s0.new_zeros(len(s0), self.config.hidden), s0)
+    def init_state(self, s0: Tensor, generator: torch.Generator | None = None) -> LatentState:
+        K, prior = len(s0), self.episode_prior
+        if generator is None:  # deterministic mode: the prior's mean
+            return LatentState(prior[:, 0].mean(0).expand(K, -1).clone(), s0)
+        row = torch.randint(len(prior), (K,), generator=generator, device=s0.device)
+        mu, log_std = prior[row].unbind(1)  # [K, C] each
+        return LatentState(_sample(mu, log_std, generator), s0)
+
+    @torch.no_grad()
+    def fit_prior(self, batch: Batch) -> None:
+        """Make the episode prior the training episodes' own: the mixture of the posteriors
+        ``q(c | half)`` of their halves (the aggregate posterior). Drawn from ``N(0, I)``
+        instead, a forecast's ``c`` falls between the clusters the posteriors form as
+        often as in them: between a still and a noisy actuator, a level no episode had."""
+        if self.encoder is None:
+            return
+        rows = []
+        for i in range(0, len(batch.obs), PRIOR_ROWS):
+            part = Batch(*(x[i : i + PRIOR_ROWS] for x in batch))
+            x, xd, steps = self._inputs(part)
+            first, second = self._episode_posteriors(xd, steps)
+            real = steps > 0
+            rows += [torch.stack(first, 1)[real], torch.stack(second, 1)[real]]
+        bank = torch.cat(rows)  # [2 E, 2, C]
+        if len(bank):
+            idx = torch.linspace(0, len(bank) - 1, PRIOR_ROWS, device=bank.device)
+            self.episode_prior.copy_(bank[idx.round().long()])
 
     def step(
-        self, state: RecurrentState, a: Tensor, generator: torch.Generator | None
-    ) -> tuple[RecurrentState, Tensor]:
-        K = len(a)
+        self, state: LatentState, a: Tensor, generator: torch.Generator | None
+    ) -> tuple[LatentState, Tensor]:
+        K, Z = len(a), self.config.step_latent
         x = self.norm.inputs(state.s, a)  # [K, S+A]
-        if generator is None:  # deterministic mode: the prior's mode and the decoder's mean
-            z = x.new_zeros(K, self.config.latent)
+        if generator is None:
+            z = x.new_zeros(K, Z)
         else:
-            z = torch.randn(K, self.config.latent, generator=generator, device=a.device)
-        xz = torch.cat([x, z], -1)
-        h = gru_step(self.decoder, xz, state.h)
-        mean, std = self._head(h, xz)
-        delta = (
-            mean
-            if generator is None
-            else mean + std * torch.randn(mean.shape, generator=generator, device=a.device)
-        )
-        s_next = self.norm.next_state(state.s, delta)
-        return RecurrentState(h, s_next), s_next
-
-    def _head(self, h: Tensor, xz: Tensor) -> tuple[Tensor, Tensor]:
-        """Mean and std of the normalised change of state from ``h_dec [..., H]`` and the
-        step's normalised inputs ``xz = [s, a, z]`` (``[..., S+A+Z]``)."""
-        mean = self.out(torch.cat([h, xz], -1))
-        if self.std_net is not None:
-            raw_std = self.std_net(xz[..., : self.info.state_dim + self.info.action_dim])
-        else:
-            raw_std = self.log_std
-        return mean, (self.config.min_std + F.softplus(raw_std)).expand_as(mean)
+            z = torch.randn(K, Z, generator=generator, device=a.device)
+        raw = self.decoder(torch.cat([x, state.c, z], -1))
+        mean, std = gaussian_head(raw, self.config.min_std)
+        if generator is not None:
+            mean = mean + std * torch.randn(mean.shape, generator=generator, device=a.device)
+        s_next = self.norm.next_state(state.s, mean)
+        return LatentState(state.c, s_next), s_next
 
     def beta(self, anneal: float) -> float:
         c = self.config
-        return c.beta_max * min(1.0, anneal / c.warmup) if c.warmup > 0 else c.beta_max
+        return c.beta * min(1.0, anneal / c.warmup) if c.warmup > 0 else c.beta
+
+    def _inputs(self, batch: Batch) -> tuple[Tensor, Tensor, Tensor]:
+        """Normalised inputs ``x [Bt, T, S+A]``, inputs and changes ``xd [Bt, T, 2S+A]``, and
+        real steps per episode ``[Bt]``."""
+        s, s_next = batch.obs[:, :-1], batch.obs[:, 1:]  # [Bt, T, S]
+        x = self.norm.inputs(s, batch.actions)
+        return x, torch.cat([x, self.norm.delta(s, s_next)], -1), batch.mask.sum(1)
+
+    def _episode_posteriors(
+        self, xd: Tensor, steps: Tensor
+    ) -> tuple[tuple[Tensor, Tensor], tuple[Tensor, Tensor]]:
+        """``q(c | first half)`` and ``q(c | second half)`` as (mean, log std), ``[Bt, C]``
+        each, from ``xd [Bt, T, 2S+A]`` and the real steps ``[Bt]``."""
+        Bt, T, D = xd.shape
+        rows = torch.arange(Bt, device=xd.device)
+        half = (steps.long() // 2).clamp_min(1)  # [Bt] steps in the first half
+        h, _ = self.encoder(xd)  # at step half - 1 it has read the first half only
+        first = self.episode_posterior(h[rows, half - 1]).chunk(2, -1)
+        idx = (half[:, None] + torch.arange(T, device=xd.device)).clamp(max=T - 1)
+        h, _ = self.encoder(xd.gather(1, idx[..., None].expand(-1, -1, D)))  # second half
+        second = self.episode_posterior(h[rows, (steps.long() - half - 1).clamp_min(0)])
+        return first, second.chunk(2, -1)
 
     def loss(
         self, batch: Batch, anneal: float = 1.0, generator: torch.Generator | None = None
     ) -> tuple[Tensor, dict[str, float]]:
-        s, s_next = batch.obs[:, :-1], batch.obs[:, 1:]  # [Bt, T, S]
-        x = self.norm.inputs(s, batch.actions)  # [Bt, T, S+A]
-        target = self.norm.delta(s, s_next)  # [Bt, T, S]
-        h_enc, _ = self.encoder(torch.cat([x, target], -1))
-        mu, log_std = self.posterior(h_enc).chunk(2, -1)  # [Bt, T, Z] each
-        eps = torch.randn(mu.shape, generator=generator, device=mu.device)
-        z = mu + log_std.exp() * eps  # reparameterised
-        xz = torch.cat([x, z], -1)
-        h_dec, _ = self.decoder(xz)
-        mean, std = self._head(h_dec, xz)
-        nll = masked_mean(gaussian_nll(target, mean, std), batch.mask)
-        kl_t = 0.5 * (mu**2 + (2 * log_std).exp() - 1 - 2 * log_std).sum(-1)  # [Bt, T]
-        kl = masked_mean(kl_t, batch.mask)
+        x, xd, steps = self._inputs(batch)
+        Bt, T, _ = x.shape
+        kl = x.new_zeros(())
+        c = x.new_zeros(Bt, T, 0)
+        if self.encoder is not None:
+            # c is inferred from one half of the episode and explains the other half (each
+            # half in turn): a factor fixed through the episode is in both halves, the
+            # noise of one half's steps is not, so c cannot learn to memorise it
+            first, second = self._episode_posteriors(xd, steps)
+            kl_c = 0.5 * (_kl(*first) + _kl(*second)) * (steps > 0)  # [Bt]
+            kl = kl + kl_c.sum() / steps.sum().clamp_min(1.0)
+            half = (steps.long() // 2).clamp_min(1)
+            in_first = (torch.arange(T, device=x.device) < half[:, None])[..., None]
+            c = torch.where(
+                in_first,
+                _sample(*second, generator)[:, None],
+                _sample(*first, generator)[:, None],
+            )  # [Bt, T, C]
+        z = x.new_zeros(Bt, T, 0)
+        if self.step_posterior is not None:
+            mu, log_std = self.step_posterior(torch.cat([xd, c], -1)).chunk(2, -1)
+            kl = kl + masked_mean(_kl(mu, log_std), batch.mask)
+            z = _sample(mu, log_std, generator)  # [Bt, T, Z]
+        mean, std = gaussian_head(self.decoder(torch.cat([x, c, z], -1)), self.config.min_std)
+        nll = masked_mean(gaussian_nll(xd[..., x.shape[-1] :], mean, std), batch.mask)
         beta = self.beta(anneal)
         return nll + beta * kl, {"nll": nll.item(), "kl": kl.item(), "beta": beta}

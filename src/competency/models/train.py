@@ -277,4 +277,5 @@ def train(
                 break
     model.load_state_dict(best_state)
     model.eval()
+    model.fit_prior(_rows(full, torch.as_tensor(train_idx, device=device)))
     return result

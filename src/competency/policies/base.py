@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from competency.errors import InputError
+from competency.types import task_only
 
 
 @runtime_checkable
@@ -37,7 +38,10 @@ class Policy(Protocol):
 
 
 def reset_policy(policy: Policy, s0: Tensor, task: Any, generator: torch.Generator) -> Any:
-    """``policy.reset``, handing a sampling stream to policies that take one (MPC)."""
+    """``policy.reset``, handing a sampling stream to policies that take one (MPC); ``task``
+    without the env's simulator snapshot (`competency.types.SIM_STATE`), which no agent sees."""
+    if isinstance(task, dict):
+        task = task_only(task)
     try:
         takes = "generator" in inspect.signature(policy.reset).parameters
     except (TypeError, ValueError):

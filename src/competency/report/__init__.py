@@ -4,7 +4,9 @@ probabilities, and the raw numbers as JSON."""
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from pathlib import Path
+from typing import NamedTuple
 
 import matplotlib
 
@@ -13,7 +15,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from competency._io import atomic_write  # noqa: E402
-from competency.evaluate import Evaluation  # noqa: E402
+from competency.evaluate import (  # noqa: E402
+    Evaluation,
+    bootstrap_interval,
+    paired_interval,
+    rerun_brier,
+)
 from competency.outcomes import Outcome  # noqa: E402
 
 MODEL_NAMES = {
@@ -22,36 +29,145 @@ MODEL_NAMES = {
     "rnn": "Deterministic RNN",
     "oracle": "Oracle (floor)",
 }
+"""Display names; a model kind not listed shows as its kind."""
+
+SHORT_NAMES = {"rvae": "RVAE", "mlp": "MLP", "rnn": "RNN"}
+"""Short names for the labels of paired differences ("RVAE - MLP")."""
+
+COLUMNS = ("rvae", "mlp", "rnn")
+"""Model kinds in the paper's table order; a kind not listed follows them (`model_order`)."""
+
+REFERENCE = "rvae"
+"""The model whose per-instance Brier every other model's is subtracted from (the paper's)."""
 
 
-TABLE_HEADER = ("model", "Brier", "95% interval", "ECE", "forecast s")
+def model_name(kind: str) -> str:
+    """The display name of a model kind, or the kind itself."""
+    return MODEL_NAMES.get(kind, kind)
+
+
+def model_order(kinds: Iterable[str]) -> list[str]:
+    """``kinds`` without repeats: those in `COLUMNS` in its order, then the rest as given."""
+    kinds = list(dict.fromkeys(kinds))
+    return [k for k in COLUMNS if k in kinds] + [k for k in kinds if k not in COLUMNS]
+
+
+def paired_label(a: str, b: str) -> str:
+    """``"RVAE - MLP"``: the label of the paired difference of kinds ``a`` and ``b``."""
+    return f"{SHORT_NAMES.get(a, a)} - {SHORT_NAMES.get(b, b)}"
+
+
+class Paired(NamedTuple):
+    """The mean of the per-instance differences ``a - b`` of two models' scores and its 95%
+    paired bootstrap interval (`competency.evaluate.paired_interval`)."""
+
+    a: str
+    b: str
+    mean: float
+    low: float
+    high: float
+
+    @property
+    def label(self) -> str:
+        return paired_label(self.a, self.b)
+
+    @property
+    def verdict(self) -> str:
+        """``lower`` where the whole interval lies below 0 (``a`` measurably lower), ``higher``
+        where it lies above 0, else the empty string."""
+        return "lower" if self.high < 0 else "higher" if self.low > 0 else ""
+
+    def cell(self, digits: int = 3, bold: bool = False) -> str:
+        """``+0.004 [-0.002, +0.010]``, followed by the verdict (and in Markdown bold) where
+        the interval excludes 0."""
+        text = f"{self.mean:+.{digits}f} [{self.low:+.{digits}f}, {self.high:+.{digits}f}]"
+        if not self.verdict:
+            return text
+        return f"**{text}** {self.verdict}" if bold else f"{text} {self.verdict}"
+
+
+def rerun_scores(ev: Evaluation) -> dict[str, np.ndarray]:
+    """Model kind -> ``[B]`` per-instance Brier against the R re-runs (`rerun_brier`)."""
+    return {
+        k: rerun_brier(s.probabilities, ev.true_successes, ev.n_real) for k, s in ev.scores.items()
+    }
+
+
+def scored_errors(ev: Evaluation) -> dict[str, np.ndarray]:
+    """Model kind -> ``[B]`` per-instance squared error against the one scored run."""
+    o = ev.outcomes.astype(np.float64)
+    return {k: (s.probabilities - o) ** 2 for k, s in ev.scores.items()}
+
+
+def paired_differences(
+    per_instance: dict[str, np.ndarray], order: Iterable[str], reference: str = REFERENCE
+) -> dict[str, Paired]:
+    """Other kind -> `Paired` of ``reference - other`` on per-instance scores, for every kind
+    of ``order`` present beside ``reference``; empty where ``reference`` is missing."""
+    if reference not in per_instance:
+        return {}
+    return {
+        k: Paired(reference, k, *paired_interval(per_instance[reference], per_instance[k]))
+        for k in order
+        if k != reference and k in per_instance
+    }
+
+
+RERUN_TEXT = (
+    "The Brier against the R re-runs scores the same forecasts against each instance's R "
+    "re-runs instead of its one scored run: the same expectation, (f - p)^2 + p(1 - p), with "
+    "far less noise, and the oracle's floor is its floor in expectation."
+)
+"""What the Brier against the re-runs is, in every report."""
+
+PAIRED_TEXT = (
+    "A paired difference RVAE - X is the mean over instances of the RVAE's Brier minus model "
+    "X's on the same instance, with its 95% paired bootstrap interval: the instances are "
+    "resampled together, so the spread of difficulty between instances, which both models "
+    "share, cancels, and the interval is usually far narrower than the two models' own "
+    "intervals. Below 0 the RVAE's Brier is lower (better). Where the whole interval lies "
+    "below 0 the cell is bold and says lower: the RVAE is measurably lower on these "
+    "instances; entirely above 0, bold and higher: measurably higher; an interval that holds "
+    "0 says neither. The interval covers the draw of the instances, not that of the models' "
+    "training seeds."
+)
+"""What a paired difference and its marker mean, in every report."""
+
+TABLE_HEADER = ("model", "Brier", "95% interval", "ECE", "forecast s", "Brier vs R re-runs [95%]")
 """Columns of the Brier table, in the terminal and in the report alike."""
 
 
-def table_cells(ev: Evaluation) -> list[list[str]]:
-    """The Brier table of ``ev`` as formatted cells, one row per model, then the oracle."""
+def table_cells(ev: Evaluation, bold: bool = False) -> list[list[str]]:
+    """The Brier table of ``ev`` as formatted cells: one row per model, the oracle, then the
+    paired differences ``RVAE - other`` of the Brier against the R re-runs (a measurable
+    difference in Markdown bold if ``bold``)."""
+    reruns = rerun_scores(ev)
     rows = []
     for r in ev.table():
-        name = MODEL_NAMES.get(str(r["model"]), str(r["model"]))
+        kind = str(r["model"])
         if r["low"] is None:
-            rows.append([name, f"{r['brier']:.4f}", "", "", ""])
+            rows.append([model_name(kind), f"{r['brier']:.4f}", "", "", "", f"{r['brier']:.4f}"])
         else:
+            lo, hi = bootstrap_interval(reruns[kind])
             rows.append(
                 [
-                    name,
+                    model_name(kind),
                     f"{r['brier']:.4f}",
                     f"{r['low']:.4f}-{r['high']:.4f}",
                     f"{r['ece']:.3f}",
                     f"{r['seconds']:.1f}",
+                    f"{reruns[kind].mean():.4f} [{lo:.4f}-{hi:.4f}]",
                 ]
             )
+    for d in paired_differences(reruns, ev.scores).values():
+        rows.append([d.label, "", "", "", "", d.cell(4, bold)])
     return rows
 
 
 def table_markdown(ev: Evaluation) -> str:
     """The Brier table of ``ev`` as Markdown."""
     lines = ["| " + " | ".join(TABLE_HEADER) + " |", "|---" * len(TABLE_HEADER) + "|"]
-    lines += ["| " + " | ".join(row) + " |" for row in table_cells(ev)]
+    lines += ["| " + " | ".join(row) + " |" for row in table_cells(ev, bold=True)]
     return "\n".join(lines)
 
 
@@ -170,6 +286,8 @@ def write_report(ev: Evaluation, out: str | Path, header: str = "", extra: str =
             f"{ev.n_real} real rollouts each for the true probability. Real success rate "
             f"{ev.outcomes.mean():.1%}; {middle:.0%} of instances have a true probability "
             f"strictly between 5% and 95%.",
+            f'{RERUN_TEXT} It is the last column, "{TABLE_HEADER[-1]}", with its 95% bootstrap '
+            f"interval; the rows below the oracle are paired differences of it. {PAIRED_TEXT}",
             table_markdown(ev),
             "![calibration](calibration.png)\n\n![true probabilities](true_probabilities.png)",
             extra,
@@ -177,6 +295,15 @@ def write_report(ev: Evaluation, out: str | Path, header: str = "", extra: str =
         ]
         if x
     )
+    reruns = rerun_scores(ev)
+    intervals = {k: bootstrap_interval(v) for k, v in reruns.items()}
+
+    def paired(per_instance: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+        return {
+            k: {"mean": d.mean, "low": d.low, "high": d.high}
+            for k, d in paired_differences(per_instance, ev.scores).items()
+        }
+
     results = {
         "task": ev.task,
         "agent": ev.agent,
@@ -192,8 +319,17 @@ def write_report(ev: Evaluation, out: str | Path, header: str = "", extra: str =
                 "interval": list(s.brier_interval),
                 "ece": s.ece,
                 "seconds": s.seconds,
+                "rerun_brier": float(reruns[k].mean()),
+                "rerun_interval": list(intervals[k]),
             }
             for k, s in ev.scores.items()
+        },
+        "paired": {
+            "description": f"{REFERENCE} minus each other model, per instance: the mean and "
+            "its 95% paired bootstrap interval (low, high)",
+            "reference": REFERENCE,
+            "rerun_brier": paired(reruns),
+            "brier": paired(scored_errors(ev)),
         },
         "seconds": ev.seconds,
     }

@@ -1,6 +1,7 @@
 """The report of `competency.reproduce`: the paper's tables per environment (Brier with a
-95% bootstrap interval and the oracle's floor, ECE, Murphy's decomposition), its figures
-(calibration per variant, outcome histograms, spread of true probabilities), competency
+95% bootstrap interval and the oracle's floor, the same against the R re-runs, the paired
+differences RVAE - other with their 95% paired intervals, ECE, Murphy's decomposition), its
+figures (calibration per variant, outcome histograms, spread of true probabilities), competency
 statements next to what happened, and how long each stage took. One Markdown summary with
 PNGs beside it, and one self-contained HTML file with the same content (figures embedded).
 """
@@ -12,40 +13,66 @@ import html
 import platform
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 
 from competency._io import atomic_write
-from competency.evaluate import bootstrap_interval, rerun_brier
+from competency.evaluate import bootstrap_interval
 from competency.outcomes import statement
-from competency.report import MODEL_NAMES, calibration_plot, spread_plot
+from competency.report import (
+    COLUMNS,
+    PAIRED_TEXT,
+    REFERENCE,
+    RERUN_TEXT,
+    calibration_plot,
+    model_name,
+    model_order,
+    paired_differences,
+    paired_label,
+    rerun_scores,
+    scored_errors,
+    spread_plot,
+)
 from competency.tasks import get_task
 from competency.version import __version__
 
-COLUMNS = ("rvae", "mlp", "rnn")
-"""Table columns in the paper's order, then the oracle."""
+
+class EnvTables(NamedTuple):
+    """The tables of one environment, each a header row then one row per variant."""
+
+    brier: list[list[str]]
+    """Brier [95% bootstrap interval], lowest in bold; the oracle; an average row."""
+    rerun: list[list[str]]
+    """The same against the R re-runs (`rerun_brier`)."""
+    paired_rerun: list[list[str]]
+    """RVAE - other of the Brier against the re-runs [95% paired interval]."""
+    paired_brier: list[list[str]]
+    """RVAE - other of the Brier against the scored run [95% paired interval]."""
+    ece: list[list[str]]
+    decomposition: list[list[str]]
+    """Reliability / resolution / uncertainty."""
 
 
-def _env_tables(results: dict[str, Any], env: str, variants: list[str]) -> list[list[str]]:
-    """Markdown tables (as lists of lines) for one environment: Brier, ECE, decomposition."""
-    head = ["variant", *(MODEL_NAMES[k] for k in COLUMNS), "Oracle (floor)"]
+def _env_tables(results: dict[str, Any], env: str, variants: list[str]) -> EnvTables:
+    """The tables of one environment; a column per kind of `COLUMNS`, then any other kind
+    scored, with "-" where a variant lacks that model."""
+    evs = [results[v].evaluation for v in variants]
+    columns = model_order([*COLUMNS, *(k for ev in evs for k in ev.scores)])
+    others = [k for k in columns if k != REFERENCE]
+    head = ["variant", *(model_name(k) for k in columns), "Oracle (floor)"]
+    paired_head = ["variant", *(paired_label(REFERENCE, k) for k in others)]
     brier, ece, dec, rerun = [head], [head[:-1]], [head[:-1]], [head]
-    pooled: dict[str, list[np.ndarray]] = {k: [] for k in COLUMNS}
+    paired_rerun, paired_brier = [paired_head], [paired_head[:]]
+    pooled: dict[str, list[np.ndarray]] = {k: [] for k in columns}
     oracle = []
-    for v in variants:
-        ev = results[v].evaluation
-        o = ev.outcomes.astype(np.float64)
+    for v, ev in zip(variants, evs, strict=True):
         row, row_ece, row_dec, row_rerun = [v], [v], [v], [v]
-        best = min(ev.scores[k].brier for k in COLUMNS if k in ev.scores)
-        reruns = {
-            k: rerun_brier(ev.scores[k].probabilities, ev.true_successes, ev.n_real)
-            for k in COLUMNS
-            if k in ev.scores
-        }
-        best_rerun = min(x.mean() for x in reruns.values())
-        for k in COLUMNS:
+        reruns, scored = rerun_scores(ev), scored_errors(ev)
+        best = min((s.brier for s in ev.scores.values()), default=None)
+        best_rerun = min((x.mean() for x in reruns.values()), default=None)
+        for k in columns:
             s = ev.scores.get(k)
             if s is None:
                 row += ["-"]
@@ -61,7 +88,10 @@ def _env_tables(results: dict[str, Any], env: str, variants: list[str]) -> list[
             row_ece.append(f"{s.ece:.3f}")
             rel, res, unc = s.decomposition
             row_dec.append(f"{rel:.3f} / {res:.3f} / {unc:.3f}")
-            pooled[k].append((s.probabilities - o) ** 2)
+            pooled[k].append(scored[k])
+        for table, per_instance in ((paired_rerun, reruns), (paired_brier, scored)):
+            diffs = paired_differences(per_instance, others)
+            table.append([v, *(diffs[k].cell(bold=True) if k in diffs else "-" for k in others)])
         row.append(f"{ev.oracle:.3f}")
         row_rerun.append(f"{ev.oracle:.3f}")
         oracle.append(ev.oracle)
@@ -71,7 +101,7 @@ def _env_tables(results: dict[str, Any], env: str, variants: list[str]) -> list[
         dec.append(row_dec)
     if len(variants) > 1:
         avg = [f"{env} average"]
-        for k in COLUMNS:
+        for k in columns:
             if len(pooled[k]) == len(variants):
                 sq = np.concatenate(pooled[k])
                 lo, hi = bootstrap_interval(sq)
@@ -80,7 +110,7 @@ def _env_tables(results: dict[str, Any], env: str, variants: list[str]) -> list[
                 avg.append("-")
         avg.append(f"{np.mean(oracle):.3f}")
         brier.append(avg)
-    return [brier, rerun, ece, dec]
+    return EnvTables(brier, rerun, paired_rerun, paired_brier, ece, dec)
 
 
 def _markdown_table(rows: list[list[str]]) -> str:
@@ -98,7 +128,7 @@ def _statements(ev: Any, description: str, n: int = 2) -> list[str]:
         for k, s in ev.scores.items():
             hits = int(round(s.probabilities[i] * ev.n_samples))
             text = statement(hits, ev.n_samples, description).text
-            lines.append(f"  {MODEL_NAMES.get(k, k)}: {text}")
+            lines.append(f"  {model_name(k)}: {text}")
         real = statement(int(ev.true_successes[i]), ev.n_real, description, runs="real runs")
         lines.append(
             f"  Real environment: {real.text.replace('confidence', 'of runs')}; the scored "
@@ -209,20 +239,25 @@ def write_paper_report(
         variants = [v for v in variants if v in results]
         if not variants:
             continue
-        brier, rerun, ece, dec = _env_tables(results, env, variants)
+        tables = _env_tables(results, env, variants)
         md += [
             f"## {env}",
             f"### Brier score ({env})",
-            _markdown_table(brier),
+            _markdown_table(tables.brier),
             "### Brier score against the R real re-runs",
-            "The same forecasts scored against each instance's R re-runs instead of its one "
-            "scored run: the same expectation, (f - p)^2 + p(1 - p), with far less noise, "
-            "and the oracle's floor is its floor in expectation.",
-            _markdown_table(rerun),
+            RERUN_TEXT,
+            _markdown_table(tables.rerun),
+            "### Paired differences of the Brier against the R re-runs",
+            PAIRED_TEXT,
+            _markdown_table(tables.paired_rerun),
+            "### Paired differences of the Brier against the scored run",
+            "The same differences on the Brier against each instance's one scored run (the "
+            "first table): noisier, one outcome per instance instead of R.",
+            _markdown_table(tables.paired_brier),
             "### Expected calibration error (10 bins)",
-            _markdown_table(ece),
+            _markdown_table(tables.ece),
             "### Brier decomposition: reliability / resolution / uncertainty",
-            _markdown_table(dec),
+            _markdown_table(tables.decomposition),
         ]
         for v in variants:
             r = results[v]

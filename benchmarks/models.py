@@ -1,0 +1,930 @@
+"""Model-quality benchmark: one training recipe for every world model on Gymnasium's envs.
+
+Each row is a Gymnasium env as it ships (or with a wrapper that adds a hidden per-episode
+factor, never shown in the observation), an imperfect controller written here as a batched
+torch policy with its own Gaussian action noise, a success criterion and a horizon. Per row:
+
+1. Random-action data from `competency.collect`, the same sizes for every row.
+2. Every model kind of ``--models`` made by `competency.make_model` with its default
+   config and trained by `competency.train` (``--epochs``), once per training seed.
+3. Ground truth through the library: instance ``i`` is the reset seed ``10^6 + i``; one
+   scored real rollout each (`competency.rollout`), and R re-runs from the same starting
+   state with fresh hidden draws (`competency.evaluate.real_successes`, which restarts the
+   env from the simulator snapshot that `competency.envs.GymBatch` records at reset).
+4. N forecasts per instance with the controller in the loop (`competency.forecast`).
+
+Scores per row and model: the Brier score against the R re-runs (`competency.rerun_brier`,
+far less noisy than against the one scored run, and floored by the oracle), its 95%
+bootstrap interval, the Brier score against the scored run, the expected calibration
+error against the re-run frequencies k / R, the oracle's floor (`competency.oracle_brier`),
+the Brier score of the constant base-rate forecast (the rate of the same instances' re-runs),
+and paired bootstrap intervals of the per-instance differences RVAE - MLP and RVAE - RNN
+(`competency.paired_interval`): an interval entirely below 0 means the RVAE is measurably
+better on that row. Each row also reports its success rate and the share of uncertain
+starts (a true probability strictly between 5% and 95%), and a hidden-factor row the success
+rate of the re-runs whose factor lies below and above its median (the wrappers draw from
+their reset seed, so the suite knows each run's factor without looking inside the env).
+
+The data, the instances and their ground truth are fixed (seed 0); ``--seeds`` varies the
+models' initial weights, training and forecast sampling, and the tables give each seed's
+numbers and the spread across seeds.
+
+Run ``python benchmarks/models.py`` (all rows, rvae, mlp and rnn, seed 0): about half an
+hour on a 2-core CPU, most of it training (each further training seed adds most of that
+again); ``--size tiny`` runs in seconds. Writes a Markdown table
+to ``--out`` and, with ``--json``, every number including the per-instance probabilities.
+``--quick DIR`` adds the same scores for the variants of ``competency reproduce --preset
+quick --out DIR`` (read from each variant's ``truth.npz`` and ``forecast-<model>.npy``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import platform
+import shlex
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import Tensor
+
+import competency as cp
+from competency._io import atomic_write
+from competency.evaluate import (
+    bootstrap_interval,
+    expected_calibration_error,
+    oracle_seeds,
+    real_successes,
+)
+
+INSTANCE_OFFSET = 1_000_000
+"""Instance ``i`` is the reset seed ``INSTANCE_OFFSET + i`` (as `ground_truth` with seed 0)."""
+
+UNCERTAIN = (0.05, 0.95)
+"""A start is uncertain when its true probability lies strictly between these."""
+
+QUICK_SECTION = ("<!-- quick variants: start -->", "<!-- quick variants: end -->")
+"""Markers around the section filled from ``--quick``, so other tools can replace it."""
+
+
+# ---------------------------------------------------------------------------------------
+# Hidden per-episode factors
+
+
+class HiddenFactor(gym.Wrapper):
+    """Base of the wrappers that draw one factor per episode from the reset seed.
+
+    The factor is never part of the observation. It is drawn from a generator seeded by
+    the reset seed (`draw`), so a re-run with another seed draws afresh and the suite can
+    tell each run's factor from its seed alone; a reset without a seed draws from the
+    env's own ``np_random``.
+    """
+
+    tag = 0
+    """Mixed into the seed, so that two kinds of factor are not drawn from one stream."""
+
+    def __init__(self, env: gym.Env, low: float, high: float):
+        super().__init__(env)
+        self.low, self.high = low, high
+        self.rng = np.random.default_rng(0)  # replaced at every reset
+        self.factor = high
+
+    def draw(self, seed: int) -> float:
+        """The factor an episode reset with ``seed`` gets."""
+        return float(np.random.default_rng([seed, self.tag]).uniform(self.low, self.high))
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> Any:
+        out = self.env.reset(seed=seed, options=options)
+        if seed is None:
+            seed = int(self.np_random.integers(2**32))
+        self.rng = np.random.default_rng([seed, self.tag, 1])  # the episode's step noise
+        self.factor = self.draw(seed)
+        return out
+
+    def _clip(self, action: np.ndarray) -> np.ndarray:
+        space = self.env.action_space
+        return np.clip(action, space.low, space.high).astype(space.dtype)
+
+
+class HiddenActionNoise(HiddenFactor):
+    """Gaussian noise on the action, std = factor x half the action range, the factor drawn
+    per episode from U(low, high): some episodes have a steady actuator, others a shaky one."""
+
+    tag = 0x401E
+
+    def step(self, action: np.ndarray) -> Any:
+        space = self.env.action_space
+        std = self.factor * (space.high - space.low) / 2
+        return self.env.step(self._clip(action + std * self.rng.normal(size=space.shape)))
+
+
+class HiddenStrength(HiddenFactor):
+    """The action scaled by a strength drawn per episode from U(low, high): a weak motor."""
+
+    tag = 0x57E6
+
+    def step(self, action: np.ndarray) -> Any:
+        return self.env.step(self._clip(self.factor * np.asarray(action)))
+
+
+# ---------------------------------------------------------------------------------------
+# Agents
+
+
+class NoisyController:
+    """A fixed control law plus its own Gaussian action noise, clipped to the action box.
+
+    The noise is drawn from the generator `reset` is given (forecasts and real rollouts
+    each pass their own), so even in a deterministic env an instance's success has a true
+    probability strictly between 0 and 1.
+    """
+
+    def __init__(self, name: str, law: Callable[[Tensor], Tensor], noise: float, bounds: Any):
+        self.name, self.law, self.noise = name, law, noise
+        self.low, self.high = (torch.as_tensor(b, dtype=torch.float32) for b in bounds)
+
+    def reset(
+        self, s0: Tensor, task: Any = None, generator: torch.Generator | None = None
+    ) -> torch.Generator:
+        """The carry is the noise stream (a fixed one where none is given)."""
+        return generator if generator is not None else torch.Generator(s0.device).manual_seed(0)
+
+    def act(self, carry: torch.Generator, obs: Tensor) -> tuple[torch.Generator, Tensor]:
+        """Actions ``[K, A]`` for ``obs [K, S]``."""
+        a = self.law(obs)  # [K, A]
+        a = a + self.noise * torch.randn(
+            a.shape, generator=carry, device=obs.device, dtype=obs.dtype
+        )
+        low, high = self.low.to(obs.device), self.high.to(obs.device)
+        return carry, torch.maximum(torch.minimum(a, high), low)
+
+
+def pump(obs: Tensor) -> Tensor:
+    """MountainCar: push along the velocity at 70% force (``[K, 2] -> [K, 1]``), a weak
+    energy pump that the noise can undo."""
+    return 0.7 * torch.tanh(obs[:, 1:2] / 0.005)
+
+
+BALANCE_GAINS = (1.9, 24.8, 0.64, 2.3)
+"""InvertedPendulum: gains on ``[x, theta, x_dot, theta_dot]``, found by a random search for
+any gain that balances the pole without noise; not tuned further."""
+
+
+def balance(obs: Tensor) -> Tensor:
+    """InvertedPendulum: a linear state feedback ``[K, 4] -> [K, 1]``."""
+    return (obs @ torch.tensor(BALANCE_GAINS, dtype=obs.dtype, device=obs.device))[:, None]
+
+
+LINKS = (0.1, 0.11)
+"""Reacher: the lengths of the two links to the fingertip (its MJCF)."""
+
+
+def reach(obs: Tensor) -> Tensor:
+    """Reacher: Jacobian-transpose control of the fingertip towards the target with joint
+    damping, ``[K, 10] -> [K, 2]`` (``obs``: cos q, sin q, target, q_dot, fingertip - target)."""
+    c1, c2, s1, s2 = obs[:, 0], obs[:, 1], obs[:, 2], obs[:, 3]
+    q_dot, error = obs[:, 6:8], -obs[:, 8:10]  # error: target - fingertip [K, 2]
+    c12, s12 = c1 * c2 - s1 * s2, s1 * c2 + c1 * s2
+    l1, l2 = LINKS
+    jac = torch.stack(  # d fingertip / d q [K, 2, 2]
+        [
+            torch.stack([-l1 * s1 - l2 * s12, -l2 * s12], -1),
+            torch.stack([l1 * c1 + l2 * c12, l2 * c12], -1),
+        ],
+        -2,
+    )
+    return 200.0 * (jac.transpose(1, 2) @ error[..., None])[..., 0] - 0.1 * q_dot
+
+
+def swing_up(obs: Tensor) -> Tensor:
+    """Pendulum: energy pumping far from upright, a PD law near it, ``[K, 3] -> [K, 1]``
+    (``obs``: cos theta, sin theta, theta_dot; upright at theta = 0, where the energy
+    0.5 theta_dot^2 + 15 cos theta of Pendulum-v1's dynamics is 15)."""
+    c, s, w = obs[:, 0], obs[:, 1], obs[:, 2]
+    energy = 0.5 * w**2 + 15 * c
+    pd = -10 * torch.atan2(s, c) - 2 * w
+    return torch.where(c > 0.8, pd, 0.1 * (15 - energy) * w)[:, None]
+
+
+# ---------------------------------------------------------------------------------------
+# Criteria (numpy, ``obs [..., T+1, S]`` -> ``bool [...]``)
+
+
+def reaches_flag(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """MountainCar: the position reaches Gymnasium's goal, 0.45, at some step."""
+    return (obs[..., 0] >= 0.45).any(-1)
+
+
+def pole_up(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """InvertedPendulum: the angle stays within the env's own 0.2 rad limit at every step
+    (a real episode that ended there is padded with its last, fallen state)."""
+    return (np.abs(obs[..., 1]) <= 0.2).all(-1)
+
+
+def at_target(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """Reacher: the fingertip is within 2 cm of the target at the last step."""
+    return np.linalg.norm(obs[..., -1, 8:10], axis=-1) <= 0.02
+
+
+def upright_at_end(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """Pendulum: within 0.3 rad of upright (cos theta >= cos 0.3) for the last 10 steps."""
+    return (obs[..., -10:, 0] >= np.cos(0.3)).all(-1)
+
+
+# ---------------------------------------------------------------------------------------
+# Rows
+
+
+@dataclass(frozen=True)
+class Row:
+    """One benchmark row: an env, its hidden factor, the agent, the criterion, the horizon."""
+
+    name: str
+    """Short id (``--rows``)."""
+    env_id: str
+    """The Gymnasium id, made as it ships."""
+    controller: str
+    """The agent in words."""
+    law: Callable[[Tensor], Tensor]
+    """The agent's control law ``obs [K, S] -> a [K, A]``."""
+    noise: float
+    """The agent's own action noise std."""
+    success: cp.Criterion
+    """What the forecasts and the real runs are scored on."""
+    horizon: int
+    """``T``, steps of a forecast and of a real run."""
+    hidden: type[HiddenFactor] | None = None
+    """The wrapper adding the hidden per-episode factor, if any."""
+    factor_range: tuple[float, float] = (0.0, 0.0)
+    """The factor's U(low, high)."""
+
+    def make_env(self) -> gym.Env:
+        """A fresh env of this row."""
+        env = gym.make(self.env_id)
+        return env if self.hidden is None else self.hidden(env, *self.factor_range)
+
+    def policy(self) -> NoisyController:
+        space = gym.make(self.env_id).action_space
+        return NoisyController(self.controller, self.law, self.noise, (space.low, space.high))
+
+    def factors(self, seeds: np.ndarray) -> np.ndarray | None:
+        """``[...]`` the hidden factor each reset seed draws (None without one)."""
+        if self.hidden is None:
+            return None
+        wrapper = self.hidden(gym.make(self.env_id), *self.factor_range)
+        return np.vectorize(wrapper.draw)(seeds)
+
+    def hidden_text(self) -> str:
+        if self.hidden is None:
+            return "none"
+        what = {HiddenActionNoise: "action noise std (x half range)", HiddenStrength: "strength"}
+        low, high = self.factor_range
+        return f"{what.get(self.hidden, self.hidden.__name__)} ~ U({low:g}, {high:g})"
+
+
+FLAG = cp.Criterion("flag", reaches_flag, "the car reaches the flag (x >= 0.45) in time")
+POLE = cp.Criterion("up", pole_up, "the pole stays within 0.2 rad of upright throughout")
+REACH = cp.Criterion("reach", at_target, "the fingertip is within 2 cm of the target at the end")
+UPRIGHT = cp.Criterion(
+    "upright", upright_at_end, "the pendulum is within 0.3 rad of upright over the last 10 steps"
+)
+
+# Each controller's noise and each horizon were picked by a small sweep of the real env alone
+# (no model), so that between 20% and 80% of the episodes succeed and at least a quarter of
+# the starts are uncertain; the Rows table of every run shows both. A hidden factor's range
+# was picked so that success clearly depends on it (its "factor low / high" column).
+ROWS: dict[str, Row] = {
+    r.name: r
+    for r in [
+        Row(
+            name="mountaincar",
+            env_id="MountainCarContinuous-v0",
+            controller="energy pump 0.7 tanh(v / 0.005), noise std 0.3",
+            law=pump,
+            noise=0.3,
+            success=FLAG,
+            horizon=150,
+        ),
+        Row(
+            name="invpend",
+            env_id="InvertedPendulum-v5",
+            controller="linear feedback, noise std 2.5 (of +-3)",
+            law=balance,
+            noise=2.5,
+            success=POLE,
+            horizon=100,
+        ),
+        Row(
+            name="reacher",
+            env_id="Reacher-v5",
+            controller="Jacobian-transpose PD (gain 200, damping 0.1), noise std 0.3",
+            law=reach,
+            noise=0.3,
+            success=REACH,
+            horizon=40,
+        ),
+        Row(
+            name="pendulum",
+            env_id="Pendulum-v1",
+            controller="energy swing-up, PD within 37 deg of upright, noise std 1.0 (of +-2)",
+            law=swing_up,
+            noise=1.0,
+            success=UPRIGHT,
+            horizon=50,
+        ),
+        Row(
+            name="invpend-noise",
+            env_id="InvertedPendulum-v5",
+            controller="linear feedback, noise std 1.0 (of +-3)",
+            law=balance,
+            noise=1.0,
+            success=POLE,
+            horizon=100,
+            hidden=HiddenActionNoise,
+            factor_range=(0.0, 1.2),
+        ),
+        Row(
+            name="pendulum-strength",
+            env_id="Pendulum-v1",
+            controller="energy swing-up, PD within 37 deg of upright, noise std 0.5 (of +-2)",
+            law=swing_up,
+            noise=0.5,
+            success=UPRIGHT,
+            horizon=50,
+            hidden=HiddenStrength,
+            factor_range=(0.4, 1.0),
+        ),
+        Row(
+            name="mountaincar-strength",
+            env_id="MountainCarContinuous-v0",
+            controller="energy pump 0.7 tanh(v / 0.005), noise std 0.3",
+            law=pump,
+            noise=0.3,
+            success=FLAG,
+            horizon=200,
+            hidden=HiddenStrength,
+            factor_range=(0.4, 1.0),
+        ),
+    ]
+}
+"""The benchmark's rows by name."""
+
+
+# ---------------------------------------------------------------------------------------
+# Sizes
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """How much of everything; the same for every row."""
+
+    episodes: int = 1500
+    """Random-action training episodes."""
+    collect_horizon: int = 80
+    """Steps per training episode (fewer where the env ends an episode)."""
+    epochs: int = cp.models.TrainConfig().epochs
+    """Training epochs (the library's default; early stopping may end sooner)."""
+    instances: int = 200
+    """``B``, starting states scored."""
+    reruns: int = 20
+    """``R``, real re-runs per instance for its true probability."""
+    samples: int = 100
+    """``N``, forecasts per instance (cheap beside training; fewer would add their sampling
+    noise, p (1 - p) / N, to every model's Brier score)."""
+
+
+SIZES = {
+    "default": Sizes(),
+    "tiny": Sizes(episodes=24, collect_horizon=12, epochs=1, instances=6, reruns=3, samples=3),
+}
+"""Named sizes (``--size``); single flags override them."""
+
+
+# ---------------------------------------------------------------------------------------
+# Scores
+
+
+def scores(f: np.ndarray, o: np.ndarray, k: np.ndarray, R: int) -> dict[str, Any]:
+    """One model's scores from its forecast probabilities ``f [B]``, the scored outcomes
+    ``o [B]`` and the re-runs' successes ``k [B]`` out of ``R``."""
+    per_instance = cp.rerun_brier(f, k, R)  # [B]
+    low, high = bootstrap_interval(per_instance)
+    return {
+        "brier_reruns": float(per_instance.mean()),
+        "brier_reruns_low": low,
+        "brier_reruns_high": high,
+        "brier_scored": cp.brier_score(f, o),
+        "ece_reruns": expected_calibration_error(f, k / R),
+        "per_instance": per_instance,
+    }
+
+
+def truth_summary(o: np.ndarray, k: np.ndarray, R: int) -> dict[str, float]:
+    """The row's success rates, uncertain share, oracle and base-rate Brier."""
+    q = k / R
+    base = float(k.sum() / (len(k) * R))
+    return {
+        "success_scored": float(o.mean()),
+        "success_reruns": base,
+        "uncertain": float(np.mean((q > UNCERTAIN[0]) & (q < UNCERTAIN[1]))),
+        "oracle": cp.oracle_brier(k, R),
+        "base_rate_brier": float(cp.rerun_brier(np.full(len(k), base), k, R).mean()),
+    }
+
+
+def paired(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+    mean, low, high = cp.paired_interval(a, b)
+    return {"mean": mean, "low": low, "high": high}
+
+
+def pairs(kinds: Sequence[str]) -> list[tuple[str, str]]:
+    """(rvae, other) for every other kind run, where the rvae is run."""
+    return [("rvae", k) for k in kinds if k != "rvae"] if "rvae" in kinds else []
+
+
+# ---------------------------------------------------------------------------------------
+# The pipeline
+
+
+def log(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def ground_truth(row: Row, sizes: Sizes, max_envs: int) -> dict[str, Any]:
+    """Scored outcomes and re-run successes of the row's instances, as
+    `competency.evaluate.ground_truth` draws them, with the re-runs stepped ``max_envs``
+    env copies at a time (a MuJoCo copy holds its own model and data)."""
+    B, R, T = sizes.instances, sizes.reruns, row.horizon
+    policy = row.policy()
+    seeds = np.arange(B, dtype=np.int64) + INSTANCE_OFFSET
+    real = cp.rollout(row.make_env, policy, seeds, T)
+    o = cp.met(row.success, real)
+    s0 = real.obs[:, 0]
+    k = np.zeros(B, np.int64)
+    step = max(1, max_envs // R)
+    for i in range(0, B, step):
+        j = min(B, i + step)
+        part = {name: v[i:j] for name, v in real.params.items()}
+        k[i:j] = real_successes(
+            row.make_env, policy, row.success, s0[i:j], seeds[i:j], R, T, params=part
+        )
+    out = {"seeds": seeds, "s0": s0, "params": real.params, "outcomes": o, "successes": k}
+    rerun_seeds = oracle_seeds(seeds, R)  # [B, R]
+    factors = row.factors(rerun_seeds)
+    if factors is not None:
+        # each re-run's success is not kept by real_successes: run them once more, by factor
+        out["factor_check"] = factor_check(row, policy, s0, real.params, rerun_seeds, factors)
+    return out
+
+
+def factor_check(
+    row: Row,
+    policy: NoisyController,
+    s0: np.ndarray,
+    params: dict[str, np.ndarray],
+    rerun_seeds: np.ndarray,
+    factors: np.ndarray,
+    max_instances: int = 50,
+) -> dict[str, float]:
+    """Success rate of re-runs whose hidden factor lies below and above its median, on the
+    first ``max_instances`` instances with 4 re-runs each (``rerun_seeds [B, R]``)."""
+    n = min(len(s0), max_instances)
+    r = min(4, rerun_seeds.shape[1])
+    seeds = rerun_seeds[:n, :r].reshape(-1)
+    runs = cp.rollout(
+        row.make_env,
+        policy,
+        seeds,
+        row.horizon,
+        states=np.repeat(s0[:n], r, 0),
+        params={name: np.repeat(v[:n], r, 0) for name, v in params.items()},
+    )
+    ok = cp.met(row.success, runs)
+    f = factors[:n, :r].reshape(-1)
+    low = f <= np.median(f)
+    return {
+        "runs": int(len(ok)),
+        "success_low_factor": float(ok[low].mean()),
+        "success_high_factor": float(ok[~low].mean()),
+    }
+
+
+def run_row(
+    row: Row, sizes: Sizes, kinds: Sequence[str], seeds: Sequence[int], max_envs: int
+) -> dict[str, Any]:
+    """Everything of one row: data, ground truth, and every model of every seed scored."""
+    t_row = time.perf_counter()
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    data = cp.collect(row.make_env, sizes.episodes, sizes.collect_horizon, seed=0)
+    timing["collect"] = time.perf_counter() - t0
+    log(
+        f"[{row.name}] collected {sizes.episodes} x {sizes.collect_horizon} random steps "
+        f"(mean episode {data.lengths.mean():.0f} steps): {timing['collect']:.1f} s"
+    )
+    t0 = time.perf_counter()
+    truth = ground_truth(row, sizes, max_envs)
+    timing["ground truth"] = time.perf_counter() - t0
+    o, k, R = truth["outcomes"], truth["successes"], sizes.reruns
+    summary = truth_summary(o, k, R)
+    log(
+        f"[{row.name}] ground truth {sizes.instances} x (1 + {R}) real runs: "
+        f"{timing['ground truth']:.1f} s; success {summary['success_reruns']:.0%}, uncertain "
+        f"starts {summary['uncertain']:.0%}, oracle {summary['oracle']:.4f}"
+    )
+    policy = row.policy()
+    runs: list[dict[str, Any]] = []
+    for seed in seeds:
+        probabilities, model_scores = {}, {}
+        for kind in kinds:
+            t0 = time.perf_counter()
+            model = cp.make_model(kind, data, seed=seed)
+            result = cp.train(model, data, epochs=sizes.epochs, seed=seed, progress=False)
+            t_train = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            fc = cp.forecast(
+                model, policy, truth["s0"], row.horizon, sizes.samples, seed, params=truth["params"]
+            )
+            f = cp.probability(fc, row.success)
+            t_forecast = time.perf_counter() - t0
+            probabilities[kind] = f
+            s = scores(f, o, k, R)
+            s.update(
+                train_seconds=t_train,
+                forecast_seconds=t_forecast,
+                epochs_run=len(result.history),
+                best_epoch=result.best_epoch,
+            )
+            model_scores[kind] = s
+            log(
+                f"[{row.name}] seed {seed} {kind}: trained {len(result.history)} epochs in "
+                f"{t_train:.1f} s, forecast {t_forecast:.1f} s; Brier {s['brier_reruns']:.4f} "
+                f"(oracle {summary['oracle']:.4f})"
+            )
+        diffs = {
+            f"{a}-{b}": paired(model_scores[a]["per_instance"], model_scores[b]["per_instance"])
+            for a, b in pairs(kinds)
+        }
+        runs.append(
+            {"seed": seed, "scores": model_scores, "paired": diffs, "probabilities": probabilities}
+        )
+    timing["row"] = time.perf_counter() - t_row
+    return {
+        "name": row.name,
+        "env_id": row.env_id,
+        "hidden": row.hidden_text(),
+        "controller": row.controller,
+        "criterion": row.success.description,
+        "horizon": row.horizon,
+        **summary,
+        "factor_check": truth.get("factor_check"),
+        "instance_seeds": truth["seeds"],
+        "s0": truth["s0"],
+        "outcomes": o,
+        "successes": k,
+        "runs": runs,
+        "seconds": timing,
+    }
+
+
+def spread(row: dict[str, Any], kind: str) -> tuple[float, float, float]:
+    """Mean, min and max over seeds of ``kind``'s Brier against the re-runs."""
+    values = [run["scores"][kind]["brier_reruns"] for run in row["runs"]]
+    return float(np.mean(values)), float(np.min(values)), float(np.max(values))
+
+
+# ---------------------------------------------------------------------------------------
+# --quick: the paper variants of `competency reproduce`
+
+
+def quick_variants(folder: Path) -> tuple[list[dict[str, Any]], str]:
+    """The scores of every variant of a ``competency reproduce`` output ``folder`` that
+    holds its ground truth and forecasts, and a note on what could not be read."""
+    from competency.reproduce import _load_truth
+
+    found, missing = [], []
+    for truth_path in sorted(folder.glob("*/truth.npz")):
+        ev = _load_truth(truth_path)
+        o, k, R = ev.outcomes, ev.true_successes, ev.n_real
+        kinds = sorted(
+            p.stem.removeprefix("forecast-") for p in truth_path.parent.glob("forecast-*.npy")
+        )
+        if not kinds:
+            missing.append(truth_path.parent.name)
+            continue
+        probabilities = {
+            kind: np.load(truth_path.parent / f"forecast-{kind}.npy", allow_pickle=False)
+            for kind in kinds
+        }
+        model_scores = {kind: scores(f, o, k, R) for kind, f in probabilities.items()}
+        found.append(
+            {
+                "name": truth_path.parent.name,
+                "agent": ev.agent,
+                "instances": len(o),
+                "reruns": R,
+                **truth_summary(o, k, R),
+                "outcomes": o,
+                "successes": k,
+                "scores": model_scores,
+                "paired": {
+                    f"{a}-{b}": paired(
+                        model_scores[a]["per_instance"], model_scores[b]["per_instance"]
+                    )
+                    for a, b in pairs(kinds)
+                },
+                "probabilities": probabilities,
+            }
+        )
+    if not found:
+        note = (
+            f"{folder} holds no variant with truth.npz and forecast-*.npy (reproduce writes "
+            "them into --out; the committed docs/results/quick leaves the .npz files out)"
+        )
+    elif missing:
+        note = f"no forecasts for {', '.join(missing)}"
+    else:
+        note = ""
+    return found, note
+
+
+# ---------------------------------------------------------------------------------------
+# Output
+
+
+def _b(x: float) -> str:
+    return f"{x:.4f}"
+
+
+def _interval(d: dict[str, float]) -> str:
+    return f"{d['mean']:+.4f} [{d['low']:+.4f}, {d['high']:+.4f}]"
+
+
+def _score_cells(s: dict[str, Any], oracle: float) -> list[str]:
+    return [
+        f"{_b(s['brier_reruns'])} [{_b(s['brier_reruns_low'])}-{_b(s['brier_reruns_high'])}]",
+        f"{s['brier_reruns'] - oracle:+.4f}",
+        _b(s["brier_scored"]),
+        f"{s['ece_reruns']:.3f}",
+    ]
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return lines + ["| " + " | ".join(r) + " |" for r in rows]
+
+
+def markdown(result: dict[str, Any]) -> str:
+    """The report: settings, the rows' ground truth, every score, the paired differences."""
+    sz, m = result["sizes"], result["machine"]
+    kinds = result["models"]
+    lines = [
+        "# World-model quality on Gymnasium envs",
+        "",
+        f"`{result['command']}`",
+        "",
+        f"- date: {result['date']}",
+        f"- machine: {m['cpu_count']} CPUs, {m['torch_threads']} torch threads, "
+        f"{m['platform']}, torch {m['torch']}, competency {m['competency']}",
+        f"- data: {sz['episodes']} random-action episodes x {sz['collect_horizon']} steps per "
+        f"row (seed 0); models {', '.join(kinds)} with default configs, {sz['epochs']} epochs; "
+        f"training seeds {', '.join(map(str, result['seeds']))}",
+        f"- evaluation: {sz['instances']} instances (reset seeds {INSTANCE_OFFSET}+i), "
+        f"1 scored real run and R = {sz['reruns']} re-runs each, N = {sz['samples']} forecasts",
+        f"- total time: {result['seconds']:.0f} s",
+        "",
+        "Brier (re-runs): mean over instances of the Brier score against the R re-runs "
+        "(`rerun_brier`), with its 95% bootstrap interval; - oracle: its excess over the "
+        "oracle's floor; Brier (scored): against the one scored run; ECE: expected calibration "
+        "error against the re-run frequencies k / R. Uncertain: share of starts with a true "
+        "probability strictly between 5% and 95%. Base rate: the constant forecast of the "
+        "re-runs' success rate, scored against the re-runs.",
+        "",
+        "## Rows",
+        "",
+    ]
+    header = ["row", "env", "hidden factor", "controller", "success criterion", "T"]
+    header += ["success", "uncertain", "oracle", "base rate", "factor low / high", "time (s)"]
+    body = []
+    for r in result["rows"]:
+        fc = r["factor_check"]
+        check = f"{fc['success_low_factor']:.0%} / {fc['success_high_factor']:.0%}" if fc else "-"
+        body.append(
+            [
+                r["name"],
+                f"`{r['env_id']}`",
+                r["hidden"],
+                r["controller"],
+                r["criterion"],
+                str(r["horizon"]),
+                f"{r['success_reruns']:.0%}",
+                f"{r['uncertain']:.0%}",
+                _b(r["oracle"]),
+                _b(r["base_rate_brier"]),
+                check,
+                f"{r['seconds']['row']:.0f}",
+            ]
+        )
+    lines += _table(header, body)
+    lines += [
+        "",
+        "Factor low / high: success rate of re-runs whose hidden factor lies below / above "
+        "its median (up to 50 instances x 4 re-runs).",
+        "",
+        "## Scores",
+        "",
+    ]
+    header = ["row", "seed", "model", "Brier (re-runs) [95%]", "- oracle", "Brier (scored)"]
+    header += ["ECE", "train (s)", "forecast (s)"]
+    body = []
+    for r in result["rows"]:
+        for run in r["runs"]:
+            for kind in kinds:
+                s = run["scores"][kind]
+                body.append(
+                    [r["name"], str(run["seed"]), kind, *_score_cells(s, r["oracle"])]
+                    + [f"{s['train_seconds']:.0f}", f"{s['forecast_seconds']:.1f}"]
+                )
+    lines += _table(header, body)
+    diffs = pairs(kinds)
+    if diffs:
+        lines += [
+            "",
+            "## Paired differences",
+            "",
+            "Mean per-instance difference of the Brier score against the re-runs, with its "
+            "paired bootstrap 95% interval (`paired_interval`); below 0: the RVAE is better.",
+            "",
+        ]
+        header = ["row", "seed", *[f"{a.upper()} - {b.upper()}" for a, b in diffs]]
+        body = [
+            [r["name"], str(run["seed"])] + [_interval(run["paired"][f"{a}-{b}"]) for a, b in diffs]
+            for r in result["rows"]
+            for run in r["runs"]
+        ]
+        lines += _table(header, body)
+    if len(result["seeds"]) > 1:
+        lines += ["", "## Spread over training seeds", "", "Brier (re-runs): mean [min-max].", ""]
+        header = ["row", *kinds]
+        body = []
+        for r in result["rows"]:
+            cells = [r["name"]]
+            for kind in kinds:
+                mean, low, high = spread(r, kind)
+                cells.append(f"{_b(mean)} [{_b(low)}-{_b(high)}]")
+            body.append(cells)
+        lines += _table(header, body)
+    lines += ["", "## Paper variants from `competency reproduce --preset quick`", ""]
+    lines.append(QUICK_SECTION[0])
+    quick = result.get("quick")
+    if quick is None:
+        lines.append("Not filled: run with `--quick DIR`, DIR the `--out` of that command.")
+    else:
+        lines += [f"From `{quick['folder']}`. {quick['note']}".rstrip(), ""]
+        if quick["variants"]:
+            header = ["variant", "agent", "B x R", "success", "uncertain", "oracle", "base rate"]
+            header += ["model", "Brier (re-runs) [95%]", "- oracle", "Brier (scored)", "ECE"]
+            body = []
+            for v in quick["variants"]:
+                for kind, s in v["scores"].items():
+                    body.append(
+                        [
+                            v["name"],
+                            v["agent"],
+                            f"{v['instances']} x {v['reruns']}",
+                            f"{v['success_reruns']:.0%}",
+                            f"{v['uncertain']:.0%}",
+                            _b(v["oracle"]),
+                            _b(v["base_rate_brier"]),
+                            kind,
+                            *_score_cells(s, v["oracle"]),
+                        ]
+                    )
+            lines += _table(header, body)
+            names = sorted({name for v in quick["variants"] for name in v["paired"]})
+            if names:
+                lines += [""]
+                header = ["variant", *[n.upper().replace("-", " - ", 1) for n in names]]
+                body = [
+                    [v["name"]]
+                    + [_interval(v["paired"][n]) if n in v["paired"] else "-" for n in names]
+                    for v in quick["variants"]
+                ]
+                lines += _table(header, body)
+    lines.append(QUICK_SECTION[1])
+    return "\n".join(lines) + "\n"
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+# ---------------------------------------------------------------------------------------
+# Command line
+
+
+def parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", default=",".join(ROWS), help=f"any of {', '.join(ROWS)}")
+    ap.add_argument("--models", default="rvae,mlp,rnn", help=f"any of {', '.join(cp.MODELS)}")
+    ap.add_argument("--seeds", default="0", help="training seeds, comma-separated")
+    ap.add_argument("--size", default="default", choices=list(SIZES), help="named sizes")
+    for field, what in [
+        ("episodes", "random-action episodes per row"),
+        ("collect-horizon", "steps per random-action episode"),
+        ("epochs", "training epochs"),
+        ("instances", "B, starting states per row"),
+        ("reruns", "R, real re-runs per instance"),
+        ("samples", "N, forecasts per instance"),
+    ]:
+        ap.add_argument(f"--{field}", type=int, help=f"{what} (default: from --size)")
+    ap.add_argument("--max-envs", type=int, default=2000, help="real env copies at once")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    ap.add_argument("--out", type=Path, default=Path("docs/results/models.md"))
+    ap.add_argument("--json", type=Path, help="write every number here, too")
+    ap.add_argument("--quick", type=Path, help="a `competency reproduce --preset quick` --out")
+    return ap.parse_args(argv)
+
+
+def _names(text: str, known: Sequence[str], what: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    bad = [n for n in names if n not in known]
+    if bad or not names:
+        raise SystemExit(f"unknown {what} {bad[0] if bad else text!r}; known: {', '.join(known)}")
+    return names
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    """Run the suite; returns every number (as the JSON holds them)."""
+    args = parse(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    rows = _names(args.rows, list(ROWS), "row")
+    kinds = _names(args.models, list(cp.MODELS), "model")
+    try:
+        seeds = [int(s) for s in args.seeds.split(",")]
+    except ValueError:
+        raise SystemExit(f"--seeds must be integers, got {args.seeds!r}") from None
+    overrides = {
+        f: getattr(args, f) for f in Sizes.__dataclass_fields__ if getattr(args, f) is not None
+    }
+    sizes = replace(SIZES[args.size], **overrides)
+    if sizes.reruns < 2:
+        raise SystemExit("--reruns must be at least 2 (the oracle needs two re-runs)")
+    command = "python benchmarks/models.py" + "".join(
+        f" {shlex.quote(a)}" for a in (sys.argv[1:] if argv is None else argv)
+    )
+    t0 = time.perf_counter()
+    result: dict[str, Any] = {
+        "command": command,
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "machine": {
+            "cpu_count": os.cpu_count(),
+            "torch_threads": torch.get_num_threads(),
+            "platform": platform.platform(terse=True),
+            "torch": torch.__version__,
+            "competency": cp.__version__,
+        },
+        "sizes": asdict(sizes),
+        "models": kinds,
+        "seeds": seeds,
+        "rows": [],
+    }
+    for name in rows:
+        result["rows"].append(run_row(ROWS[name], sizes, kinds, seeds, args.max_envs))
+    if args.quick is not None:
+        variants, note = quick_variants(args.quick)
+        result["quick"] = {"folder": str(args.quick), "note": note, "variants": variants}
+        log(f"[quick] {len(variants)} variants from {args.quick}. {note}".rstrip())
+    result["seconds"] = time.perf_counter() - t0
+    atomic_write(args.out, lambda tmp: tmp.write_text(markdown(result)))
+    log(f"wrote {args.out} ({result['seconds']:.0f} s)")
+    if args.json is not None:
+        text = json.dumps(_jsonable(result), indent=1)
+        atomic_write(args.json, lambda tmp: tmp.write_text(text))
+        log(f"wrote {args.json}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

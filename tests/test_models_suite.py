@@ -1,0 +1,92 @@
+"""The model-quality benchmark (benchmarks/models.py) at tiny sizes on one env."""
+
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from competency import reproduce as rp
+from competency.evaluate import Evaluation
+
+SUITE = Path(__file__).resolve().parents[1] / "benchmarks" / "models.py"
+
+
+@pytest.fixture(scope="module")
+def suite():
+    spec = importlib.util.spec_from_file_location("benchmark_models", SUITE)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    yield module
+    del sys.modules[spec.name]
+
+
+@pytest.fixture(scope="module")
+def quick_dir(tmp_path_factory):
+    """A folder laid out as `competency reproduce` leaves one variant."""
+    out = tmp_path_factory.mktemp("quick")
+    folder = out / "cartpole-stochastic"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    B, R = 12, 5
+    k = rng.integers(0, R + 1, B)
+    ev = Evaluation(
+        "cartpole-stochastic", "mpc", np.arange(B), np.zeros((B, 4)), k > 2, k, R, 0, 0.1
+    )
+    rp._save_truth(ev, folder / "truth.npz")
+    for kind in ("rvae", "mlp", "rnn"):
+        np.save(folder / f"forecast-{kind}.npy", rng.integers(0, 6, B) / 5)
+    return out
+
+
+@pytest.fixture(scope="module")
+def run(suite, tmp_path_factory, quick_dir):
+    out = tmp_path_factory.mktemp("suite")
+    argv = ["--size", "tiny", "--rows", "pendulum-strength", "--seeds", "0,1"]
+    argv += ["--out", str(out / "models.md"), "--json", str(out / "models.json")]
+    argv += ["--quick", str(quick_dir)]
+    suite.main(argv)
+    return (out / "models.md").read_text(), json.loads((out / "models.json").read_text())
+
+
+def test_the_table_has_every_section_and_column(run):
+    text, _ = run
+    for heading in ("## Rows", "## Scores", "## Paired differences", "## Spread over training"):
+        assert heading in text
+    for column in ("success", "uncertain", "oracle", "base rate", "Brier (re-runs) [95%]", "ECE"):
+        assert f"| {column}" in text or f" {column} |" in text
+    assert "RVAE - MLP" in text and "RVAE - RNN" in text and "factor low / high" in text
+    assert "cpu" in text.lower() and "torch threads" in text and "total time" in text
+    quick = text[text.index("<!-- quick variants: start -->") :]
+    assert "cartpole-stochastic" in quick and "<!-- quick variants: end -->" in quick
+
+
+def _interval_ok(d):
+    return d["low"] <= d["mean"] <= d["high"] and all(math.isfinite(d[k]) for k in d)
+
+
+def test_the_json_holds_finite_scores_in_their_ranges(run):
+    _, result = run
+    (row,) = result["rows"]
+    B, R = result["sizes"]["instances"], result["sizes"]["reruns"]
+    assert 0 <= row["oracle"] <= 0.25 and 0 <= row["base_rate_brier"] <= 1
+    assert 0 <= row["success_reruns"] <= 1 and 0 <= row["uncertain"] <= 1
+    assert row["factor_check"]["runs"] > 0
+    assert len(row["successes"]) == B and max(row["successes"]) <= R
+    assert [r["seed"] for r in row["runs"]] == [0, 1]
+    for r in row["runs"]:
+        assert set(r["scores"]) == {"rvae", "mlp", "rnn"}
+        for kind, s in r["scores"].items():
+            assert 0 <= s["brier_reruns_low"] <= s["brier_reruns"] <= s["brier_reruns_high"] <= 1
+            assert 0 <= s["brier_scored"] <= 1 and 0 <= s["ece_reruns"] <= 1
+            p = np.array(r["probabilities"][kind])
+            assert p.shape == (B,) and np.all((p >= 0) & (p <= 1))
+        assert set(r["paired"]) == {"rvae-mlp", "rvae-rnn"}
+        assert all(_interval_ok(d) for d in r["paired"].values())
+    (variant,) = result["quick"]["variants"]
+    assert variant["name"] == "cartpole-stochastic" and 0 <= variant["oracle"] <= 0.25
+    assert all(_interval_ok(d) for d in variant["paired"].values())

@@ -1,0 +1,83 @@
+"""The reports' paired differences on hand-made evaluations with known probabilities."""
+
+import numpy as np
+import pytest
+
+import competency as cp
+from competency.evaluate import Evaluation, score_probabilities
+from competency.report import (
+    Paired,
+    model_order,
+    paired_differences,
+    rerun_scores,
+    table_cells,
+    table_markdown,
+)
+
+R = 4
+
+
+def hand_made(forecasts: dict[str, list[float]], k: list[int]) -> Evaluation:
+    """An evaluation of B instances with ``k [B]`` successes in R re-runs (the scored run
+    succeeds where k > R / 2) and the given forecast probabilities per model kind."""
+    k = np.asarray(k)
+    B = len(k)
+    ev = Evaluation("hand", "none", np.arange(B), np.zeros((B, 1)), k > R / 2, k, R, 0, 0.0)
+    ev.oracle = cp.oracle_brier(k, R)
+    for kind, f in forecasts.items():
+        score_probabilities(ev, np.asarray(f), kind, n_samples=10)
+    return ev
+
+
+def test_a_gap_on_every_instance_is_measurable_and_a_symmetric_one_is_not():
+    # k = 0: each instance's Brier against the re-runs is f^2
+    ev = hand_made(
+        {"rvae": [0.1, 0.1, 0.3, 0.3], "mlp": [0.3, 0.3, 0.5, 0.5], "rnn": [0.3, 0.3, 0.1, 0.1]},
+        [0, 0, 0, 0],
+    )
+    rows = {row[0]: row for row in table_cells(ev)}
+    # 0.01 - 0.09 and 0.09 - 0.25 average -0.12; the bootstrap resamples the two gaps
+    assert rows["RVAE - MLP"][-1] == "-0.1200 [-0.1600, -0.0800] lower"
+    assert rows["RVAE - RNN"][-1] == "+0.0000 [-0.0800, +0.0800]"  # holds 0: no marker
+    assert rows["Recurrent VAE"][-1].startswith("0.0500 [")  # mean of 0.01, 0.01, 0.09, 0.09
+    assert rows["Oracle (floor)"][-1] == "0.0000"
+    assert "| RVAE - MLP |  |  |  |  | **-0.1200 [-0.1600, -0.0800]** lower |" in (
+        table_markdown(ev)
+    )
+
+
+def test_cells_match_paired_interval_on_the_rerun_brier():
+    rng = np.random.default_rng(1)
+    B = 30
+    k = rng.integers(0, R + 1, B)
+    forecasts = {kind: rng.uniform(0, 1, B).round(2) for kind in ("rvae", "mlp", "rnn")}
+    ev = hand_made(forecasts, k)
+    rerun = {kind: cp.rerun_brier(f, k, R) for kind, f in forecasts.items()}
+    for kind in ("mlp", "rnn"):
+        d = Paired("rvae", kind, *cp.paired_interval(rerun["rvae"], rerun[kind]))
+        assert paired_differences(rerun_scores(ev), ev.scores)[kind] == pytest.approx(d)
+        row = next(r for r in table_cells(ev) if r[0] == d.label)
+        assert row[-1] == f"{d.mean:+.4f} [{d.low:+.4f}, {d.high:+.4f}]" + (
+            f" {d.verdict}" if d.verdict else ""
+        )
+
+
+@pytest.mark.parametrize(
+    "low,high,verdict", [(-0.2, -0.1, "lower"), (0.1, 0.2, "higher"), (-0.1, 0.1, "")]
+)
+def test_the_verdict_says_which_side_of_zero_the_whole_interval_lies(low, high, verdict):
+    d = Paired("rvae", "mlp", (low + high) / 2, low, high)
+    assert d.verdict == verdict
+    assert d.cell(bold=True).startswith("**" if verdict else f"{d.mean:+.3f}")
+
+
+def test_an_unknown_kind_shows_by_name_and_a_missing_reference_gives_no_rows():
+    ev = hand_made({"rvae": [0.1, 0.2], "rvae-x": [0.2, 0.2], "mlp": [0.3, 0.4]}, [0, 1])
+    assert model_order(ev.scores) == ["rvae", "mlp", "rvae-x"]
+    names = [row[0] for row in table_cells(ev)]
+    assert names == ["Recurrent VAE", "rvae-x", "Probabilistic MLP", "Oracle (floor)"] + [
+        "RVAE - rvae-x",
+        "RVAE - MLP",
+    ]
+    del ev.scores["rvae"]
+    assert [row[0] for row in table_cells(ev)][-1] == "Oracle (floor)"
