@@ -50,6 +50,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -169,10 +170,10 @@ class NoisyController:
         return carry, torch.maximum(torch.minimum(a, high), low)
 
 
-def pump(obs: Tensor) -> Tensor:
-    """MountainCar: push along the velocity at 70% force (``[K, 2] -> [K, 1]``), a weak
-    energy pump that the noise can undo."""
-    return 0.7 * torch.tanh(obs[:, 1:2] / 0.005)
+def pump(obs: Tensor, force: float) -> Tensor:
+    """MountainCar: push along the velocity at ``force`` of full force (``[K, 2] -> [K, 1]``),
+    an energy pump weak enough that the noise can undo it."""
+    return force * torch.tanh(obs[:, 1:2] / 0.005)
 
 
 BALANCE_GAINS = (1.9, 24.8, 0.64, 2.3)
@@ -220,9 +221,18 @@ def swing_up(obs: Tensor) -> Tensor:
 # Criteria (numpy, ``obs [..., T+1, S]`` -> ``bool [...]``)
 
 
-def reaches_flag(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-    """MountainCar: the position reaches Gymnasium's goal, 0.45, at some step."""
-    return (obs[..., 0] >= 0.45).any(-1)
+SPEED = 0.008
+"""MountainCar: the speed `gains_speed` asks for. The random-action data of both rows
+(`Sizes`) covers speeds up to about 0.011 (its 1st to 99th percentiles of the velocity
+lie within +-0.0102 to 0.0132, of the position within -0.68 to -0.36), and a car slower than
+0.008 stays between the positions -0.61 and -0.43, so a run is decided inside the covered
+region: over 99% of the real runs' states before success lie inside that box.
+Gymnasium's own goal, x >= 0.45, lies far outside it."""
+
+
+def gains_speed(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """MountainCar: the car's speed reaches `SPEED` at some step (it starts at rest)."""
+    return (np.abs(obs[..., 1]) >= SPEED).any(-1)
 
 
 def pole_up(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -252,7 +262,7 @@ class Row:
     name: str
     """Short id (``--rows``)."""
     env_id: str
-    """The Gymnasium id, made as it ships."""
+    """The Gymnasium id, made as it ships (up to `env_kwargs`)."""
     controller: str
     """The agent in words."""
     law: Callable[[Tensor], Tensor]
@@ -267,22 +277,25 @@ class Row:
     """The wrapper adding the hidden per-episode factor, if any."""
     factor_range: tuple[float, float] = (0.0, 0.0)
     """The factor's U(low, high)."""
+    env_kwargs: tuple[tuple[str, Any], ...] = ()
+    """Documented Gymnasium arguments of the env, as ``(name, value)`` pairs, passed to
+    ``gym.make``: they hold for the random-action data, the real runs and the forecasts'
+    starting states alike, since all of them come from `make_env`."""
 
     def make_env(self) -> gym.Env:
         """A fresh env of this row."""
-        env = gym.make(self.env_id)
+        env = gym.make(self.env_id, **dict(self.env_kwargs))
         return env if self.hidden is None else self.hidden(env, *self.factor_range)
 
     def policy(self) -> NoisyController:
-        space = gym.make(self.env_id).action_space
+        space = self.make_env().action_space
         return NoisyController(self.controller, self.law, self.noise, (space.low, space.high))
 
     def factors(self, seeds: np.ndarray) -> np.ndarray | None:
         """``[...]`` the hidden factor each reset seed draws (None without one)."""
         if self.hidden is None:
             return None
-        wrapper = self.hidden(gym.make(self.env_id), *self.factor_range)
-        return np.vectorize(wrapper.draw)(seeds)
+        return np.vectorize(self.make_env().draw)(seeds)
 
     def hidden_text(self) -> str:
         if self.hidden is None:
@@ -292,7 +305,9 @@ class Row:
         return f"{what.get(self.hidden, self.hidden.__name__)} ~ U({low:g}, {high:g})"
 
 
-FLAG = cp.Criterion("flag", reaches_flag, "the car reaches the flag (x >= 0.45) in time")
+SPEED_UP = cp.Criterion(
+    "speed", gains_speed, f"the car's speed reaches {SPEED:g} (|velocity|) in time"
+)
 POLE = cp.Criterion("up", pole_up, "the pole stays within 0.2 rad of upright throughout")
 REACH = cp.Criterion("reach", at_target, "the fingertip is within 2 cm of the target at the end")
 UPRIGHT = cp.Criterion(
@@ -309,11 +324,11 @@ ROWS: dict[str, Row] = {
         Row(
             name="mountaincar",
             env_id="MountainCarContinuous-v0",
-            controller="energy pump 0.7 tanh(v / 0.005), noise std 0.3",
-            law=pump,
+            controller="energy pump 0.1 tanh(v / 0.005), noise std 0.3",
+            law=partial(pump, force=0.1),
             noise=0.3,
-            success=FLAG,
-            horizon=150,
+            success=SPEED_UP,
+            horizon=60,
         ),
         Row(
             name="invpend",
@@ -367,13 +382,13 @@ ROWS: dict[str, Row] = {
         Row(
             name="mountaincar-strength",
             env_id="MountainCarContinuous-v0",
-            controller="energy pump 0.7 tanh(v / 0.005), noise std 0.3",
-            law=pump,
-            noise=0.3,
-            success=FLAG,
-            horizon=200,
+            controller="energy pump 0.3 tanh(v / 0.005), noise std 0.2",
+            law=partial(pump, force=0.3),
+            noise=0.2,
+            success=SPEED_UP,
+            horizon=60,
             hidden=HiddenStrength,
-            factor_range=(0.4, 1.0),
+            factor_range=(0.1, 1.0),
         ),
     ]
 }

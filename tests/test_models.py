@@ -315,3 +315,17 @@ def test_the_rvae_keeps_a_hidden_per_episode_noise_level_through_a_forecast():
     still = (spread["rvae"] < 0.05).mean()
     assert 0.3 < still < 0.7  # about half the RVAE's forecasts are still episodes
     assert (spread["mlp"] < 0.05).mean() < 0.05  # the MLP's are all alike
+
+
+def test_training_fits_the_rvae_episode_prior_and_a_checkpoint_keeps_it(trained, tmp_path):
+    m = trained["rvae"]
+    prior = m.episode_prior  # [M, 2, C] posterior means and log stds of training halves
+    assert prior.abs().sum() > 0 and torch.isfinite(prior).all()
+    assert len(torch.unique(prior[:, 0], dim=0)) > 1
+    loaded = cp.load_model(m.save(tmp_path / "rvae.pt"))
+    torch.testing.assert_close(loaded.episode_prior, prior, rtol=0, atol=0)
+    s0 = torch.zeros(3, 4)
+    a = loaded.init_state(s0, torch.Generator().manual_seed(0)).c
+    b = m.init_state(s0, torch.Generator().manual_seed(0)).c
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert not torch.equal(a[0], a[1])  # each forecast draws its own episode latent
