@@ -1,8 +1,11 @@
 """Model-quality benchmark: one training recipe for every world model on Gymnasium's envs.
 
-Each row is a Gymnasium env as it ships (or with a wrapper that adds a hidden per-episode
-factor, never shown in the observation), an imperfect controller written here as a batched
-torch policy with its own Gaussian action noise, a success criterion and a horizon. Per row:
+Each row is a Gymnasium env as it ships (made with at most documented ``gym.make``
+arguments, `Row.env_kwargs`, and maybe a wrapper that adds a hidden per-episode factor, never
+shown in the observation), an imperfect controller written here as a batched torch policy
+with its own Gaussian action noise, a success criterion and a horizon. The criterion is
+decided where the random-action data reaches (MountainCar's flag, which that data never
+nears, is not asked for), and the starts differ in their true probability. Per row:
 
 1. Random-action data from `competency.collect`, the same sizes for every row.
 2. Every model kind of ``--models`` made by `competency.make_model` with its default
@@ -100,6 +103,18 @@ class HiddenFactor(gym.Wrapper):
         self.rng = np.random.default_rng(0)  # replaced at every reset
         self.factor = high
 
+    def __deepcopy__(self, memo: dict[int, Any]) -> HiddenFactor:
+        """A fresh copy made from the wrapped env's spec (the library copies an env it
+        cannot remake from its spec, as this wrapper's). A plain deep copy would go through
+        the env's pickling, which in Gymnasium 1.x drops InvertedPendulum-v5's
+        ``reset_noise_scale`` (its EzPickle arguments leave out ``default_camera_config``),
+        so that the copies would start from the default noise. The factor and the step
+        noise are drawn afresh at every reset anyway."""
+        spec = self.env.spec
+        if spec is None:
+            raise TypeError(f"{type(self).__name__} copies only an env made by gym.make")
+        return type(self)(gym.make(spec), self.low, self.high)
+
     def draw(self, seed: int) -> float:
         """The factor an episode reset with ``seed`` gets."""
         return float(np.random.default_rng([seed, self.tag]).uniform(self.low, self.high))
@@ -176,13 +191,17 @@ def pump(obs: Tensor, force: float) -> Tensor:
     return force * torch.tanh(obs[:, 1:2] / 0.005)
 
 
-BALANCE_GAINS = (1.9, 24.8, 0.64, 2.3)
-"""InvertedPendulum: gains on ``[x, theta, x_dot, theta_dot]``, found by a random search for
-any gain that balances the pole without noise; not tuned further."""
+BALANCE_GAINS = (1.9, 24.8, 0.64, 0.62)
+"""InvertedPendulum: gains on ``[x, theta, x_dot, theta_dot]``: those a random search found
+to balance the pole without noise, (1.9, 24.8, 0.64, 2.3), with the pole-rate gain cut from
+2.3 to 0.62. The pole is then lightly damped: a wobble grows slowly towards a swing of about
+0.18 rad, so how large a start's wobble is decides, with the noise, whether the pole passes
+the 0.2 rad limit within the horizon. With the full gain every start is forgotten within a
+few steps, and every start has the same true probability."""
 
 
 def balance(obs: Tensor) -> Tensor:
-    """InvertedPendulum: a linear state feedback ``[K, 4] -> [K, 1]``."""
+    """InvertedPendulum: a linear state feedback ``[K, 4] -> [K, 1]`` (`BALANCE_GAINS`)."""
     return (obs @ torch.tensor(BALANCE_GAINS, dtype=obs.dtype, device=obs.device))[:, None]
 
 
@@ -222,12 +241,14 @@ def swing_up(obs: Tensor) -> Tensor:
 
 
 SPEED = 0.008
-"""MountainCar: the speed `gains_speed` asks for. The random-action data of both rows
-(`Sizes`) covers speeds up to about 0.011 (its 1st to 99th percentiles of the velocity
-lie within +-0.0102 to 0.0132, of the position within -0.68 to -0.36), and a car slower than
-0.008 stays between the positions -0.61 and -0.43, so a run is decided inside the covered
-region: over 99% of the real runs' states before success lie inside that box.
-Gymnasium's own goal, x >= 0.45, lies far outside it."""
+"""MountainCar: the speed `gains_speed` asks for, decided inside the states that the
+rows' random-action data covers (`Sizes`; the strength row's data comes through its weak
+motor). The 1st to 99th percentiles of that data span the velocities -0.0121 to 0.0132 and
+the positions -0.676 to -0.365 (strength row: -0.0102 to 0.0109 and -0.648 to -0.394); the
+real runs' states before their success stay within |velocity| < 0.008 and, since a car
+that slow has little energy, within the positions -0.66 to -0.38: 100% (strength row 99.5%)
+of them lie inside that box. Gymnasium's own goal, x >= 0.45, lies far outside the data
+(its positions end near -0.26), so every model would have to extrapolate to it."""
 
 
 def gains_speed(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -314,6 +335,12 @@ UPRIGHT = cp.Criterion(
     "upright", upright_at_end, "the pendulum is within 0.3 rad of upright over the last 10 steps"
 )
 
+START_SPREAD = (("reset_noise_scale", 0.2),)
+"""InvertedPendulum's starts: every joint position and velocity ~ U(-0.2, 0.2) (Gymnasium's
+``reset_noise_scale``, 0.01 by default, where all starts are nearly one): the pole starts
+anywhere within the env's own 0.2 rad limit, so the starts differ in their true probability.
+The random-action data of those rows starts from the same distribution."""
+
 # Each controller's noise and each horizon were picked by a small sweep of the real env alone
 # (no model), so that between 20% and 80% of the episodes succeed and at least a quarter of
 # the starts are uncertain; the Rows table of every run shows both. A hidden factor's range
@@ -333,11 +360,12 @@ ROWS: dict[str, Row] = {
         Row(
             name="invpend",
             env_id="InvertedPendulum-v5",
-            controller="linear feedback, noise std 2.5 (of +-3)",
+            controller="lightly damped linear feedback, noise std 0.3 (of +-3)",
             law=balance,
-            noise=2.5,
+            noise=0.3,
             success=POLE,
-            horizon=100,
+            horizon=60,
+            env_kwargs=START_SPREAD,
         ),
         Row(
             name="reacher",
@@ -360,13 +388,14 @@ ROWS: dict[str, Row] = {
         Row(
             name="invpend-noise",
             env_id="InvertedPendulum-v5",
-            controller="linear feedback, noise std 1.0 (of +-3)",
+            controller="lightly damped linear feedback, noise std 0.1 (of +-3)",
             law=balance,
-            noise=1.0,
+            noise=0.1,
             success=POLE,
-            horizon=100,
+            horizon=60,
             hidden=HiddenActionNoise,
-            factor_range=(0.0, 1.2),
+            factor_range=(0.0, 0.25),
+            env_kwargs=START_SPREAD,
         ),
         Row(
             name="pendulum-strength",
@@ -597,6 +626,7 @@ def run_row(
     return {
         "name": row.name,
         "env_id": row.env_id,
+        "env_kwargs": dict(row.env_kwargs),
         "hidden": row.hidden_text(),
         "controller": row.controller,
         "criterion": row.success.description,
@@ -694,6 +724,12 @@ def _score_cells(s: dict[str, Any], oracle: float) -> list[str]:
     ]
 
 
+def env_text(env_id: str, kwargs: dict[str, Any]) -> str:
+    """The env's id with the Gymnasium arguments it is made with."""
+    args = ", ".join(f"{k}={v!r}" for k, v in kwargs.items())
+    return f"`{env_id}`" + (f" ({args})" if args else "")
+
+
 def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     return lines + ["| " + " | ".join(r) + " |" for r in rows]
@@ -737,7 +773,7 @@ def markdown(result: dict[str, Any]) -> str:
         body.append(
             [
                 r["name"],
-                f"`{r['env_id']}`",
+                env_text(r["env_id"], r.get("env_kwargs", {})),
                 r["hidden"],
                 r["controller"],
                 r["criterion"],

@@ -90,3 +90,22 @@ def test_the_json_holds_finite_scores_in_their_ranges(run):
     (variant,) = result["quick"]["variants"]
     assert variant["name"] == "cartpole-stochastic" and 0 <= variant["oracle"] <= 0.25
     assert all(_interval_ok(d) for d in variant["paired"].values())
+
+
+def test_a_rows_env_arguments_reach_its_data_and_its_real_runs(suite):
+    """invpend-noise starts within +-0.2 (reset_noise_scale), its wrapped env copies too."""
+    import competency as cp
+
+    row = suite.ROWS["invpend-noise"]
+    data = cp.collect(row.make_env, 40, 2, seed=0)
+    real = cp.rollout(row.make_env, row.policy(), np.arange(40) + suite.INSTANCE_OFFSET, 2)
+    for starts in (data.obs[:, 0], real.obs[:, 0]):
+        assert 0.1 < np.abs(starts).max() <= 0.2
+
+
+def test_mountaincar_is_decided_inside_its_random_data(suite):
+    import competency as cp
+
+    row = suite.ROWS["mountaincar"]
+    data = cp.collect(row.make_env, 100, 80, seed=0)
+    assert np.percentile(np.abs(data.obs[..., 1]), 95) > suite.SPEED
