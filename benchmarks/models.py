@@ -835,6 +835,7 @@ def markdown(result: dict[str, Any]) -> str:
                 cells.append(f"{_b(mean)} [{_b(low)}-{_b(high)}]")
             body.append(cells)
         lines += _table(header, body)
+    lines += targets(result)
     lines += ["", "## Paper variants from `competency reproduce --preset quick`", ""]
     lines.append(QUICK_SECTION[0])
     quick = result.get("quick")
@@ -876,6 +877,80 @@ def markdown(result: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+HIDDEN_VARIANTS = ("cartpole-stochastic", "pusher-stochastic", "pusher-partially-observable")
+"""The paper variants with a hidden per-episode factor."""
+
+TOLERANCE = 0.005
+"""Where there is no hidden factor, the RVAE may trail the best baseline by this much."""
+
+
+def verdict(scores: dict[str, Any], paired: dict[str, Any], hidden: bool) -> tuple[str, str]:
+    """The RVAE's gap to the best other model (Brier against the re-runs) and whether the
+    row meets its target: without a hidden factor, at most `TOLERANCE` above the best other
+    model; with one, the lowest of all, with the paired interval of RVAE - MLP below 0."""
+    others = {k: v["brier_reruns"] for k, v in scores.items() if k != "rvae"}
+    if "rvae" not in scores or not others:
+        return "-", "-"
+    gap = scores["rvae"]["brier_reruns"] - min(others.values())
+    if not hidden:
+        return f"{gap:+.4f}", "yes" if gap <= TOLERANCE else "no"
+    mlp = paired.get("rvae-mlp")
+    below = mlp is not None and mlp["high"] < 0
+    return f"{gap:+.4f}", "yes" if gap < 0 and below else "no"
+
+
+def targets(result: dict[str, Any]) -> list[str]:
+    """The table of every row's (and paper variant's) verdict."""
+    lines = [
+        "",
+        "## Targets",
+        "",
+        f"Gap: the RVAE's Brier against the re-runs minus the best other model's. Target "
+        f"without a hidden factor: gap <= {TOLERANCE}; with one: gap < 0 and the paired "
+        "interval of RVAE - MLP entirely below 0.",
+        "",
+    ]
+    body = []
+    for r in result["rows"]:
+        hidden = r["hidden"] != "none"
+        for run in r["runs"]:
+            gap, ok = verdict(run["scores"], run["paired"], hidden)
+            mlp = run["paired"].get("rvae-mlp")
+            body.append(
+                [r["name"], str(run["seed"]), "yes" if hidden else "no", gap]
+                + [_interval(mlp) if mlp else "-", ok]
+            )
+    for v in (result.get("quick") or {}).get("variants", []):
+        hidden = v["name"] in HIDDEN_VARIANTS
+        gap, ok = verdict(v["scores"], v["paired"], hidden)
+        mlp = v["paired"].get("rvae-mlp")
+        body.append(
+            [v["name"], "0", "yes" if hidden else "no", gap, _interval(mlp) if mlp else "-", ok]
+        )
+    header = ["row", "seed", "hidden factor", "gap", "RVAE - MLP [95%]", "target met"]
+    return lines + _table(header, body)
+
+
+def merge(paths: Sequence[Path]) -> dict[str, Any]:
+    """One result from the JSON files of several runs at the same sizes (rows in order)."""
+    runs = []
+    for path in paths:
+        try:
+            runs.append(json.loads(Path(path).read_text()))
+        except (OSError, ValueError) as e:
+            raise SystemExit(f"cannot read {path}: {e}") from None
+    first = runs[0]
+    for other in runs[1:]:
+        if other["sizes"] != first["sizes"] or other["models"] != first["models"]:
+            raise SystemExit("--merge needs runs at the same sizes and with the same models")
+    return {
+        **first,
+        "command": " ; ".join(r["command"] for r in runs),
+        "rows": [row for r in runs for row in r["rows"]],
+        "seconds": sum(r["seconds"] for r in runs),
+    }
+
+
 def _jsonable(x: Any) -> Any:
     if isinstance(x, dict):
         return {str(k): _jsonable(v) for k, v in x.items()}
@@ -914,6 +989,9 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--out", type=Path, default=Path("docs/results/models.md"))
     ap.add_argument("--json", type=Path, help="write every number here, too")
     ap.add_argument("--quick", type=Path, help="a `competency reproduce --preset quick` --out")
+    ap.add_argument(
+        "--merge", help="JSON files of earlier runs, comma-separated: tabulate them, run nothing"
+    )
     return ap.parse_args(argv)
 
 
@@ -961,13 +1039,18 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "seeds": seeds,
         "rows": [],
     }
-    for name in rows:
-        result["rows"].append(run_row(ROWS[name], sizes, kinds, seeds, args.max_envs))
+    if args.merge:
+        result = merge([Path(p) for p in args.merge.split(",")])
+        result["command"] += f" ; {command}"
+    else:
+        for name in rows:
+            result["rows"].append(run_row(ROWS[name], sizes, kinds, seeds, args.max_envs))
     if args.quick is not None:
         variants, note = quick_variants(args.quick)
         result["quick"] = {"folder": str(args.quick), "note": note, "variants": variants}
         log(f"[quick] {len(variants)} variants from {args.quick}. {note}".rstrip())
-    result["seconds"] = time.perf_counter() - t0
+    if not args.merge:
+        result["seconds"] = time.perf_counter() - t0
     atomic_write(args.out, lambda tmp: tmp.write_text(markdown(result)))
     log(f"wrote {args.out} ({result['seconds']:.0f} s)")
     if args.json is not None:

@@ -109,3 +109,24 @@ def test_mountaincar_is_decided_inside_its_random_data(suite):
     row = suite.ROWS["mountaincar"]
     data = cp.collect(row.make_env, 100, 80, seed=0)
     assert np.percentile(np.abs(data.obs[..., 1]), 95) > suite.SPEED
+
+
+def test_merged_runs_make_one_table_with_every_rows_verdict(suite, run, tmp_path):
+    _, result = run
+    path = tmp_path / "a.json"
+    path.write_text(json.dumps(result))
+    suite.main(["--merge", f"{path},{path}", "--out", str(tmp_path / "m.md")])
+    text = (tmp_path / "m.md").read_text()
+    targets = text[text.index("## Targets") : text.index("## Paper variants")]
+    assert targets.count("| pendulum-strength | 0 | yes |") == 2
+    assert "| cartpole-stochastic | 0 | yes |" in targets
+    gap, ok = suite.verdict(
+        {"rvae": {"brier_reruns": 0.10}, "mlp": {"brier_reruns": 0.12}},
+        {"rvae-mlp": {"mean": -0.02, "low": -0.03, "high": -0.01}},
+        hidden=True,
+    )
+    assert (gap, ok) == ("-0.0200", "yes")
+    assert (
+        suite.verdict({"rvae": {"brier_reruns": 0.106}, "mlp": {"brier_reruns": 0.1}}, {}, False)[1]
+        == "no"
+    )
