@@ -943,10 +943,20 @@ def merge(paths: Sequence[Path]) -> dict[str, Any]:
     for other in runs[1:]:
         if other["sizes"] != first["sizes"] or other["models"] != first["models"]:
             raise SystemExit("--merge needs runs at the same sizes and with the same models")
+    rows: dict[str, dict[str, Any]] = {}
+    for row in (row for r in runs for row in r["rows"]):
+        same = rows.get(row["name"])
+        if same is None:
+            rows[row["name"]] = {**row, "runs": list(row["runs"])}
+        elif same["successes"] != row["successes"]:  # the truth is fixed (seed 0)
+            raise SystemExit(f"--merge: row {row['name']} has another ground truth in two runs")
+        else:  # another training seed of the same row
+            same["runs"] += row["runs"]
     return {
         **first,
         "command": " ; ".join(r["command"] for r in runs),
-        "rows": [row for r in runs for row in r["rows"]],
+        "rows": list(rows.values()),
+        "seeds": sorted({seed for r in runs for seed in r["seeds"]}),
         "seconds": sum(r["seconds"] for r in runs),
     }
 
