@@ -1,5 +1,5 @@
 """Ground truth from the real environment, and how well forecast probabilities match it
-(paper section IV; DESIGN.md "Evaluation protocol").
+(paper section IV; docs/design.md "Evaluation protocol").
 
 An instance is a reset seed: it fixes the starting state and the hidden draws (the noise
 level of a stochastic episode). Per instance: the observed outcome ``o`` from one real

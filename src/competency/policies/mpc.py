@@ -9,7 +9,7 @@ under the planning model; the new mean is the ``exp(gamma (R_k - max R))``-weigh
 of the candidates; execute its first action. (PDDM's paper filters the noise instead,
 ``n_i = beta u_i + (1 - beta) n_{i-1}``, ``a_i = mu_i + n_i``; filtering the actions also
 smooths the executed sequence against the previous action, which the code's authors chose
-and DESIGN.md specifies.)
+and docs/design.md records.)
 
 The planning model is a `WorldModel` stepped in its deterministic mode (``generator=None``):
 the deterministic RNN of the paper, or any other model's mean. Its recurrent state follows
