@@ -40,6 +40,16 @@ def gaussian_nll(x: Tensor, mean: Tensor, std: Tensor) -> Tensor:
     return (0.5 * ((x - mean) / std) ** 2 + std.log() + 0.5 * LOG_2PI).sum(-1)
 
 
+def reparameterise(mu: Tensor, log_std: Tensor, generator: torch.Generator | None) -> Tensor:
+    """A draw from ``N(mu, exp(log_std)^2)`` that gradients flow through."""
+    return mu + log_std.exp() * torch.randn(mu.shape, generator=generator, device=mu.device)
+
+
+def gaussian_kl(mu: Tensor, log_std: Tensor) -> Tensor:
+    """``[...]`` KL of ``N(mu, exp(log_std)^2)`` from ``N(0, I)``, summed over the last dim."""
+    return 0.5 * (mu**2 + (2 * log_std).exp() - 1 - 2 * log_std).sum(-1)
+
+
 def masked_mean(x: Tensor, mask: Tensor) -> Tensor:
     """Mean of ``x [Bt, T]`` over the real steps of ``mask [Bt, T]``."""
     return (x * mask).sum() / mask.sum().clamp_min(1.0)

@@ -11,7 +11,6 @@ the latent at the prior's mode), which is how a planner uses any model.
 
 from __future__ import annotations
 
-import inspect
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -25,7 +24,7 @@ from torch import Tensor, nn
 
 from competency._io import atomic_write, check_header, existing_file
 from competency.errors import FileFormatError, InputError
-from competency.types import Trajectories
+from competency.types import Trajectories, takes_keyword
 from competency.version import __version__
 
 CHECKPOINT_FORMAT = 2
@@ -200,11 +199,9 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], dict[str, Tensor]
 def init_model_state(model: WorldModel, s0: Tensor, generator: torch.Generator | None) -> Any:
     """``model.init_state(s0, generator)``, or ``init_state(s0)`` for a model written before
     a model's state could hold a latent drawn once per trajectory."""
-    try:
-        takes = "generator" in inspect.signature(model.init_state).parameters
-    except (TypeError, ValueError):
-        takes = False
-    return model.init_state(s0, generator) if takes else model.init_state(s0)
+    if takes_keyword(model.init_state, "generator"):
+        return model.init_state(s0, generator)
+    return model.init_state(s0)
 
 
 def map_state_s(state: Any, s: Tensor) -> Any:

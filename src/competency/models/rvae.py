@@ -54,7 +54,14 @@ import torch
 from torch import Tensor, nn
 
 from competency.errors import InputError
-from competency.models._nn import gaussian_head, gaussian_nll, masked_mean, mlp
+from competency.models._nn import (
+    gaussian_head,
+    gaussian_kl,
+    gaussian_nll,
+    masked_mean,
+    mlp,
+    reparameterise,
+)
 from competency.models.base import Batch, ModelInfo, WorldModel
 
 
@@ -103,16 +110,6 @@ class LatentState(NamedTuple):
     s: Tensor
 
 
-def _sample(mu: Tensor, log_std: Tensor, generator: torch.Generator | None) -> Tensor:
-    """A reparameterised draw from ``N(mu, exp(log_std)^2)``."""
-    return mu + log_std.exp() * torch.randn(mu.shape, generator=generator, device=mu.device)
-
-
-def _kl(mu: Tensor, log_std: Tensor) -> Tensor:
-    """``[...]`` KL of ``N(mu, exp(log_std)^2)`` from ``N(0, I)``, summed over the last dim."""
-    return 0.5 * (mu**2 + (2 * log_std).exp() - 1 - 2 * log_std).sum(-1)
-
-
 class RecurrentVAE(WorldModel):
     kind = "rvae"
     Config = RVAEConfig
@@ -141,7 +138,7 @@ class RecurrentVAE(WorldModel):
             return LatentState(prior[:, 0].mean(0).expand(K, -1).clone(), s0)
         row = torch.randint(len(prior), (K,), generator=generator, device=s0.device)
         mu, log_std = prior[row].unbind(1)  # [K, C] each
-        return LatentState(_sample(mu, log_std, generator), s0)
+        return LatentState(reparameterise(mu, log_std, generator), s0)
 
     @torch.no_grad()
     def fit_prior(self, batch: Batch) -> None:
@@ -217,20 +214,20 @@ class RecurrentVAE(WorldModel):
             # half in turn): a factor fixed through the episode is in both halves, the
             # noise of one half's steps is not, so c cannot learn to memorise it
             first, second = self._episode_posteriors(xd, steps)
-            kl_c = 0.5 * (_kl(*first) + _kl(*second)) * (steps > 0)  # [Bt]
+            kl_c = 0.5 * (gaussian_kl(*first) + gaussian_kl(*second)) * (steps > 0)  # [Bt]
             kl = kl + kl_c.sum() / steps.sum().clamp_min(1.0)
             half = (steps.long() // 2).clamp_min(1)
             in_first = (torch.arange(T, device=x.device) < half[:, None])[..., None]
             c = torch.where(
                 in_first,
-                _sample(*second, generator)[:, None],
-                _sample(*first, generator)[:, None],
+                reparameterise(*second, generator)[:, None],
+                reparameterise(*first, generator)[:, None],
             )  # [Bt, T, C]
         z = x.new_zeros(Bt, T, 0)
         if self.step_posterior is not None:
             mu, log_std = self.step_posterior(torch.cat([xd, c], -1)).chunk(2, -1)
-            kl = kl + masked_mean(_kl(mu, log_std), batch.mask)
-            z = _sample(mu, log_std, generator)  # [Bt, T, Z]
+            kl = kl + masked_mean(gaussian_kl(mu, log_std), batch.mask)
+            z = reparameterise(mu, log_std, generator)  # [Bt, T, Z]
         mean, std = gaussian_head(self.decoder(torch.cat([x, c, z], -1)), self.config.min_std)
         nll = masked_mean(gaussian_nll(xd[..., x.shape[-1] :], mean, std), batch.mask)
         beta = self.beta(anneal)

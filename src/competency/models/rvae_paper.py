@@ -47,7 +47,14 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from competency.errors import unknown
-from competency.models._nn import gaussian_nll, gru_step, masked_mean, mlp
+from competency.models._nn import (
+    gaussian_kl,
+    gaussian_nll,
+    gru_step,
+    masked_mean,
+    mlp,
+    reparameterise,
+)
 from competency.models.base import Batch, ModelInfo, RecurrentState, WorldModel
 
 
@@ -140,13 +147,11 @@ class PaperRVAE(WorldModel):
         target = self.norm.delta(s, s_next)  # [Bt, T, S]
         h_enc, _ = self.encoder(torch.cat([x, target], -1))
         mu, log_std = self.posterior(h_enc).chunk(2, -1)  # [Bt, T, Z] each
-        eps = torch.randn(mu.shape, generator=generator, device=mu.device)
-        z = mu + log_std.exp() * eps  # reparameterised
+        z = reparameterise(mu, log_std, generator)
         xz = torch.cat([x, z], -1)
         h_dec, _ = self.decoder(xz)
         mean, std = self._head(h_dec, xz)
         nll = masked_mean(gaussian_nll(target, mean, std), batch.mask)
-        kl_t = 0.5 * (mu**2 + (2 * log_std).exp() - 1 - 2 * log_std).sum(-1)  # [Bt, T]
-        kl = masked_mean(kl_t, batch.mask)
+        kl = masked_mean(gaussian_kl(mu, log_std), batch.mask)  # of [Bt, T]
         beta = self.beta(anneal)
         return nll + beta * kl, {"nll": nll.item(), "kl": kl.item(), "beta": beta}

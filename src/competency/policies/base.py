@@ -10,7 +10,6 @@ steps a deterministic model once per instance instead of N times.
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
@@ -19,7 +18,7 @@ import torch
 from torch import Tensor
 
 from competency.errors import InputError
-from competency.types import task_only
+from competency.types import takes_keyword, task_only
 
 
 @runtime_checkable
@@ -42,11 +41,9 @@ def reset_policy(policy: Policy, s0: Tensor, task: Any, generator: torch.Generat
     without the env's simulator snapshot (`competency.types.SIM_STATE`), which no agent sees."""
     if isinstance(task, dict):
         task = task_only(task)
-    try:
-        takes = "generator" in inspect.signature(policy.reset).parameters
-    except (TypeError, ValueError):
-        takes = False
-    return policy.reset(s0, task, generator=generator) if takes else policy.reset(s0, task)
+    if takes_keyword(policy.reset, "generator"):
+        return policy.reset(s0, task, generator=generator)
+    return policy.reset(s0, task)
 
 
 def check_actions(a: Any, K: int, like: Tensor, source: str, finite: bool = True) -> Tensor:
