@@ -85,6 +85,18 @@ def test_an_unknown_decoder_std_form_of_the_paper_rvae_is_one_line():
 def test_bad_rvae_sizes_are_one_line():
     with pytest.raises(cp.InputError, match="bad rvae sizes: hidden 0"):
         cp.models.RVAEConfig(hidden=0)
+    with pytest.raises(cp.InputError, match="unknown rvae split 'thirds'; known: halves"):
+        cp.models.RVAEConfig(split="thirds")
+
+
+@pytest.mark.parametrize("split", ["halves", "interleaved"])
+def test_each_rvae_step_is_explained_by_the_latent_of_the_other_part(data, tiny, split):
+    m = cp.make_model("rvae", data, replace(tiny.rvae, split=split))
+    first = m._in_first(torch.tensor([6, 5, 1]), 6)[..., 0]  # [3, 6]
+    if split == "interleaved":
+        assert first[0].tolist() == [True, False] * 3
+    else:
+        assert first.tolist()[:2] == [[True] * 3 + [False] * 3, [True] * 2 + [False] * 4]
 
 
 def test_rvae_kl_weight_is_the_elbos_from_the_start_unless_annealed(trained, data):
@@ -172,6 +184,26 @@ def test_checkpoint_of_another_format_version_is_refused(trained, tmp_path):
     save_file(tensors, str(tmp_path / "old.pt"), metadata={"competency": json.dumps(header)})
     with pytest.raises(cp.FileFormatError, match="checkpoint format version 0"):
         cp.load_model(tmp_path / "old.pt")
+
+
+def test_an_rvae_checkpoint_of_competency_0_2_loads_as_the_model_it_holds(data, tiny, tmp_path):
+    """0.2 wrote no ``residual`` setting: its rvae read the raw steps only, and loads so."""
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    old = cp.make_model("rvae", data, replace(tiny.rvae, residual=False), seed=0)
+    path = old.save(tmp_path / "m.pt")
+    with safe_open(str(path), framework="pt") as f:
+        header = json.loads(f.metadata()["competency"])
+        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
+    del header["config"]["residual"]
+    save_file(tensors, str(tmp_path / "old.pt"), metadata={"competency": json.dumps(header)})
+    loaded = cp.load_model(tmp_path / "old.pt")
+    assert loaded.config.residual is False and loaded.base is None
+    s0 = torch.as_tensor(data.obs[:5, 0])
+    a = torch.zeros(5, 1)
+    want = old.step(old.init_state(s0), a, None)[1]
+    torch.testing.assert_close(loaded.step(loaded.init_state(s0), a, None)[1], want)
 
 
 def test_unknown_kind_and_setting_are_named(data):
@@ -329,3 +361,36 @@ def test_training_fits_the_rvae_episode_prior_and_a_checkpoint_keeps_it(trained,
     b = m.init_state(s0, torch.Generator().manual_seed(0)).c
     torch.testing.assert_close(a, b, rtol=0, atol=0)
     assert not torch.equal(a[0], a[1])  # each forecast draws its own episode latent
+
+
+def test_the_rvae_infers_a_hidden_per_episode_strength_from_the_residuals():
+    """Each episode's actions move the state by a hidden strength (0.3 or 1): the episode
+    latent tells the two apart, and the RVAE's forecasts under a constant action move at one
+    of the two speeds, where the Markovian MLP's never move at the weak one."""
+    rng = np.random.default_rng(0)
+    E, T = 400, 20
+    strength = np.where(rng.random(E) < 0.5, 0.3, 1.0)
+    obs = np.zeros((E, T + 1, 1), np.float32)
+    actions = rng.uniform(-1, 1, (E, T, 1)).astype(np.float32)
+    for t in range(T):
+        obs[:, t + 1, 0] = obs[:, t, 0] + 0.1 * strength * actions[:, t, 0]
+    meta = {"env_id": "synthetic", "action_low": [-1.0], "action_high": [1.0]}
+    data = cp.Trajectories(obs, actions, np.full(E, T), meta)
+    config = cp.models.TrainConfig(epochs=40, batch_size=32, patience=40)
+    speed = {}
+    for kind, sizes in (("rvae", {"hidden": 32, "layers": 2}), ("mlp", {"hidden": 32})):
+        m = cp.make_model(kind, data, seed=0, **sizes)
+        cp.train(m, data, config, seed=0, progress=False)
+        fc = cp.forecast(
+            m,
+            cp.policies.from_callable(lambda o: np.ones((len(o), 1))),
+            np.zeros((1, 1)),
+            horizon=T,
+            n_samples=200,
+            seed=0,
+        )
+        speed[kind] = np.diff(fc.obs[0, :, :, 0], axis=1).mean(1) / 0.1  # [N] per forecast
+    weak, strong = np.abs(speed["rvae"] - 0.3) < 0.15, np.abs(speed["rvae"] - 1.0) < 0.15
+    assert weak.mean() > 0.3 and strong.mean() > 0.3  # both strengths, each often
+    assert (weak | strong).mean() > 0.9  # and little between them
+    assert (np.abs(speed["mlp"] - 0.3) < 0.15).mean() < 0.05

@@ -115,7 +115,7 @@ def load_model(
                 "action_high": tuple(info_d["action_high"]),
             }
         )
-        model = cls(info, cls.Config(**header["config"]))
+        model = cls(info, cls.Config(**{**cls.saved_defaults, **header["config"]}))
         model.load_state_dict(tensors)
     except (KeyError, TypeError, RuntimeError) as e:
         raise FileFormatError(

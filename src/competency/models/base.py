@@ -29,7 +29,8 @@ from competency.version import __version__
 
 CHECKPOINT_FORMAT = 2
 """Bumped whenever the layout of a checkpoint changes; other versions are refused (2: the
-``"rvae"`` kind is the episode-latent model, the paper's is ``"rvae-paper"``)."""
+``"rvae"`` kind is the episode-latent model, the paper's is ``"rvae-paper"``). A setting
+added since is read from an older checkpoint as `WorldModel.saved_defaults` says."""
 
 
 class Batch(NamedTuple):
@@ -119,6 +120,9 @@ class WorldModel(nn.Module):
     kind: ClassVar[str]
     Config: ClassVar[type]
     stochastic: ClassVar[bool] = True
+    saved_defaults: ClassVar[dict[str, Any]] = {}
+    """Config settings added after checkpoints of this format were first written, with the
+    values that reproduce the model those checkpoints hold (their configs lack them)."""
 
     def __init__(self, info: ModelInfo, config: Any):
         super().__init__()

@@ -11,18 +11,29 @@ Generative network (what forecasts run):
   whose mean and std are one MLP of ``[s_t, a_t, c, z_t]``, as wide and deep as the
   probabilistic MLP's (`MLPConfig`).
 
-Inference network (training only): a GRU reads ``[s_t, a_t, s_{t+1} - s_t]`` over one half of
-an episode and its state after the half's last step gives ``q(c | half)``, which explains the
-steps of the other half (each half in turn). A factor fixed through the episode shows in both
-halves; the noise of one half's steps does not, so ``c`` cannot learn to memorise the
-episode's noise (inferred from the whole episode it did: its forecasts drawn from the prior
-then spread between the real noise levels instead of taking one). An MLP of
+Inference network (training only): a GRU reads ``[s_t, a_t, s_{t+1} - s_t]`` and the step's
+residual against a Markovian base model (below) over one part of an episode (its even steps),
+and its state after the part's last step gives ``q(c | part)``, which explains the steps of
+the other part (its odd steps), and the other way round. A factor fixed through the episode
+shows in both parts; the noise of one part's steps does not, so ``c`` cannot learn to
+memorise the episode's noise (inferred from the whole episode it did: its forecasts drawn
+from the prior then spread between the real noise levels instead of taking one). An MLP of
 ``[s_t, a_t, s_{t+1} - s_t, c]`` gives ``q(z_t | ...)``: as in any conditional VAE, the
 recognition networks see the changes they explain.
 
+The base model is a Gaussian MLP of ``[s_t, a_t]`` like the probabilistic MLP, trained beside
+the decoder on its own NLL; it serves inference only. Its standardised residual ``r_t`` is
+what a hidden factor leaves behind once the state and action are accounted for: a weak
+motor shows as ``r_t`` proportional to the action, a shaky one as a large ``r_t^2``. The GRU
+reads ``r_t``, ``r_t^2`` and ``r_t a_t^T``, so that an average over the part is enough to
+tell the factor; from the raw changes alone it would have to learn the dynamics first and
+then subtract them, and it did not (on Pendulum with a hidden motor strength its latent
+learned whether the pole hung or spun, which the state already says, and nothing of the
+strength). No gradient flows from the GRU into the base.
+
 Loss: the negative ELBO per real step, ``sum_t [NLL(s_{t+1}) + beta KL(q(z_t) || N(0, I))] +
 beta KL(q(c) || N(0, I))`` over the real steps of the batch (``beta = 1``: the ELBO itself,
-from the first step).
+from the first step), plus the base model's NLL.
 
 Why this form and not the paper's (``"rvae-paper"``, `models/rvae_paper.py`), whose next
 state comes from a decoder GRU fed a fresh ``z_t`` at every step:
@@ -64,6 +75,9 @@ from competency.models._nn import (
 )
 from competency.models.base import Batch, ModelInfo, WorldModel
 
+SPLITS = ("halves", "interleaved")
+"""The ways `RVAEConfig.split` can split an episode."""
+
 
 @dataclass(frozen=True)
 class RVAEConfig:
@@ -87,6 +101,17 @@ class RVAEConfig:
     the prior it adds noise to a world that has none)."""
     min_std: float = 1e-3
     """Floor on the decoder's std, in normalised units."""
+    split: str = "interleaved"
+    """How an episode's steps are split between inferring ``c`` and being explained by it:
+    ``"interleaved"``, the even and the odd steps, or ``"halves"``, the first and the second
+    half (competency 0.2). Interleaved, both parts span the same stretch of the episode: in
+    the Pusher's 20-step episodes the two halves differ (the arm starts at rest), and the
+    latent of one half learned how it differs from the other instead of the hidden factor."""
+    residual: bool = True
+    """The inference GRU also reads each step's residual against a Markovian base model
+    trained beside the decoder, ``r = (s_{t+1} - s_t - mu(s_t, a_t)) / sigma(s_t, a_t)``
+    (normalised), its square and its products with the action (False: the raw steps only,
+    the model of competency 0.2)."""
 
     def __post_init__(self) -> None:
         if (
@@ -97,6 +122,8 @@ class RVAEConfig:
                 f"bad rvae sizes: hidden {self.hidden}, layers {self.layers}, encoder "
                 f"{self.encoder}, latents {self.episode_latent} and {self.step_latent}"
             )
+        if self.split not in SPLITS:
+            raise InputError(f"unknown rvae split {self.split!r}; known: {', '.join(SPLITS)}")
 
 
 PRIOR_ROWS = 1024
@@ -113,6 +140,7 @@ class LatentState(NamedTuple):
 class RecurrentVAE(WorldModel):
     kind = "rvae"
     Config = RVAEConfig
+    saved_defaults = {"residual": False, "split": "halves"}  # competency 0.2's rvae
 
     def __init__(self, info: ModelInfo, config: RVAEConfig | None = None):
         config = config or RVAEConfig()
@@ -125,10 +153,12 @@ class RecurrentVAE(WorldModel):
             config.encoder,
         )
         self.decoder = mlp(S + A + C + Z, config.hidden, 2 * S, config.layers)
-        self.encoder = nn.GRU(2 * S + A, E, batch_first=True) if C else None
+        self.base = mlp(S + A, config.hidden, 2 * S, config.layers) if config.residual else None
+        enc_in = 2 * S + A + (S * (2 + A) if config.residual else 0)
+        self.encoder = nn.GRU(enc_in, E, batch_first=True) if C else None
         self.episode_posterior = nn.Linear(E, 2 * C) if C else None
         self.step_posterior = mlp(2 * S + A + C, E, 2 * Z) if Z else None
-        # the episode prior: q(c | half) of training halves, (mean, log std) [M, 2, C];
+        # the episode prior: q(c | part) of training episodes' parts, (mean, log std) [M, 2, C];
         # N(0, I) in every row until `fit_prior`
         self.register_buffer("episode_prior", torch.zeros(PRIOR_ROWS, 2, C))
 
@@ -143,7 +173,7 @@ class RecurrentVAE(WorldModel):
     @torch.no_grad()
     def fit_prior(self, batch: Batch) -> None:
         """Make the episode prior the training episodes' own: the mixture of the posteriors
-        ``q(c | half)`` of their halves (the aggregate posterior). Drawn from ``N(0, I)``
+        ``q(c | part)`` of their two parts (the aggregate posterior). Drawn from ``N(0, I)``
         instead, a forecast's ``c`` falls between the clusters the posteriors form as
         often as in them: between a still and a noisy actuator, a level no episode had."""
         if self.encoder is None:
@@ -152,7 +182,7 @@ class RecurrentVAE(WorldModel):
         for i in range(0, len(batch.obs), PRIOR_ROWS):
             part = Batch(*(x[i : i + PRIOR_ROWS] for x in batch))
             x, xd, steps = self._inputs(part)
-            first, second = self._episode_posteriors(xd, steps)
+            first, second = self._episode_posteriors(self._features(x, xd)[0], steps)
             real = steps > 0
             rows += [torch.stack(first, 1)[real], torch.stack(second, 1)[real]]
         bank = torch.cat(rows)  # [2 E, 2, C]
@@ -187,13 +217,33 @@ class RecurrentVAE(WorldModel):
         x = self.norm.inputs(s, batch.actions)
         return x, torch.cat([x, self.norm.delta(s, s_next)], -1), batch.mask.sum(1)
 
+    def _features(self, x: Tensor, xd: Tensor) -> tuple[Tensor, Tensor | None]:
+        """The inference GRU's inputs ``[Bt, T, F]`` and the base model's per-step NLL
+        ``[Bt, T]`` (None without a base)."""
+        if self.base is None:
+            return xd, None
+        d = xd[..., x.shape[-1] :]
+        mean, std = gaussian_head(self.base(x), self.config.min_std)
+        r = ((d - mean) / std).detach()  # [Bt, T, S]
+        a = x[..., -self.info.action_dim :]
+        ra = (r[..., :, None] * a[..., None, :]).flatten(-2)  # [Bt, T, S*A]
+        return torch.cat([xd, r, r * r, ra], -1), gaussian_nll(d, mean, std)
+
     def _episode_posteriors(
         self, xd: Tensor, steps: Tensor
     ) -> tuple[tuple[Tensor, Tensor], tuple[Tensor, Tensor]]:
-        """``q(c | first half)`` and ``q(c | second half)`` as (mean, log std), ``[Bt, C]``
+        """``q(c | first part)`` and ``q(c | second part)`` as (mean, log std), ``[Bt, C]``
         each, from ``xd [Bt, T, 2S+A]`` and the real steps ``[Bt]``."""
         Bt, T, D = xd.shape
         rows = torch.arange(Bt, device=xd.device)
+        if self.config.split == "interleaved":
+            n_even, n_odd = (steps.long() + 1) // 2, steps.long() // 2
+            h, _ = self.encoder(xd[:, 0::2])
+            first = self.episode_posterior(h[rows, (n_even - 1).clamp_min(0)]).chunk(2, -1)
+            if T > 1:
+                h, _ = self.encoder(xd[:, 1::2])
+            second = self.episode_posterior(h[rows, (n_odd - 1).clamp_min(0)]).chunk(2, -1)
+            return first, second
         half = (steps.long() // 2).clamp_min(1)  # [Bt] steps in the first half
         h, _ = self.encoder(xd)  # at step half - 1 it has read the first half only
         first = self.episode_posterior(h[rows, half - 1]).chunk(2, -1)
@@ -202,6 +252,13 @@ class RecurrentVAE(WorldModel):
         second = self.episode_posterior(h[rows, (steps.long() - half - 1).clamp_min(0)])
         return first, second.chunk(2, -1)
 
+    def _in_first(self, steps: Tensor, T: int) -> Tensor:
+        """``[Bt, T, 1]``: True where step t belongs to the first part of `_episode_posteriors`."""
+        t = torch.arange(T, device=steps.device)
+        if self.config.split == "interleaved":
+            return (t % 2 == 0).expand(len(steps), T)[..., None]
+        return (t < (steps.long() // 2).clamp_min(1)[:, None])[..., None]
+
     def loss(
         self, batch: Batch, anneal: float = 1.0, generator: torch.Generator | None = None
     ) -> tuple[Tensor, dict[str, float]]:
@@ -209,17 +266,16 @@ class RecurrentVAE(WorldModel):
         Bt, T, _ = x.shape
         kl = x.new_zeros(())
         c = x.new_zeros(Bt, T, 0)
+        feats, nll_base = self._features(x, xd)
         if self.encoder is not None:
-            # c is inferred from one half of the episode and explains the other half (each
-            # half in turn): a factor fixed through the episode is in both halves, the
-            # noise of one half's steps is not, so c cannot learn to memorise it
-            first, second = self._episode_posteriors(xd, steps)
+            # c is inferred from one part of the episode and explains the other part (each
+            # in turn): a factor fixed through the episode is in both parts, the noise of
+            # one part's steps is not, so c cannot learn to memorise it
+            first, second = self._episode_posteriors(feats, steps)
             kl_c = 0.5 * (gaussian_kl(*first) + gaussian_kl(*second)) * (steps > 0)  # [Bt]
             kl = kl + kl_c.sum() / steps.sum().clamp_min(1.0)
-            half = (steps.long() // 2).clamp_min(1)
-            in_first = (torch.arange(T, device=x.device) < half[:, None])[..., None]
             c = torch.where(
-                in_first,
+                self._in_first(steps, T),
                 reparameterise(*second, generator)[:, None],
                 reparameterise(*first, generator)[:, None],
             )  # [Bt, T, C]
@@ -231,4 +287,7 @@ class RecurrentVAE(WorldModel):
         mean, std = gaussian_head(self.decoder(torch.cat([x, c, z], -1)), self.config.min_std)
         nll = masked_mean(gaussian_nll(xd[..., x.shape[-1] :], mean, std), batch.mask)
         beta = self.beta(anneal)
-        return nll + beta * kl, {"nll": nll.item(), "kl": kl.item(), "beta": beta}
+        loss = nll + beta * kl
+        if nll_base is not None:  # the base learns on its own loss only
+            loss = loss + masked_mean(nll_base, batch.mask)
+        return loss, {"nll": nll.item(), "kl": kl.item(), "beta": beta}
