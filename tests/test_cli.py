@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -43,8 +44,19 @@ def workdir(tmp_path_factory):
 
 def test_collect_train_assess(workdir):
     assert (workdir / "data.npz").exists() and (workdir / "rvae.pt").exists()
-    r = run("assess", "rvae.pt", "--state", "0.1,0,0.05,0", "--samples", "20", cwd=workdir)
+    r = run(
+        "assess",
+        "rvae.pt",
+        "--preset",
+        "tiny",
+        "--state",
+        "0.1,0,0.05,0",
+        "--samples",
+        "20",
+        cwd=workdir,
+    )
     assert r.returncode == 0, r.stderr
+    assert "with agent lqr" in r.stdout  # tiny names no agent: the task's first
     assert "% confidence (95% interval" in r.stdout and "20 forecasts" in r.stdout
     assert "time the pole stays upright: median" in r.stdout
 
@@ -110,7 +122,7 @@ def test_demo_runs_end_to_end_on_the_tiny_preset(tmp_path):
         (["assess", "rvae.pt", "--state", "0.1,0"], "needs 4 numbers"),
         (["assess", "rvae.pt", "--state", "0,nan,0,0"], "NaN"),
         (["assess", "rvae.pt", "--state", "a,b,c,d"], "separated by commas"),
-        (["assess", "rvae.pt", "--samples", "0"], "n_samples must be >= 1"),
+        (["assess", "rvae.pt", "--preset", "tiny", "--samples", "0"], "n_samples must be >= 1"),
         (["assess", "rvae.pt", "--agent", "ppo"], "unknown agent"),
         (["assess", "rvae.pt", "--device", "cuda:7"], "cuda"),
         (["train", "data.npz", "--preset", "tiny", "--epochs", "0"], "epochs must be >= 1"),
@@ -152,7 +164,6 @@ def test_evaluate_with_the_mpc_agent_trains_its_planner(workdir):
 @pytest.mark.parametrize(
     "args,message",
     [
-        (["assess", "rvae.pt", "--agent", "mpc"], "needs a planning model"),
         (["assess", "rvae.pt", "--agent", "mpc", "--planner", "data.npz"], "not a competency"),
         (["evaluate", "--preset", "tiny", "--instances", "0"], "--instances must be >= 1"),
         (["evaluate", "--preset", "tiny", "--real", "1"], "--real must be >= 2"),
@@ -260,3 +271,23 @@ def test_reproduce_command_writes_the_report_and_names_a_bad_variant(tmp_path):
     r = run("reproduce", "--preset", "tiny", "--variant", "pusher-windy", cwd=tmp_path)
     assert r.returncode == 1 and "unknown variant 'pusher-windy'" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_assess_and_evaluate_with_one_preset_assess_one_agent(workdir, monkeypatch):
+    """The quick preset names the MPC agent: assess used to assess the LQR instead."""
+    from typer.testing import CliRunner
+
+    from competency.cli import app
+    from competency.presets import PRESETS, get_preset
+
+    monkeypatch.setitem(PRESETS, "quick", replace(get_preset("tiny"), name="quick", agent="mpc"))
+    given = ["--preset", "quick", "--planner", str(workdir / "rnn.pt")]
+    runner = CliRunner()
+    r = runner.invoke(app, ["assess", str(workdir / "rvae.pt"), *given, "--state", "0.1,0,0.05,0"])
+    assert r.exit_code == 0, r.output
+    assert "with agent mpc" in r.output
+    report = workdir / "same-agent"
+    args = ["--model", str(workdir / "rvae.pt"), "--instances", "2", "--real", "2"]
+    r = runner.invoke(app, ["evaluate", *given, *args, "--out", str(report)])
+    assert r.exit_code == 0, r.output
+    assert "Agent `mpc`" in (report / "report.md").read_text()

@@ -287,9 +287,8 @@ def assess(
         if planner is not None
         else None
     )
-    agent = agent or next(iter(task.agents))  # the task's own default agent
-    mpc = get_preset(preset).mpc if agent in PLANNING_AGENTS else None
-    policy = task.make_agent(agent, plan, mpc)
+    agent = task.agent_name(get_preset(preset), agent)
+    policy = task.build_agent(get_preset(preset), plan, agent)
     fc = forecast(
         m, policy, s0[None], task.horizon, samples, seed, device=_device(device), params=params
     )
@@ -436,7 +435,7 @@ def histogram(
     for path in model or []:
         m = load_model(path, device=dev, env_id=task.env_id)
         models[m.kind if m.kind not in models else f"{m.kind}:{path.name}"] = m
-    agent = agent or p.agent or next(iter(task.agents))
+    agent = task.agent_name(p, agent)
     plan = load_model(planner, device=dev, env_id=task.env_id) if planner is not None else None
     needs_plan = agent in PLANNING_AGENTS and plan is None
     if not models or needs_plan:
@@ -445,7 +444,7 @@ def histogram(
             models, _ = train_models(data, p, seed=seed, device=dev)
         if needs_plan:
             plan = train_planner(data, p, seed, dev)
-    policy = task.make_agent(agent, plan, p.mpc if agent in PLANNING_AGENTS else None)
+    policy = task.build_agent(p, plan, agent)
     values, forecasts = outcome_samples(task, policy, models, instance, real, samples, seed, dev)
     s0, params = task.instances([instance])
     title = f"{task.name}, instance {instance}: {real} real runs, {samples} forecasts per model"

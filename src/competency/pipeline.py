@@ -85,7 +85,7 @@ def run_experiment(
         models: trained world models to score instead of training new ones.
         planner: a trained planning model for a planning agent (``"mpc"``).
     """
-    agent = agent or preset.agent or next(iter(task.agents))
+    agent = task.agent_name(preset, agent)
     seconds: dict[str, float] = {}
     data = None
     if models is None or (agent in PLANNING_AGENTS and planner is None):
@@ -99,7 +99,7 @@ def run_experiment(
         t0 = time.perf_counter()
         planner = train_planner(data, preset, seed, device, progress)
         seconds["train planner"] = time.perf_counter() - t0
-    policy = task.make_agent(agent, planner, preset.mpc if agent in PLANNING_AGENTS else None)
+    policy = task.build_agent(preset, planner, agent)
     ev = ground_truth(task, policy, preset.n_instances, preset.n_real, seed=seed, device=device)
     ev.seconds = {**seconds, **ev.seconds}
     for kind, model in models.items():

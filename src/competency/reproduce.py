@@ -154,7 +154,7 @@ def run_variant(
 ) -> VariantResult:
     """Every stage of one variant (see the module docstring), cached in ``stages``."""
     task, device = get_task(variant), torch.device(device)
-    agent = preset.agent or next(iter(task.agents))
+    agent = task.agent_name(preset)
     data_path, data_key = stages.run(
         f"{variant}/data.npz",
         {
@@ -209,8 +209,8 @@ def run_variant(
         # the agent's own planning RNN: the same data, another seed (paper section III-B)
         path, planner_key = training("planner", "rnn", seed + 1, preset.planner)
         planner = load_model(path, device=device, env_id=task.env_id)
-    options = preset.mpc if agent in PLANNING_AGENTS else None
-    policy = task.make_agent(agent, planner, options)
+    options = task.agent_config(agent, preset.mpc) if agent in PLANNING_AGENTS else None
+    policy = task.build_agent(preset, planner, agent)
     truth_path, truth_key = stages.run(
         f"{variant}/truth.npz",
         {

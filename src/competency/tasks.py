@@ -23,7 +23,11 @@ from competency.models.base import WorldModel
 from competency.outcomes import Criterion, Outcome
 from competency.policies import CartPoleLQR, Policy
 from competency.policies.mpc import DEFAULT_SIGMA, MPCConfig, MPCPolicy, Reward
+from competency.presets import Preset
 from competency.types import Params
+
+PLANNING_AGENTS = frozenset({"mpc"})
+"""Agents that need a planning model."""
 
 
 @dataclass(frozen=True)
@@ -83,7 +87,32 @@ class Task:
         name = name or next(iter(self.agents))
         if name not in self.agents:
             raise unknown(f"agent for {self.name}", name, self.agents)
-        return self.agents[name](self, planner, options)
+        return self.agents[name](self, planner, self.agent_config(name, options))
+
+    def agent_name(self, preset: Preset, name: str | None = None) -> str:
+        """The agent a run with ``preset`` assesses: ``name``, else the preset's (where this
+        task has it), else the task's first. Every command decides it here."""
+        if name is None:
+            name = preset.agent if preset.agent in self.agents else next(iter(self.agents))
+        if name not in self.agents:
+            raise unknown(f"agent for {self.name}", name, self.agents)
+        return name
+
+    def agent_config(self, name: str, options: Any = None) -> Any:
+        """The config agent ``name`` runs with: for a planning agent ``options`` (default
+        `MPCConfig()`) with the sampling std this task fills in where it is left open."""
+        if name not in PLANNING_AGENTS:
+            return options
+        options = options or MPCConfig()
+        return options if options.sigma is not None else replace(options, sigma=self.planner_sigma)
+
+    def build_agent(
+        self, preset: Preset, planner: WorldModel | None = None, name: str | None = None
+    ) -> Policy:
+        """The agent of a run with ``preset`` (`agent_name`), with the preset's planner
+        settings if it plans; ``planner`` is its planning model."""
+        name = self.agent_name(preset, name)
+        return self.make_agent(name, planner, preset.mpc if name in PLANNING_AGENTS else None)
 
     def instances(self, seeds: np.ndarray | list[int]) -> tuple[np.ndarray, Params]:
         """The starting states ``[K, S]`` and task parameters (name -> ``[K, P]``) that the
@@ -99,10 +128,6 @@ class Task:
         return {o.name: o for o in self.outcomes}
 
 
-PLANNING_AGENTS = frozenset({"mpc"})
-"""Agents that need a planning model."""
-
-
 def _mpc_agent(task: Task, planner: WorldModel | None, options: MPCConfig | None) -> MPCPolicy:
     if planner is None:
         raise InputError("the mpc agent needs a planning model (a trained rnn: --planner)")
@@ -110,10 +135,7 @@ def _mpc_agent(task: Task, planner: WorldModel | None, options: MPCConfig | None
         raise InputError(
             f"the planning model is of {planner.info.env_id}, the task runs {task.env_id}"
         )
-    assert task.reward is not None
-    options = options or MPCConfig()
-    if options.sigma is None:
-        options = replace(options, sigma=task.planner_sigma)
+    assert task.reward is not None and options is not None  # `Task.agent_config` fills it
     return MPCPolicy(planner, task.reward, options)
 
 
