@@ -226,13 +226,14 @@ def test_a_pusher_target_outside_the_arena_is_refused_by_forecast_and_env():
         batch.reset(np.array([0]), params={"target": np.array([[0.0, 0.35]])})
 
 
-def test_pusher_end_to_end_with_the_mpc_agent_on_the_tiny_preset(tiny):
-    from competency.pipeline import run_experiment
+def test_pusher_end_to_end_with_the_mpc_agent_on_the_tiny_preset(tiny, tmp_path):
+    from competency.experiment import run_variant
+    from competency.stages import Stages
 
     task = cp.get_task("pusher-partially-observable")
     preset = replace(tiny, n_instances=3, n_real=2, n_samples=2)
-    exp = run_experiment(task, preset, seed=0, progress=False)
-    ev = exp.evaluation
+    result = run_variant(task, preset, Stages(tmp_path, log=lambda line: None), outcomes=False)
+    ev = result.evaluation
     assert ev.agent == "mpc" and ev.params["target"].shape == (3, 2)
     assert set(ev.scores) == {"rvae", "rnn", "mlp"}
     for s in ev.scores.values():

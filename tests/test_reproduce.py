@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 
 import competency as cp
+from competency import experiment
 from competency import reproduce as rp
 from competency.presets import get_preset
 from competency.report.paper import _env_tables
+from competency.stages import Stages
 
 VARIANTS = ("cartpole-stochastic", "pusher-stochastic")
 KINDS = ("rvae", "mlp", "rnn")
@@ -21,7 +23,7 @@ def small():
 
 def test_a_killed_run_resumes_without_redoing_finished_stages(tmp_path, small, monkeypatch):
     out = tmp_path / "run"
-    real_truth = rp._save_truth
+    real_truth = experiment.save_truth
     calls = {"n": 0}
 
     def killed_in_the_second_truth(ev, path):
@@ -30,13 +32,13 @@ def test_a_killed_run_resumes_without_redoing_finished_stages(tmp_path, small, m
             raise KeyboardInterrupt  # as if the process were killed mid-stage
         real_truth(ev, path)
 
-    monkeypatch.setattr(rp, "_save_truth", killed_in_the_second_truth)
+    monkeypatch.setattr(experiment, "save_truth", killed_in_the_second_truth)
     with pytest.raises(KeyboardInterrupt):
         rp.reproduce(small, out, variants=VARIANTS, log=lambda line: None)
     first = {p.relative_to(out): p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
     assert not (out / "pusher-stochastic" / "truth.npz").exists()  # the stage in progress
     assert not list(out.rglob(".*.npz"))  # ... left no torn temporary file
-    monkeypatch.setattr(rp, "_save_truth", real_truth)
+    monkeypatch.setattr(experiment, "save_truth", real_truth)
 
     log: list[str] = []
     path = rp.reproduce(small, out, variants=VARIANTS, log=log.append)
@@ -66,8 +68,8 @@ def test_a_killed_run_resumes_without_redoing_finished_stages(tmp_path, small, m
 
 
 def test_the_tables_hold_every_model_and_the_oracle(tmp_path, small):
-    stages = rp.Stages(tmp_path, log=lambda line: None)
-    result = rp.run_variant("cartpole-deterministic", small, stages)
+    stages = Stages(tmp_path, log=lambda line: None)
+    result = experiment.run_variant("cartpole-deterministic", small, stages)
     ev = result.evaluation
     assert set(ev.scores) == {"rvae", "rnn", "mlp"} and ev.oracle >= 0
     for s in ev.scores.values():
@@ -93,8 +95,8 @@ def test_the_tables_hold_every_model_and_the_oracle(tmp_path, small):
 
 
 def test_the_tables_survive_a_missing_model_and_an_extra_kind(tmp_path, small):
-    stages = rp.Stages(tmp_path, log=lambda line: None)
-    result = rp.run_variant("cartpole-stochastic", small, stages, kinds=("rvae", "mlp"))
+    stages = Stages(tmp_path, log=lambda line: None)
+    result = experiment.run_variant("cartpole-stochastic", small, stages, kinds=("rvae", "mlp"))
     ev = result.evaluation
     ev.scores["rvae-x"] = replace(ev.scores["rvae"], model="rvae-x")  # no display name
     tables = _env_tables({"cartpole-stochastic": result}, "CartPole", ["cartpole-stochastic"])
@@ -115,3 +117,35 @@ def test_the_tables_survive_a_missing_model_and_an_extra_kind(tmp_path, small):
 def test_unknown_variant_is_refused(tmp_path, small):
     with pytest.raises(cp.UnknownNameError, match="unknown variant 'pusher-windy'"):
         rp.reproduce(small, tmp_path, variants=("pusher-windy",))
+
+
+def test_a_changed_resolved_config_remakes_exactly_the_stages_that_depend_on_it(
+    tmp_path, small, monkeypatch
+):
+    from competency import stages as stages_module
+
+    task = cp.get_task("cartpole-stochastic")
+    preset = replace(small, agent="mpc")  # its MPC config leaves sigma to the task
+
+    def ran(t, p=preset):
+        stages = Stages(tmp_path, log=lambda line: None)
+        experiment.run_variant(t, p, stages)
+        return set(stages.ran)
+
+    v = "cartpole-stochastic/"
+    models = {f"{v}{k}.pt" for k in (*KINDS, "planner")}
+    downstream = {f"{v}truth.npz", *(f"{v}forecast-{k}.npy" for k in KINDS)}
+    assert ran(task) == {f"{v}data.npz", *models, *downstream}
+    assert ran(task) == set()
+    # a reward weight changes what the planner does, not what it plans with
+    assert ran(replace(task, reward=replace(task.reward, angle=0.6))) == downstream
+    # the sampling std the task fills in where the preset leaves it open
+    assert ran(replace(task, planner_sigma=0.5)) == downstream
+    assert ran(task) == downstream  # back to the first config: remade, not stale
+    # the LQR plans nothing: its runs do not depend on the planner's reward
+    lqr = replace(preset, agent="lqr")
+    ran(task, lqr)
+    assert ran(replace(task, reward=replace(task.reward, angle=0.6)), lqr) == set()
+    # an edit of the package's code remakes everything
+    monkeypatch.setattr(stages_module, "source_hash", lambda: "edited")
+    assert ran(task) == {f"{v}data.npz", *models, *downstream}

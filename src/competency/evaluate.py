@@ -20,6 +20,7 @@ import torch
 from sklearn.calibration import calibration_curve
 from sklearn.metrics import brier_score_loss
 
+from competency import seeds as streams
 from competency._progress import progress_bar
 from competency.data.collect import run_batched
 from competency.envs import EnvLike
@@ -33,6 +34,12 @@ from competency.types import Params, Trajectories
 
 MAX_ROWS = 20_000
 """Real episodes stepped together at most."""
+
+UNCERTAIN = (0.05, 0.95)
+"""An instance is uncertain when its true probability lies strictly between these."""
+
+oracle_seeds = streams.rerun_seeds
+"""``[B, R]`` reset seeds of each instance's R re-runs (`competency.seeds.rerun_seeds`)."""
 
 
 def rollout(
@@ -69,8 +76,7 @@ def rollout(
         raise InputError("rollout needs at least one reset seed, each in [0, 2^32)")
     carry = None
     # the agent's own sampling (an MPC planner) is fixed by the episodes' seeds
-    stream = int(np.random.SeedSequence([*seeds.tolist(), 0xA6E]).generate_state(1)[0])
-    generator = torch.Generator(device=device).manual_seed(stream)
+    generator = torch.Generator(device=device).manual_seed(streams.rollout_stream(seeds))
 
     def act(t: int, obs: np.ndarray, task: Params) -> np.ndarray:
         nonlocal carry
@@ -83,13 +89,6 @@ def rollout(
 
     with progress_bar("real rollouts", horizon, progress) as advance:
         return run_batched(env, act, seeds, horizon, states, params, advance)
-
-
-def oracle_seeds(instance_seeds: np.ndarray, n_real: int) -> np.ndarray:
-    """``[B, R]`` reset seeds for the R re-runs of each instance, none equal to an instance's."""
-    return np.stack(
-        [np.random.SeedSequence([int(s), 0x0AC1E]).generate_state(n_real) for s in instance_seeds]
-    ).astype(np.int64)
 
 
 def real_successes(
@@ -126,6 +125,12 @@ def real_successes(
         )
         out[i:j] = met(criterion, traj).reshape(j - i, n_real).sum(1)  # [(j-i) R]
     return out
+
+
+def uncertain_fraction(p: np.ndarray) -> float:
+    """The fraction of true probabilities ``p [B]`` strictly inside the `UNCERTAIN` band."""
+    low, high = UNCERTAIN
+    return float(np.mean((p > low) & (p < high)))
 
 
 def brier_score(p: np.ndarray, outcomes: np.ndarray) -> float:
@@ -289,7 +294,7 @@ def ground_truth(
         raise InputError(f"n_real must be >= 2 (the oracle needs two rollouts), got {n_real}")
     env = task.make_env()
     t0 = time.perf_counter()
-    seeds = np.arange(n_instances, dtype=np.int64) + 1_000_000 * (seed + 1)
+    seeds = streams.instance_seeds(seed, n_instances)
     real = rollout(env, policy, seeds, task.horizon, device=device, progress=progress)
     o = met(task.success, real)
     s0 = real.obs[:, 0]

@@ -188,3 +188,23 @@ def statements(fc: Forecast, criterion: Criterion) -> list[Statement]:
     return [
         statement(int(k), fc.n_samples, criterion.description) for k in successes(fc, criterion)
     ]
+
+
+def state_text(s0: np.ndarray, params: Params) -> str:
+    """``(0.100, 0.000, ...), target (0.100, -0.100)``: a starting state ``[S]`` and its task
+    parameters (name -> ``[1, P]``) in words."""
+    text = f"({', '.join(f'{v:.3f}' for v in s0)})"
+    for name, v in params.items():
+        text += f", {name} ({', '.join(f'{x:.3f}' for x in np.ravel(v))})"
+    return text
+
+
+def spread(values: np.ndarray, unit: str) -> str:
+    """``median 2.10 s, 5-95% 1.20-3.40 s, never in 10%`` of one outcome's ``[N]`` values
+    (inf: it never happened)."""
+    finite = values[np.isfinite(values)]
+    never = "" if len(finite) == len(values) else f", never in {1 - len(finite) / len(values):.0%}"
+    if not len(finite):
+        return "never" + never
+    low, high = np.quantile(finite, 0.05), np.quantile(finite, 0.95)
+    return f"median {np.median(finite):.2f} {unit}, 5-95% {low:.2f}-{high:.2f} {unit}{never}"

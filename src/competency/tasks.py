@@ -139,17 +139,59 @@ def _mpc_agent(task: Task, planner: WorldModel | None, options: MPCConfig | None
     return MPCPolicy(planner, task.reward, options)
 
 
-def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -> Task:
-    p = CartPoleParams()
-    seconds = p.horizon * p.tau
+@dataclass(frozen=True)
+class UprightReward:
+    """CartPole's planner reward, ``[..., H]`` per step of ``states [..., H, 4]``: upright
+    and centred while inside the thresholds, 0 from the first step outside (the episode
+    has failed)."""
 
-    def upright_reward(states: Tensor, actions: Tensor) -> Tensor:
-        """``[..., H]`` per-step reward of ``states [..., H, 4]``: upright and centred while
-        inside the thresholds, 0 from the first step outside (the episode has failed)."""
+    params: CartPoleParams = field(default_factory=CartPoleParams)
+    angle: float = 0.5
+    """Weight of the squared angle, in units of the angle threshold."""
+    position: float = 0.1
+    """Weight of the squared cart position, in units of the track's half-length."""
+
+    def __call__(self, states: Tensor, actions: Tensor) -> Tensor:
+        p = self.params
         x, theta = states[..., 0], states[..., 2]
         inside = (x.abs() <= p.x_threshold) & (theta.abs() <= p.theta_threshold)
         alive = torch.cumprod(inside.to(states.dtype), -1)
-        return alive * (1 - 0.5 * (theta / p.theta_threshold) ** 2 - 0.1 * (x / p.x_threshold) ** 2)
+        tilt = self.angle * (theta / p.theta_threshold) ** 2
+        return alive * (1 - tilt - self.position * (x / p.x_threshold) ** 2)
+
+
+@dataclass(frozen=True)
+class PushReward:
+    """The Pusher's planner reward, ``[k, M, H]`` for ``states [k, M, H, 12]`` and ``target
+    [k, 1, 1, 2]``: the ball near the target, the fingertip near the ball, the ball slow
+    once near the target, and a torque cost (without it the planner keeps the elbow pressed
+    into its limit; see the README on the Pusher's agent)."""
+
+    params: PusherParams = field(default_factory=PusherParams)
+    to_ball: float = 0.2
+    """Weight of the fingertip's distance to the ball, per metre of the ball's to the target."""
+    slow: float = 0.1
+    """Weight of the ball's speed near the target."""
+    torque: float = 0.1
+    """Weight of the squared torques."""
+
+    def __call__(self, states: Tensor, actions: Tensor, target: Tensor) -> Tensor:
+        p = self.params
+        ball, tip, vel = states[..., 8:10], states[..., 0:2], states[..., 10:12]
+        to_target = torch.linalg.vector_norm(ball - target, dim=-1)
+        to_ball = torch.linalg.vector_norm(tip - ball, dim=-1)
+        slow = torch.linalg.vector_norm(vel, dim=-1) * torch.exp(-to_target / p.success_radius)
+        return -(
+            to_target
+            + self.to_ball * to_ball
+            + self.slow * slow
+            + self.torque * (actions**2).sum(-1)
+        )
+
+
+def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -> Task:
+    p = CartPoleParams()
+    seconds = p.horizon * p.tau
 
     def upright(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """``[...]`` every state of ``obs [..., T+1, 4]`` within the thresholds."""
@@ -175,7 +217,7 @@ def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -
         ),
         outcomes=(Outcome("time_upright", time_upright, "s", "time the pole stays upright"),),
         agents={"lqr": lambda task, planner, options: CartPoleLQR(p, options), "mpc": _mpc_agent},
-        reward=upright_reward,
+        reward=UprightReward(p),
         summary=summary,
     )
 
@@ -236,18 +278,6 @@ def _pusher_task(
         """``[...]`` the ball's top speed in the episode, m/s."""
         return np.linalg.norm(obs[..., 10:12], axis=-1).max(-1)
 
-    def push_reward(states: Tensor, actions: Tensor, target: Tensor) -> Tensor:
-        """``[k, M, H]`` reward of ``states [k, M, H, 12]`` for ``target [k, 1, 1, 2]``: the
-        ball near the target, the fingertip near the ball, the ball slow once near the
-        target, and a torque cost (without it the planner keeps the elbow pressed into
-        its limit; with the true simulator as its model it then pushed the ball home in
-        63% of 30 episodes, against 47% without)."""
-        ball, tip, vel = states[..., 8:10], states[..., 0:2], states[..., 10:12]
-        to_target = torch.linalg.vector_norm(ball - target, dim=-1)
-        to_ball = torch.linalg.vector_norm(tip - ball, dim=-1)
-        slow = torch.linalg.vector_norm(vel, dim=-1) * torch.exp(-to_target / p.success_radius)
-        return -(to_target + 0.2 * to_ball + 0.1 * slow + 0.1 * (actions**2).sum(-1))
-
     return Task(
         name=name,
         env_id=PUSHER_ID,
@@ -267,7 +297,7 @@ def _pusher_task(
             Outcome("max_speed", max_speed, "m/s", "the ball's top speed"),
         ),
         agents={"mpc": _mpc_agent},
-        reward=push_reward,
+        reward=PushReward(p),
         check_params=lambda params: {
             **params,
             "target": check_target(params["target"], p).astype(np.float32),
@@ -302,6 +332,15 @@ TASKS: dict[str, Task] = {
     )
 }
 """Task variants by name."""
+
+ENVIRONMENTS: dict[str, tuple[str, ...]] = {
+    "CartPole": ("cartpole-deterministic", "cartpole-stochastic"),
+    "Pusher": ("pusher-deterministic", "pusher-stochastic", "pusher-partially-observable"),
+}
+"""The paper's two environments and their variants, in table order."""
+
+VARIANTS: tuple[str, ...] = tuple(v for vs in ENVIRONMENTS.values() for v in vs)
+"""The paper's five variants (`competency reproduce`)."""
 
 
 def get_task(name: str) -> Task:

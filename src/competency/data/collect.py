@@ -8,13 +8,9 @@ import numpy as np
 
 from competency.envs import EnvLike, as_env, env_config, env_id, make_batched
 from competency.errors import InputError
+from competency.seeds import action_rng, episode_seeds
 from competency.types import Params, Trajectories, check_params
 from competency.version import __version__
-
-
-def episode_seeds(seed: int, n: int) -> np.ndarray:
-    """``[n]`` distinct reset seeds derived from ``seed`` (kept apart from small instance ids)."""
-    return np.random.SeedSequence([seed, 0xC011EC7]).generate_state(n, dtype=np.uint32)
 
 
 def run_batched(
@@ -93,7 +89,7 @@ def collect(
         raise InputError(f"seed must lie in [0, 2^32), got {seed}")
     env = as_env(env)  # made once: an id would otherwise be made again by every helper
     space = env.action_space
-    rng = np.random.default_rng([seed, 0xAC7])
+    rng = action_rng(seed)
 
     def random_actions(t: int, obs: np.ndarray, params: Params) -> np.ndarray:
         return rng.uniform(space.low, space.high, (len(obs), *space.shape))

@@ -4,7 +4,7 @@ probabilities, and the raw numbers as JSON."""
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import NamedTuple
 
@@ -13,15 +13,21 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from rich.markup import escape  # noqa: E402
+from rich.table import Table  # noqa: E402
 
 from competency._io import atomic_write  # noqa: E402
 from competency.evaluate import (  # noqa: E402
+    UNCERTAIN,
     Evaluation,
     bootstrap_interval,
     paired_interval,
     rerun_brier,
+    uncertain_fraction,
 )
-from competency.outcomes import Outcome  # noqa: E402
+from competency.experiment import InstanceStatements, OutcomeSamples  # noqa: E402
+from competency.outcomes import Outcome, state_text  # noqa: E402
+from competency.tasks import Task  # noqa: E402
 
 MODEL_NAMES = {
     "rvae": "Recurrent VAE",
@@ -164,6 +170,19 @@ def table_cells(ev: Evaluation, bold: bool = False) -> list[list[str]]:
     return rows
 
 
+def rich_table(ev: Evaluation) -> Table:
+    """The Brier table of ``ev`` for the terminal."""
+    table = Table(
+        title=f"Brier score on {ev.task} ({len(ev.outcomes)} instances, "
+        f"{ev.n_samples} forecasts, {ev.n_real} real rollouts each)"
+    )
+    for col in TABLE_HEADER:
+        table.add_column(col, justify="left" if col == "model" else "right")
+    for row in table_cells(ev):
+        table.add_row(*(escape(c) for c in row))  # "[-0.002, +0.010]" is no markup
+    return table
+
+
 def table_markdown(ev: Evaluation) -> str:
     """The Brier table of ``ev`` as Markdown."""
     lines = ["| " + " | ".join(TABLE_HEADER) + " |", "|---" * len(TABLE_HEADER) + "|"]
@@ -269,14 +288,75 @@ def outcome_histograms(
     return path
 
 
-def write_report(ev: Evaluation, out: str | Path, header: str = "", extra: str = "") -> Path:
+def uncertain_text(ev: Evaluation) -> str:
+    """``17% of instances have a true probability strictly between 5% and 95%``."""
+    low, high = UNCERTAIN
+    return (
+        f"{uncertain_fraction(ev.true_p):.0%} of instances have a true probability strictly "
+        f"between {low:.0%} and {high:.0%}"
+    )
+
+
+def statement_lines(items: list[InstanceStatements]) -> list[str]:
+    """Each model's statement about each instance, then what the real runs did."""
+    lines = []
+    for item in items:
+        lines.append(f"Starting state {item.index}: {state_text(item.s0, item.params)}:")
+        lines += [f"  {model_name(k)}: {s}" for k, s in item.models.items()]
+        lines.append(
+            f"  Real environment: {item.real.text.replace('confidence', 'of runs')}; "
+            f"the scored run {'succeeded' if item.succeeded else 'failed'}"
+        )
+    return lines
+
+
+def outcome_figure(task: Task, samples: OutcomeSamples, path: Path) -> Path:
+    """Figure 5 of one instance's outcome samples (`outcome_histograms`), as ``path``."""
+    n_real = len(next(iter(samples.real.values())))
+    n = len(next(iter(next(iter(samples.forecasts.values())).values())))
+    title = f"{task.name}, instance {samples.instance}: {n_real} real runs, {n} forecasts per model"
+    horizon_s = task.horizon * task.dt
+    return outcome_histograms(
+        task.outcomes, samples.real, samples.forecasts, path, title, horizon_s
+    )
+
+
+def summary_line(ev: Evaluation, suffix: str = "") -> str:
+    """``real success rate 61.2%; true probabilities strictly between 5% and 95% for 17% of
+    instances``, then ``suffix``."""
+    low, high = UNCERTAIN
+    text = (
+        f"real success rate {ev.outcomes.mean():.1%}; true probabilities strictly between "
+        f"{low:.0%} and {high:.0%} for {uncertain_fraction(ev.true_p):.0%} of instances"
+    )
+    return f"{text}; {suffix}" if suffix else text
+
+
+def median_lines(task: Task, samples: OutcomeSamples) -> list[str]:
+    """Per outcome, the median of the real runs and of each model's forecasts."""
+    lines = []
+    for o in task.outcomes:
+        line = f"  {o.description}: real median {np.median(samples.real[o.name]):.2f}"
+        for kind, f in samples.forecasts.items():
+            line += f", {model_name(kind)} {np.median(f[o.name]):.2f}"
+        lines.append(line + f" {o.unit}")
+    return lines
+
+
+def write_report(
+    ev: Evaluation, out: str | Path, header: str = "", statements: Sequence[str] = ()
+) -> Path:
     """Write ``report.md``, ``calibration.png``, ``true_probabilities.png`` and
-    ``results.json`` into the folder ``out``; returns the Markdown file."""
+    ``results.json`` into the folder ``out``; returns the Markdown file.
+
+    Args:
+        header: a paragraph after the title (the command, its seed and device).
+        statements: lines of competency statements (`statement_lines`) for their section.
+    """
     out = Path(out)
+    extra = "## Competency statements\n\n```\n" + "\n".join(statements) + "\n```"
     calibration_plot(ev, out / "calibration.png")
     spread_plot(ev, out / "true_probabilities.png")
-    p = ev.true_p
-    middle = float(np.mean((p > 0.05) & (p < 0.95)))
     md = "\n\n".join(
         x
         for x in [
@@ -284,17 +364,24 @@ def write_report(ev: Evaluation, out: str | Path, header: str = "", extra: str =
             header,
             f"Agent `{ev.agent}`; {len(ev.outcomes)} instances, {ev.n_samples} forecasts each, "
             f"{ev.n_real} real rollouts each for the true probability. Real success rate "
-            f"{ev.outcomes.mean():.1%}; {middle:.0%} of instances have a true probability "
-            f"strictly between 5% and 95%.",
+            f"{ev.outcomes.mean():.1%}; {uncertain_text(ev)}.",
             f'{RERUN_TEXT} It is the last column, "{TABLE_HEADER[-1]}", with its 95% bootstrap '
             f"interval; the rows below the oracle are paired differences of it. {PAIRED_TEXT}",
             table_markdown(ev),
             "![calibration](calibration.png)\n\n![true probabilities](true_probabilities.png)",
-            extra,
+            extra if statements else "",
             "Wall time: " + ", ".join(f"{k} {v:.1f} s" for k, v in ev.seconds.items()),
         ]
         if x
     )
+    write_results(ev, out / "results.json")
+    return atomic_write(out / "report.md", lambda tmp: tmp.write_text(md + "\n"))
+
+
+def results(ev: Evaluation) -> dict[str, object]:
+    """The raw numbers of ``ev`` for ``results.json``: sizes, the oracle, each model's Brier
+    (against the scored run and the R re-runs, with intervals), ECE, and the paired
+    differences ``RVAE - other``."""
     reruns = rerun_scores(ev)
     intervals = {k: bootstrap_interval(v) for k, v in reruns.items()}
 
@@ -304,7 +391,7 @@ def write_report(ev: Evaluation, out: str | Path, header: str = "", extra: str =
             for k, d in paired_differences(per_instance, ev.scores).items()
         }
 
-    results = {
+    return {
         "task": ev.task,
         "agent": ev.agent,
         "n_instances": len(ev.outcomes),
@@ -312,7 +399,7 @@ def write_report(ev: Evaluation, out: str | Path, header: str = "", extra: str =
         "n_real": ev.n_real,
         "oracle": ev.oracle,
         "success_rate": float(ev.outcomes.mean()),
-        "middle_fraction": middle,
+        "middle_fraction": uncertain_fraction(ev.true_p),
         "models": {
             k: {
                 "brier": s.brier,
@@ -333,5 +420,10 @@ def write_report(ev: Evaluation, out: str | Path, header: str = "", extra: str =
         },
         "seconds": ev.seconds,
     }
-    atomic_write(out / "results.json", lambda tmp: tmp.write_text(json.dumps(results, indent=2)))
-    return atomic_write(out / "report.md", lambda tmp: tmp.write_text(md + "\n"))
+
+
+def write_results(ev: Evaluation, path: Path) -> Path:
+    """``results.json`` of ``ev`` (`results`), as `competency evaluate` and `competency
+    reproduce` (per variant) write it."""
+    text = json.dumps(results(ev), indent=2)
+    return atomic_write(path, lambda tmp: tmp.write_text(text))

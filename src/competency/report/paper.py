@@ -13,14 +13,16 @@ import html
 import platform
 import re
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import torch
 
 from competency._io import atomic_write
-from competency.evaluate import bootstrap_interval
+from competency.evaluate import Evaluation, bootstrap_interval
+from competency.experiment import VariantResult
 from competency.outcomes import statement
+from competency.presets import Preset
 from competency.report import (
     COLUMNS,
     PAIRED_TEXT,
@@ -29,13 +31,17 @@ from competency.report import (
     calibration_plot,
     model_name,
     model_order,
+    outcome_figure,
     paired_differences,
     paired_label,
     rerun_scores,
     scored_errors,
     spread_plot,
+    uncertain_text,
+    write_results,
 )
-from competency.tasks import get_task
+from competency.stages import Stages
+from competency.tasks import ENVIRONMENTS, get_task
 from competency.version import __version__
 
 
@@ -55,7 +61,7 @@ class EnvTables(NamedTuple):
     """Reliability / resolution / uncertainty."""
 
 
-def _env_tables(results: dict[str, Any], env: str, variants: list[str]) -> EnvTables:
+def _env_tables(results: dict[str, VariantResult], env: str, variants: list[str]) -> EnvTables:
     """The tables of one environment; a column per kind of `COLUMNS`, then any other kind
     scored, with "-" where a variant lacks that model."""
     evs = [results[v].evaluation for v in variants]
@@ -119,7 +125,7 @@ def _markdown_table(rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def _statements(ev: Any, description: str, n: int = 2) -> list[str]:
+def _statements(ev: Evaluation, description: str, n: int = 2) -> list[str]:
     """Each model's statement for the ``n`` instances with true p nearest a half."""
     lines = []
     which = np.argsort(np.abs(ev.true_p - 0.5), kind="stable")[:n]
@@ -201,19 +207,17 @@ def _html(markdown: str, out: Path) -> str:
 
 
 def write_paper_report(
-    results: dict[str, Any],
+    results: dict[str, VariantResult],
     out: Path,
-    preset: Any,
+    preset: Preset,
     seed: int,
     device: torch.device,
     command: str,
     wall: float,
-    stages: Any,
+    stages: Stages,
 ) -> Path:
     """Write ``report.md``, ``report.html`` and the figures under ``out``; returns the
     Markdown file."""
-    from competency.reproduce import ENVIRONMENTS
-
     machine = {
         "cpu": f"{platform.machine()}, {torch.get_num_threads()} torch threads",
         "cuda": torch.cuda.get_device_name(device) if device.type == "cuda" else "",
@@ -264,17 +268,17 @@ def write_paper_report(
             ev = r.evaluation
             calibration_plot(ev, out / v / "calibration.png")
             spread_plot(ev, out / v / "true_probabilities.png")
-            middle = np.mean((ev.true_p > 0.05) & (ev.true_p < 0.95))
+            write_results(ev, out / v / "results.json")
             md += [
                 f"### {v}",
-                f"Real success rate {ev.outcomes.mean():.1%}; {middle:.0%}"
-                " of instances have a true probability strictly between 5% and 95%. Stage "
+                f"Real success rate {ev.outcomes.mean():.1%}; {uncertain_text(ev)}. Stage "
                 "times: " + ", ".join(f"{k} {t:.0f} s" for k, t in ev.seconds.items()) + ".",
                 f"![calibration {v}]({v}/calibration.png)",
                 f"![true probabilities {v}]({v}/true_probabilities.png)",
             ]
-            if r.histogram is not None:
-                md.append(f"![outcomes {v}]({v}/{r.histogram.name})")
+            if r.outcomes is not None:
+                figure = outcome_figure(r.setup.task, r.outcomes, out / v / "outcomes.png")
+                md.append(f"![outcomes {v}]({v}/{figure.name})")
             lines = _statements(ev, get_task(v).success.description)
             md.append("```\n" + "\n".join(lines) + "\n```")
     text = "\n\n".join(md) + "\n"

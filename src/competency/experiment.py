@@ -1,0 +1,427 @@
+"""One experiment behind every command: `prepare` the world models and the agent, then
+`run_variant` draws the ground truth and scores every model on it.
+
+Per task: collect random-action data; train the world models and, for a planning agent, its
+planning RNN on the same data with its own seed (paper section III-B); draw the instances and
+their ground truth with the agent in the loop; forecast every instance with every model;
+and, for a task with several outcomes, every outcome of one instance from real runs and
+from each model (paper Figure 5). Each is a stage of one `Stages` store: ``reproduce``
+keeps it under ``--out``, ``evaluate``, ``demo``, ``histogram`` and ``assess`` in a
+temporary folder (or ``--stages``). Given checkpoints stand in for their training stages.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+
+from competency._io import atomic_write
+from competency.data import collect, load_trajectories, save_trajectories
+from competency.data.store import param_arrays, read_params
+from competency.errors import FileFormatError
+from competency.evaluate import Evaluation, ground_truth, outcome_samples, score_probabilities
+from competency.forecast import forecast
+from competency.models import COMPARED, WorldModel, load_model, make_model, train
+from competency.outcomes import Statement, probability, statement, statements
+from competency.policies import Policy
+from competency.presets import Preset
+from competency.seeds import planner_seed
+from competency.stages import Stages, describe, digest, file_digest
+from competency.tasks import PLANNING_AGENTS, Task, get_task
+from competency.types import Params
+
+
+@dataclass
+class Setup:
+    """What `prepare` made: the world models and the agent every later stage runs."""
+
+    task: Task
+    agent: str
+    """The agent's name (`Task.agent_name`)."""
+    policy: Policy
+    models: dict[str, WorldModel]
+    """Name -> world model to score (a kind, or ``kind:file`` for a second of one kind)."""
+    model_keys: dict[str, str]
+    """Name -> the key of the stage (or the hash of the checkpoint) that made it."""
+    key: str
+    """The key of the agent's runs: the env, the horizon, the agent, its resolved config,
+    the planner's reward and the planning model's key."""
+    planner: WorldModel | None = None
+
+
+class OutcomeSamples(NamedTuple):
+    """Every outcome of one instance (paper Figure 5): from R real runs and N forecasts."""
+
+    instance: int
+    """The instance's reset seed."""
+    real: dict[str, np.ndarray]
+    """Outcome name -> ``[R]`` values."""
+    forecasts: dict[str, dict[str, np.ndarray]]
+    """Model name -> {outcome name -> ``[N]`` values}."""
+
+
+@dataclass
+class VariantResult:
+    """What `run_variant` leaves: the scored evaluation, its setup and Figure 5's samples."""
+
+    evaluation: Evaluation
+    setup: Setup
+    outcomes: OutcomeSamples | None = None
+
+
+def _env(task: Task) -> dict[str, Any]:
+    return {"env_id": task.env_id, "env_kwargs": describe(task.env_kwargs)}
+
+
+def prepare(
+    task: Task | str,
+    preset: Preset,
+    stages: Stages,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    kinds: Sequence[str] = COMPARED,
+    *,
+    agent: str | None = None,
+    checkpoints: Sequence[Path] | None = None,
+    planner: Path | None = None,
+) -> Setup:
+    """The world models (trained, or loaded from ``checkpoints``) and the agent of ``task``
+    (`Task.build_agent`; a planning agent's RNN trained unless ``planner`` is given)."""
+    task = get_task(task) if isinstance(task, str) else task
+    device = torch.device(device)
+    agent = task.agent_name(preset, agent)
+    plans = agent in PLANNING_AGENTS
+    made: list[tuple[Path, str]] = []
+
+    def data() -> tuple[Path, str]:  # collected once, on first need
+        if not made:
+            config = {
+                "stage": "collect",
+                **_env(task),
+                "episodes": preset.n_episodes,
+                "horizon": preset.collect_horizon,
+                "seed": seed,
+            }
+            env, n, T = task.make_env(), preset.n_episodes, preset.collect_horizon
+            made.append(
+                stages.run(
+                    f"{task.name}/data.npz",
+                    config,
+                    lambda path: save_trajectories(collect(env, n, T, seed, task.name), path),
+                )
+            )
+        return made[0]
+
+    def training(name: str, kind: str, model_seed: int, config: Any) -> tuple[Path, str]:
+        data_path, data_key = data()
+        key = {
+            "stage": "train",
+            "data": data_key,
+            "kind": kind,
+            "model": describe(config),
+            "train": describe(preset.train),
+            "seed": model_seed,
+            "device": device.type,  # another device trains other weights
+        }
+
+        def make(path: Path) -> None:
+            trajectories = load_trajectories(data_path, env_id=task.env_id)
+            model = make_model(kind, trajectories, config, seed=model_seed)
+            # a killed training resumes only if it trained exactly this stage
+            state = path.with_name(f"{path.name}.{digest(key)}.train-state")
+            for stale in path.parent.glob(f"{path.name}.*.train-state"):
+                if stale != state:
+                    stale.unlink()
+            train(
+                model,
+                trajectories,
+                preset.train,
+                seed=model_seed,
+                device=device,
+                state_path=state,
+                resume=state.exists(),
+            )
+            model.save(path)
+            state.unlink(missing_ok=True)
+
+        return stages.run(f"{task.name}/{name}.pt", key, make)
+
+    models, model_keys = {}, {}
+    if checkpoints is None:
+        for kind in kinds:
+            path, model_keys[kind] = training(kind, kind, seed, preset.model_config(kind))
+            models[kind] = load_model(path, device=device, env_id=task.env_id)
+    else:
+        for path in checkpoints:
+            m = load_model(path, device=device, env_id=task.env_id)
+            name = m.kind if m.kind not in models else f"{m.kind}:{Path(path).name}"
+            models[name], model_keys[name] = m, file_digest(path)
+    plan, plan_key = None, None
+    if plans and planner is not None:
+        plan, plan_key = (
+            load_model(planner, device=device, env_id=task.env_id),
+            file_digest(planner),
+        )
+    elif plans:
+        path, plan_key = training("planner", "rnn", planner_seed(seed), preset.planner)
+        plan = load_model(path, device=device, env_id=task.env_id)
+    policy = task.build_agent(preset, plan, agent)
+    key = digest(
+        {
+            **_env(task),
+            "horizon": task.horizon,
+            "agent": agent,
+            "factory": describe(task.agents[agent]),
+            "config": describe(task.agent_config(agent, preset.mpc) if plans else None),
+            "reward": describe(task.reward) if plans else None,
+            "planner": plan_key,
+        }
+    )
+    return Setup(task, agent, policy, models, model_keys, key, plan)
+
+
+def save_truth(ev: Evaluation, path: Path) -> None:
+    """Write the ground truth of ``ev`` (``truth.npz``) atomically; `load_truth` reads it."""
+    meta = {"task": ev.task, "agent": ev.agent, "n_real": ev.n_real, "oracle": ev.oracle}
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
+            np.savez(
+                f,
+                instance_seeds=ev.instance_seeds,
+                s0=ev.s0,
+                outcomes=ev.outcomes,
+                true_successes=ev.true_successes,
+                meta=np.array(json.dumps(meta)),
+                **param_arrays(ev.params),
+            )
+
+    atomic_write(path, write)
+
+
+def load_truth(path: Path) -> Evaluation:
+    """The ground truth a truth stage wrote (``truth.npz``), without scores."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            params = read_params(z)
+            return Evaluation(
+                meta["task"],
+                meta["agent"],
+                z["instance_seeds"],
+                z["s0"],
+                z["outcomes"],
+                z["true_successes"],
+                int(meta["n_real"]),
+                0,
+                float(meta["oracle"]),
+                params,
+            )
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
+        raise FileFormatError(f"{path} is not a ground-truth file of reproduce ({e})") from None
+
+
+def _file_name(name: str) -> str:
+    return name.replace(":", "_").replace("/", "_")
+
+
+def outcome_stage(
+    setup: Setup,
+    stages: Stages,
+    instance: int,
+    n_real: int,
+    n_samples: int,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+) -> OutcomeSamples:
+    """Every outcome of instance ``instance`` from ``n_real`` real runs and ``n_samples``
+    forecasts of each model (`competency.evaluate.outcome_samples`), as a stage."""
+    task, device = setup.task, torch.device(device)
+    config = {
+        "stage": "outcomes",
+        "run": setup.key,
+        "outcomes": describe(task.outcomes),
+        "models": setup.model_keys,
+        "instance": instance,
+        "real": n_real,
+        "samples": n_samples,
+        "seed": seed,
+        "device": device.type,
+    }
+    names = {name: f"m{i}" for i, name in enumerate(setup.models)}
+
+    def make(path: Path) -> None:
+        real, fcs = outcome_samples(
+            task, setup.policy, setup.models, instance, n_real, n_samples, seed, device
+        )
+        arrays = {f"real/{k}": v for k, v in real.items()}
+        for name, values in fcs.items():
+            arrays.update({f"{names[name]}/{k}": v for k, v in values.items()})
+        atomic_write(path, lambda tmp: _savez(tmp, arrays))
+
+    path, _ = stages.run(f"{task.name}/outcomes-{instance}.npz", config, make)
+    with np.load(path, allow_pickle=False) as z:
+        real = {o.name: z[f"real/{o.name}"] for o in task.outcomes}
+        fcs = {n: {o.name: z[f"{m}/{o.name}"] for o in task.outcomes} for n, m in names.items()}
+    return OutcomeSamples(instance, real, fcs)
+
+
+def _savez(tmp: Path, arrays: dict[str, np.ndarray]) -> None:
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+
+
+def run_variant(
+    task: Task | str,
+    preset: Preset,
+    stages: Stages,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    kinds: Sequence[str] = COMPARED,
+    *,
+    agent: str | None = None,
+    checkpoints: Sequence[Path] | None = None,
+    planner: Path | None = None,
+    outcomes: bool | None = None,
+) -> VariantResult:
+    """Every stage of one task (see the module docstring), cached in ``stages``.
+
+    Args:
+        task: the task, or a variant's name.
+        preset: sizes of data, models, agent and evaluation.
+        stages: where the artefacts live.
+        seed: fixes every random stream.
+        device: where models, planner and forecasts run.
+        kinds: the world models to train (unless ``checkpoints`` are given).
+        agent: the task's agent to assess (default: `Task.agent_name`).
+        checkpoints: trained world models to score instead of training ``kinds``.
+        planner: a trained planning model for a planning agent.
+        outcomes: draw Figure 5's samples for the instance whose true probability is nearest
+            a half (default: where the task has several outcomes).
+    """
+    device = torch.device(device)
+    setup = prepare(
+        task,
+        preset,
+        stages,
+        seed,
+        device,
+        kinds,
+        agent=agent,
+        checkpoints=checkpoints,
+        planner=planner,
+    )
+    task = setup.task
+    truth_path, truth_key = stages.run(
+        f"{task.name}/truth.npz",
+        {
+            "stage": "truth",
+            "run": setup.key,
+            "success": describe(task.success),
+            "instances": preset.n_instances,
+            "real": preset.n_real,
+            "seed": seed,
+            "device": device.type,
+        },
+        lambda path: save_truth(
+            ground_truth(
+                task, setup.policy, preset.n_instances, preset.n_real, seed, device, progress=True
+            ),
+            path,
+        ),
+    )
+    ev = load_truth(truth_path)
+    for name, model in setup.models.items():
+
+        def make(out: Path, model: WorldModel = model) -> None:
+            fc = forecast(
+                model,
+                setup.policy,
+                ev.s0,
+                task.horizon,
+                preset.n_samples,
+                seed,
+                device=device,
+                params=ev.params,
+                progress=True,
+            )
+            f = probability(fc, task.success)
+            atomic_write(out, lambda tmp: np.save(tmp, f, allow_pickle=False))
+
+        stage = f"{task.name}/forecast-{_file_name(name)}.npy"
+        score_path, _ = stages.run(
+            stage,
+            {
+                "stage": "forecast",
+                "truth": truth_key,
+                "model": setup.model_keys[name],
+                "samples": preset.n_samples,
+                "seed": seed,
+                "device": device.type,
+            },
+            make,
+        )
+        f = np.load(score_path, allow_pickle=False)
+        score_probabilities(ev, f, name, preset.n_samples, stages.seconds[stage], seed)
+    prefix = task.name + "/"
+    ev.seconds = {
+        k.removeprefix(prefix): v for k, v in stages.seconds.items() if k.startswith(prefix)
+    }
+    result = VariantResult(ev, setup)
+    if outcomes if outcomes is not None else len(task.outcomes) > 1:
+        which = int(np.argmin(np.abs(ev.true_p - 0.5)))
+        instance = int(ev.instance_seeds[which])
+        result.outcomes = outcome_stage(
+            setup, stages, instance, preset.n_real, preset.n_samples, seed, device
+        )
+    return result
+
+
+class InstanceStatements(NamedTuple):
+    """Each model's statement about one instance, beside what really happened."""
+
+    index: int
+    s0: np.ndarray
+    params: Params
+    models: dict[str, Statement]
+    real: Statement
+    succeeded: bool
+    """Whether the instance's scored run succeeded."""
+
+
+def instance_statements(
+    result: VariantResult, n: int, n_samples: int, seed: int = 0
+) -> list[InstanceStatements]:
+    """Statements of every model about the ``n`` instances whose true probability is
+    nearest a half (the interesting ones), each from its own ``n_samples`` forecasts, next
+    to the R real re-runs."""
+    ev, setup = result.evaluation, result.setup
+    task = setup.task
+    which = [int(i) for i in np.argsort(np.abs(ev.true_p - 0.5), kind="stable")[:n]]
+    out = []
+    for i in which:
+        s0, params = ev.s0[i], {k: v[i : i + 1] for k, v in ev.params.items()}
+        by_model = {}
+        for name, model in setup.models.items():
+            fc = forecast(
+                model,
+                setup.policy,
+                s0[None],
+                task.horizon,
+                n_samples,
+                seed,
+                device=model.device,
+                params=params,
+            )
+            by_model[name] = statements(fc, task.success)[0]
+        k = int(ev.true_successes[i])
+        real = statement(k, ev.n_real, task.success.description, runs="real runs")
+        out.append(InstanceStatements(i, s0, params, by_model, real, bool(ev.outcomes[i])))
+    return out

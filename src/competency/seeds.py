@@ -1,0 +1,56 @@
+"""Every named random stream derived from a run's seed, in one place.
+
+Each stream mixes the seed with its own salt through `numpy.random.SeedSequence`, so that
+streams of the same seed never coincide; the salts are fixed forever (same seed, same
+numbers).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+COLLECT_RESETS = 0xC011EC7
+"""Salt of the reset seeds of random-action collection (`episode_seeds`)."""
+COLLECT_ACTIONS = 0xAC7
+"""Salt of the uniform random actions of collection (`action_rng`)."""
+ROLLOUT_AGENT = 0xA6E
+"""Salt of an agent's own sampling (the MPC planner's) in real rollouts (`rollout_stream`)."""
+RERUNS = 0x0AC1E
+"""Salt of the reset seeds of an instance's R re-runs (`rerun_seeds`)."""
+INSTANCE_BLOCK = 1_000_000
+"""Instances of seed ``s`` are the reset seeds ``INSTANCE_BLOCK * (s + 1) + i``: apart from
+small ids and from each other seed's first million."""
+
+
+def episode_seeds(seed: int, n: int) -> np.ndarray:
+    """``[n]`` distinct reset seeds of random-action collection."""
+    return np.random.SeedSequence([seed, COLLECT_RESETS]).generate_state(n, dtype=np.uint32)
+
+
+def action_rng(seed: int) -> np.random.Generator:
+    """The stream of collection's uniform random actions."""
+    return np.random.default_rng([seed, COLLECT_ACTIONS])
+
+
+def instance_seeds(seed: int, n: int) -> np.ndarray:
+    """``[n]`` reset seeds of an evaluation's instances."""
+    return np.arange(n, dtype=np.int64) + INSTANCE_BLOCK * (seed + 1)
+
+
+def rerun_seeds(instances: np.ndarray | Sequence[int], n_real: int) -> np.ndarray:
+    """``[B, R]`` reset seeds for the R re-runs of each instance, none equal to an instance's."""
+    return np.stack(
+        [np.random.SeedSequence([int(s), RERUNS]).generate_state(n_real) for s in instances]
+    ).astype(np.int64)
+
+
+def rollout_stream(seeds: np.ndarray) -> int:
+    """The seed of an agent's own sampling in the real episodes of reset seeds ``[K]``."""
+    return int(np.random.SeedSequence([*seeds.tolist(), ROLLOUT_AGENT]).generate_state(1)[0])
+
+
+def planner_seed(seed: int) -> int:
+    """The planning RNN's seed: its own, beside the world models' ``seed``."""
+    return seed + 1

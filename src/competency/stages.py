@@ -1,0 +1,129 @@
+"""The stage store behind every command: each artefact of an experiment (data, a model, the
+ground truth, a forecast) written atomically beside a ``.stage.json`` that holds the hash of
+everything it depends on, so that a rerun skips what is in place and remakes what changed.
+
+A key hashes the stage's fully resolved config (the planner's sigma as the task fills it in,
+the reward's weights, the horizons), its inputs' keys, the device, the package version and
+a hash of the package's source files: editing the code never reuses a stale artefact.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import inspect
+import json
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from competency._io import atomic_write
+from competency.version import __version__
+
+PACKAGE = Path(__file__).parent
+"""The package's folder, whose source files every key hashes."""
+
+
+def digest(config: Any) -> str:
+    """A short hash of a JSON-able ``config`` (keys sorted)."""
+    text = json.dumps(config, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def file_digest(path: Path) -> str:
+    """A short hash of a file's bytes (a given checkpoint stands in for its training)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+@functools.cache
+def source_hash() -> str:
+    """A short hash of every ``.py`` file of the package, read once per process."""
+    h = hashlib.sha256()
+    for path in sorted(PACKAGE.rglob("*.py")):
+        h.update(path.relative_to(PACKAGE).as_posix().encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def describe(obj: Any) -> Any:
+    """``obj`` as JSON-able data for a key: a dataclass as its type and fields, a function
+    as its name and a hash of its source (a user's function outside the package changes
+    the key when its code does), containers item by item; never a memory address."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        fields = {f.name: describe(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {"type": type(obj).__qualname__, **fields}
+    if isinstance(obj, dict):
+        return {str(k): describe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple | frozenset | set):
+        items = [describe(v) for v in obj]
+        return sorted(items, key=str) if isinstance(obj, frozenset | set) else items
+    if isinstance(obj, np.ndarray | np.generic):
+        return obj.tolist()
+    if obj is None or isinstance(obj, bool | int | float | str):
+        return obj
+    if callable(obj):
+        try:
+            source = hashlib.sha256(inspect.getsource(obj).encode()).hexdigest()[:16]
+        except (OSError, TypeError):
+            source = None
+        name = getattr(obj, "__qualname__", type(obj).__qualname__)
+        return {"function": f"{getattr(obj, '__module__', '')}.{name}", "source": source}
+    return type(obj).__qualname__
+
+
+@dataclass
+class Stages:
+    """Cached stages under ``root``: an artefact is remade only when its key changes."""
+
+    root: Path
+    log: Callable[[str], None] = print
+    ran: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def run(
+        self, name: str, config: dict[str, Any], make: Callable[[Path], None]
+    ) -> tuple[Path, str]:
+        """The artefact ``root/name`` and its key; ``make(path)`` writes it (atomically)
+        unless a finished stage with the same key is already there."""
+        path = self.root / name
+        sidecar = path.with_name(path.name + ".stage.json")
+        key = digest({**config, "package_version": __version__, "source": source_hash()})
+        if path.exists() and sidecar.exists():
+            try:
+                record = json.loads(sidecar.read_text())
+            except (OSError, ValueError):
+                record = {}
+            if record.get("key") == key:
+                self.skipped.append(name)
+                self.seconds[name] = float(record.get("seconds", 0.0))
+                self.log(f"  {name}: done already ({self.seconds[name]:.0f} s), skipped")
+                return path, key
+        self.log(f"  {name} ...")
+        t0 = time.perf_counter()
+        make(path)
+        took = time.perf_counter() - t0
+        record = {"key": key, "config": config, "seconds": took}
+        atomic_write(sidecar, lambda tmp: tmp.write_text(json.dumps(record, default=str)))
+        self.ran.append(name)
+        self.seconds[name] = took
+        self.log(f"  {name}: {took:.0f} s")
+        return path, key
+
+
+@contextmanager
+def store(folder: Path | None, log: Callable[[str], None] = print) -> Iterator[Stages]:
+    """The stages of a command: under ``folder`` (kept and reused, progress to ``log``),
+    else in a temporary folder removed afterwards (silent)."""
+    if folder is not None:
+        yield Stages(Path(folder), log=log)
+        return
+    with tempfile.TemporaryDirectory(prefix="competency-") as tmp:
+        yield Stages(Path(tmp), log=lambda line: None)
