@@ -13,11 +13,18 @@ from competency.errors import FileFormatError, InputError
 def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it into place.
 
-    A killed process leaves either the old file or the new one, never a torn one.
+    A killed process leaves either the old file or the new one, never a torn one. A
+    symbolic link is written through: its target is replaced (atomically, from a temporary
+    file in the target's folder) and the link stays. A FIFO, a device or another file that
+    is not a regular one is refused and left as it was. Returns ``path`` as given.
     """
-    path = Path(path)
+    given = path = Path(path)
+    if path.is_symlink():
+        path = Path(os.path.realpath(path))
     if path.is_dir():
-        raise InputError(f"{path} is a directory; give a file name")
+        raise InputError(f"{given} is a directory; give a file name")
+    if path.exists() and not path.is_file():
+        raise InputError(f"{given} is not a regular file (a FIFO, device or socket); not replaced")
     folder = path.parent
     if folder.exists() and not folder.is_dir():
         raise InputError(f"cannot write to {folder}: it is a file, not a folder")
@@ -34,7 +41,7 @@ def atomic_write(path: str | Path, write: Callable[[Path], None]) -> Path:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    return path
+    return given
 
 
 def _read_umask() -> int:
