@@ -30,6 +30,22 @@ def test_registered_with_gymnasium():
     assert env.unwrapped.params.dt * 150 == pytest.approx(15.0)
 
 
+def test_the_mjcf_geometry_comes_from_the_params():
+    import mujoco
+
+    from competency.envs.pusher import PusherParams, observe
+
+    for p in (PusherParams(), PusherParams(link=0.12, tip=0.14, arm_radius=0.015)):
+        m = mujoco.MjModel.from_xml_string(p.xml())
+        d = mujoco.MjData(m)
+        d.qpos[:2] = (0.7, -1.2)
+        mujoco.mj_forward(m, d)
+        fk = observe(d.qpos[None, :4], d.qvel[None, :4], p)[0, :2]
+        np.testing.assert_allclose(d.xpos[m.body("fingertip").id, :2], fk, atol=1e-9)
+        for geom in ("link0", "link1", "fingertip"):
+            assert m.geom(geom).size[0] == pytest.approx(p.arm_radius)
+
+
 def test_observation_is_the_papers_twelve_numbers_from_mujoco():
     env = PusherEnv()
     rng = np.random.default_rng(0)

@@ -45,13 +45,15 @@ PUSHER_XML = """
     <geom name="wallE" type="box" pos="{wall} 0 .01" size=".01 {outer} .02"/>
     <geom name="root" type="cylinder" fromto="0 0 0 0 0 0.02" size=".011"/>
     <body name="body0" pos="0 0 .01">
-      <geom name="link0" type="capsule" fromto="0 0 0 0.1 0 0" size=".01" contype="1"/>
+      <geom name="link0" type="capsule" fromto="0 0 0 {link} 0 0" size="{arm_radius}"
+            contype="1"/>
       <joint name="joint0" type="hinge" axis="0 0 1" pos="0 0 0" limited="false"/>
-      <body name="body1" pos="0.1 0 0">
+      <body name="body1" pos="{link} 0 0">
         <joint name="joint1" type="hinge" axis="0 0 1" pos="0 0 0" range="-{elbow} {elbow}"/>
-        <geom name="link1" type="capsule" fromto="0 0 0 0.1 0 0" size=".01" contype="1"/>
-        <body name="fingertip" pos="0.11 0 0">
-          <geom name="fingertip" type="sphere" pos="0 0 0" size=".01" contype="1"/>
+        <geom name="link1" type="capsule" fromto="0 0 0 {link} 0 0" size="{arm_radius}"
+              contype="1"/>
+        <body name="fingertip" pos="{tip} 0 0">
+          <geom name="fingertip" type="sphere" pos="0 0 0" size="{arm_radius}" contype="1"/>
         </body>
       </body>
     </body>
@@ -88,7 +90,7 @@ class PusherParams:
     horizon: int = 150
     """Env steps of an episode: 15 s."""
     link: float = 0.1
-    """Length of the upper arm, m (the fingertip sits 0.11 m past the elbow)."""
+    """Length of each of the two links, m (the fingertip sits `tip` past the elbow)."""
     tip: float = 0.11
     """Elbow to fingertip, m."""
     arm_radius: float = 0.01
@@ -126,8 +128,14 @@ class PusherParams:
         return self.arena - self.ball_radius
 
     def xml(self) -> str:
+        """The MJCF model of these parameters: the arm's geometry, the ball and the arena
+        come from here alone, so MuJoCo and the forward kinematics (`observe`) and the
+        contact outcome agree."""
         return PUSHER_XML.format(
             timestep=self.timestep,
+            link=self.link,
+            tip=self.tip,
+            arm_radius=self.arm_radius,
             elbow=self.elbow_limit,
             reach=self.reach,
             ball_radius=self.ball_radius,

@@ -36,6 +36,10 @@ from competency.types import check_params, missing_params
 DEFAULT_SIGMA = 0.9
 """PDDM's sampling std, where neither the config nor the task sets one."""
 
+CPU_ROWS, GPU_ROWS = 16384, 2**20
+"""Candidate sequences scored together at most (``max_rows`` unset): a CPU is fastest at a
+few thousand rows, a GPU wants far more."""
+
 Reward = Callable[..., Tensor]
 """``reward(states[k, M, H, S], actions[k, M, H, A], **params) -> [k, M, H]`` per-step
 rewards; each task parameter ``[k, P]`` arrives as ``[k, 1, 1, P]`` (the Pusher's target)."""
@@ -156,7 +160,7 @@ class MPCPolicy:
         state = map_state_s(carry.model_state, obs)
         # warm start: shift the previous mean one step, repeat its last action
         mean = torch.cat([carry.mean[:, 1:], carry.mean[:, -1:]], 1)  # [K, H, A]
-        max_rows = c.max_rows or (2**20 if obs.device.type == "cuda" else 16384)
+        max_rows = c.max_rows or (GPU_ROWS if obs.device.type == "cuda" else CPU_ROWS)
         per_chunk = max(1, max_rows // c.candidates)
         new_mean = torch.empty_like(mean)
         for i in range(0, K, per_chunk):
