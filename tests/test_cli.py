@@ -291,3 +291,39 @@ def test_assess_and_evaluate_with_one_preset_assess_one_agent(workdir, monkeypat
     r = runner.invoke(app, ["evaluate", *given, *args, "--out", str(report)])
     assert r.exit_code == 0, r.output
     assert "Agent `mpc`" in (report / "report.md").read_text()
+
+
+def test_the_readmes_own_task_is_assessed_and_evaluated_from_the_command_line(tmp_path):
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    block = readme.split("<!-- user task: start -->")[1].split("<!-- user task: end -->")[0]
+    (tmp_path / "my_task.py").write_text(block.split("```python\n")[1].split("```")[0])
+    tiny = ("--preset", "tiny")
+    commands = [
+        ("collect", "--task", "my_task:pendulum", "--out", "pendulum.npz", *tiny),
+        ("train", "pendulum.npz", "--model", "rvae", "--out", "pendulum-rvae.pt", *tiny),
+        ("assess", "pendulum-rvae.pt", "--task", "my_task:pendulum", "--instance", "3", *tiny),
+        ("evaluate", "--task", "my_task:pendulum", "--out", "pendulum-report", *tiny),
+    ]
+    out = {}
+    for args in commands:
+        r = run(*args, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        out[args[0]] = r.stdout
+    assert "with agent pd" in out["assess"] and "time spent upright: median" in out["assess"]
+    assert "that the pendulum is upright after 3 s" in out["evaluate"]
+    assert "Oracle" in out["evaluate"]
+    results = json.loads((tmp_path / "pendulum-report" / "results.json").read_text())
+    assert results["task"] == "pendulum-upright" and set(results["models"]) == {
+        "rvae",
+        "rnn",
+        "mlp",
+    }
+    for ref, message in (
+        ("my_task", "must read module:attr"),
+        ("nowhere:task", "cannot import nowhere"),
+        ("my_task:missing", "has no attribute 'missing'"),
+        ("my_task:DT", "is a float, not a competency Task"),
+    ):
+        r = run("evaluate", "--task", ref, *tiny, cwd=tmp_path)
+        assert r.returncode == 1 and message in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1

@@ -16,7 +16,14 @@ import numpy as np
 from scipy.stats import binomtest
 
 from competency.errors import InputError
-from competency.types import Forecast, Params, Trajectories, align_params, missing_params
+from competency.types import (
+    Forecast,
+    Params,
+    Trajectories,
+    align_params,
+    missing_params,
+    task_only,
+)
 
 CriterionFn = Callable[..., np.ndarray]
 """``fn(obs, actions, **params) -> [...]``."""
@@ -192,9 +199,9 @@ def statements(fc: Forecast, criterion: Criterion) -> list[Statement]:
 
 def state_text(s0: np.ndarray, params: Params) -> str:
     """``(0.100, 0.000, ...), target (0.100, -0.100)``: a starting state ``[S]`` and its task
-    parameters (name -> ``[1, P]``) in words."""
+    parameters (name -> ``[1, P]``, the env's `SIM_STATE` left out) in words."""
     text = f"({', '.join(f'{v:.3f}' for v in s0)})"
-    for name, v in params.items():
+    for name, v in task_only(params).items():
         text += f", {name} ({', '.join(f'{x:.3f}' for x in np.ravel(v))})"
     return text
 
