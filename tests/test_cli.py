@@ -303,6 +303,7 @@ def test_the_readmes_own_task_is_assessed_and_evaluated_from_the_command_line(tm
         ("train", "pendulum.npz", "--model", "rvae", "--out", "pendulum-rvae.pt", *tiny),
         ("assess", "pendulum-rvae.pt", "--task", "my_task:pendulum", "--instance", "3", *tiny),
         ("evaluate", "--task", "my_task:pendulum", "--out", "pendulum-report", *tiny),
+        ("reproduce", "--task", "my_task:pendulum", "--out", "reproduced", *tiny),
     ]
     out = {}
     for args in commands:
@@ -312,6 +313,9 @@ def test_the_readmes_own_task_is_assessed_and_evaluated_from_the_command_line(tm
     assert "with agent pd" in out["assess"] and "time spent upright: median" in out["assess"]
     assert "that the pendulum is upright after 3 s" in out["evaluate"]
     assert "Oracle" in out["evaluate"]
+    report = (tmp_path / "reproduced" / "report.md").read_text()
+    assert "## pendulum-upright" in report and "| pendulum-upright |" in report
+    assert "## CartPole" not in report  # --task alone: only the user's task
     results = json.loads((tmp_path / "pendulum-report" / "results.json").read_text())
     assert results["task"] == "pendulum-upright" and set(results["models"]) == {
         "rvae",

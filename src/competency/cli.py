@@ -244,12 +244,11 @@ def histogram(
 @app.command("reproduce")
 def reproduce_cmd(
     preset: PresetOpt = "quick",
-    out: Annotated[
-        Path, typer.Option(help="Folder of every stage's artefacts and the report.")
-    ] = Path("reproduce"),
+    out: Annotated[Path, typer.Option(help="Folder of stages and report.")] = Path("reproduce"),
     variant: Annotated[
         list[str] | None, typer.Option(help="Only these variants (repeatable); default: all five.")
     ] = None,
+    task: Annotated[list[str] | None, typer.Option(help="Tasks of your own, module:attr.")] = None,
     seed: Seed = 0,
     device: Device = "cpu",
 ) -> None:
@@ -257,9 +256,9 @@ def reproduce_cmd(
     ground truth with the agent in the loop, forecasts, tables, figures, an HTML report.
     Stages are cached under OUT: a rerun (after a kill, say) skips what is finished."""
     inputs.seed_everything(seed)
-    p, dev, variants = get_preset(preset), inputs.device(device), tuple(variant or VARIANTS)
-    command = f"competency {' '.join(sys.argv[1:])}"
-    path = reproduce(p, out, seed, dev, variants, command=command, log=_say)
+    p, dev = get_preset(preset), inputs.device(device)
+    tasks = [*(variant or ([] if task else VARIANTS)), *(inputs.task("", t) for t in task or [])]
+    path = reproduce(p, out, seed, dev, tasks, f"competency {' '.join(sys.argv[1:])}", _say)
     _say(f"report -> {path} and {path.with_suffix('.html')}")
 
 

@@ -22,7 +22,7 @@ from competency.experiment import load_truth, run_variant, save_truth
 from competency.presets import Preset
 from competency.report.paper import write_paper_report
 from competency.stages import Stages
-from competency.tasks import ENVIRONMENTS, VARIANTS
+from competency.tasks import ENVIRONMENTS, VARIANTS, Task
 
 __all__ = ["ENVIRONMENTS", "VARIANTS", "reproduce"]
 
@@ -35,14 +35,15 @@ def reproduce(
     out: str | Path,
     seed: int = 0,
     device: str | torch.device = "cpu",
-    variants: Sequence[str] = VARIANTS,
+    variants: Sequence[str | Task] = VARIANTS,
     command: str = "",
     log: Callable[[str], None] = print,
 ) -> Path:
-    """Run (or resume) every stage of every variant under ``out`` and write the report;
-    returns the Markdown summary's path."""
+    """Run (or resume) every stage of every variant (a paper variant's name, or a `Task` of
+    your own, reported after the paper's) under ``out`` and write the report; returns the
+    Markdown summary's path."""
     for v in variants:
-        if v not in VARIANTS:
+        if isinstance(v, str) and v not in VARIANTS:
             raise unknown("variant", v, VARIANTS)
     if not variants:
         raise InputError("reproduce needs at least one variant")
@@ -54,7 +55,8 @@ def reproduce(
     t0 = time.perf_counter()
     results = {}
     for i, v in enumerate(variants):
-        log(f"[{i + 1}/{len(variants)}] {v}")
-        results[v] = run_variant(v, preset, stages, seed, device)
+        name = v if isinstance(v, str) else v.name
+        log(f"[{i + 1}/{len(variants)}] {name}")
+        results[name] = run_variant(v, preset, stages, seed, device)
     wall = time.perf_counter() - t0
     return write_paper_report(results, out, preset, seed, device, command, wall, stages)

@@ -41,7 +41,7 @@ from competency.report import (
     write_results,
 )
 from competency.stages import Stages
-from competency.tasks import ENVIRONMENTS, get_task
+from competency.tasks import ENVIRONMENTS
 from competency.version import __version__
 
 
@@ -239,7 +239,9 @@ def write_paper_report(
         "oracle is the floor: the mean over instances of an unbiased estimate of p(1 - p) "
         "from the R real rollouts.",
     ]
-    for env, variants in ENVIRONMENTS.items():
+    paper = {v for vs in ENVIRONMENTS.values() for v in vs}
+    groups = {**ENVIRONMENTS, **{v: (v,) for v in results if v not in paper}}
+    for env, variants in groups.items():
         variants = [v for v in variants if v in results]
         if not variants:
             continue
@@ -279,7 +281,7 @@ def write_paper_report(
             if r.outcomes is not None:
                 figure = outcome_figure(r.setup.task, r.outcomes, out / v / "outcomes.png")
                 md.append(f"![outcomes {v}]({v}/{figure.name})")
-            lines = _statements(ev, get_task(v).success.description)
+            lines = _statements(ev, r.setup.task.success.description)
             md.append("```\n" + "\n".join(lines) + "\n```")
     text = "\n\n".join(md) + "\n"
     path = atomic_write(out / "report.md", lambda tmp: tmp.write_text(text))
