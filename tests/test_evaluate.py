@@ -112,3 +112,19 @@ def test_the_paired_interval_sees_a_small_shared_shift_that_unpaired_intervals_m
     assert a_hi > b_lo  # unpaired intervals overlap
     with pytest.raises(cp.InputError, match="same length"):
         cp.paired_interval(a, b[:10])
+
+
+def test_calibration_bins_count_each_bin_with_its_wilson_interval_and_its_reruns():
+    from competency.evaluate import calibration_bins
+    from competency.outcomes import interval
+
+    f = np.array([0.05, 0.05, 0.95, 0.95, 0.97])
+    o = np.array([0, 1, 1, 1, 1])
+    k = np.array([1, 2, 4, 3, 4])
+    bins = calibration_bins(f, o, k, n_real=4)
+    np.testing.assert_allclose(bins.forecast, [0.05, (0.95 + 0.95 + 0.97) / 3])
+    np.testing.assert_allclose(bins.frequency, [0.5, 1.0])
+    assert bins.count.tolist() == [2, 3]
+    np.testing.assert_allclose([bins.low[0], bins.high[0]], interval(1, 2))
+    assert bins.low[1] < 1.0 == bins.high[1]  # 3 of 3 is not certainty
+    np.testing.assert_allclose(bins.rerun_frequency, [3 / 8, 11 / 12])

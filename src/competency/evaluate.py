@@ -14,6 +14,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -27,13 +28,16 @@ from competency.envs import EnvLike
 from competency.errors import InputError
 from competency.forecast import forecast
 from competency.models.base import WorldModel
-from competency.outcomes import Criterion, CriterionFn, met, probability, values
+from competency.outcomes import Criterion, CriterionFn, interval, met, probability, values
 from competency.policies.base import Policy, check_actions, reset_policy
 from competency.tasks import Task
 from competency.types import Params, Trajectories
 
 MAX_ROWS = 20_000
 """Real episodes stepped together at most."""
+
+CALIBRATION_BINS = 10
+"""Equal-width bins of forecast probability for ECE and reliability diagrams."""
 
 UNCERTAIN = (0.05, 0.95)
 """An instance is uncertain when its true probability lies strictly between these."""
@@ -204,7 +208,9 @@ def paired_interval(
     return float(d.mean()), float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))
 
 
-def expected_calibration_error(p: np.ndarray, o: np.ndarray, n_bins: int = 10) -> float:
+def expected_calibration_error(
+    p: np.ndarray, o: np.ndarray, n_bins: int = CALIBRATION_BINS
+) -> float:
     """Bin-weighted mean |observed frequency - mean forecast| over equal-width bins."""
     bins = np.minimum((p * n_bins).astype(int), n_bins - 1)
     ece = 0.0
@@ -212,6 +218,42 @@ def expected_calibration_error(p: np.ndarray, o: np.ndarray, n_bins: int = 10) -
         sel = bins == b
         ece += sel.mean() * abs(o[sel].mean() - p[sel].mean())
     return float(ece)
+
+
+class CalibrationBins(NamedTuple):
+    """A reliability diagram's non-empty bins, ``[K]`` each (`calibration_bins`)."""
+
+    forecast: np.ndarray
+    """Mean forecast probability of the bin's instances."""
+    frequency: np.ndarray
+    """Fraction of the bin's scored runs that succeeded."""
+    count: np.ndarray
+    """Instances in the bin."""
+    low: np.ndarray
+    """95% Wilson interval of ``frequency``, lower end ..."""
+    high: np.ndarray
+    """... and upper end."""
+    rerun_frequency: np.ndarray
+    """Fraction of the bin's R re-runs per instance that succeeded: the same curve against
+    R outcomes per instance instead of one, far less noisy."""
+
+
+def calibration_bins(
+    f: np.ndarray, o: np.ndarray, k: np.ndarray, n_real: int, n_bins: int = CALIBRATION_BINS
+) -> CalibrationBins:
+    """The reliability diagram of forecasts ``f [B]`` over ``n_bins`` equal-width bins:
+    against the scored outcomes ``o [B]`` with each bin's count and Wilson interval, and
+    against the re-runs' ``k [B]`` successes of ``n_real``."""
+    f, o, k = np.asarray(f, np.float64), np.asarray(o, np.float64), np.asarray(k, np.float64)
+    which = np.minimum((f * n_bins).astype(int), n_bins - 1)
+    rows = []
+    for b in np.unique(which):
+        sel = which == b
+        n, hits = int(sel.sum()), int(o[sel].sum())
+        low, high = interval(hits, n)
+        rows.append((f[sel].mean(), hits / n, n, low, high, k[sel].sum() / (n * n_real)))
+    forecast, frequency, count, low, high, rerun = (np.array(c) for c in zip(*rows, strict=True))
+    return CalibrationBins(forecast, frequency, count.astype(np.int64), low, high, rerun)
 
 
 @dataclass
@@ -362,7 +404,7 @@ def score_probabilities(
     f = np.asarray(f, np.float64)
     o = ev.outcomes.astype(np.float64)
     sq = (f - o) ** 2
-    frac, mean_pred = calibration_curve(o, f, n_bins=10, strategy="uniform")
+    frac, mean_pred = calibration_curve(o, f, n_bins=CALIBRATION_BINS, strategy="uniform")
     score = ModelScore(
         name,
         f,

@@ -18,9 +18,11 @@ from rich.table import Table  # noqa: E402
 
 from competency._io import atomic_write  # noqa: E402
 from competency.evaluate import (  # noqa: E402
+    CALIBRATION_BINS,
     UNCERTAIN,
     Evaluation,
     bootstrap_interval,
+    calibration_bins,
     paired_interval,
     rerun_brier,
     uncertain_fraction,
@@ -191,20 +193,39 @@ def table_markdown(ev: Evaluation) -> str:
 
 
 def calibration_plot(ev: Evaluation, path: Path) -> Path:
-    """Reliability diagram of every model, with the diagonal (paper Figure 4)."""
-    fig, ax = plt.subplots(figsize=(5, 5))
+    """Reliability diagram of every model (paper Figure 4): per bin of forecasts, the
+    observed frequency of success in the scored runs with its 95% Wilson interval and a
+    marker whose area grows with the bin's instances, and (dashed) the frequency in the
+    R re-runs, far less noisy; beneath, the instances per bin."""
+    fig, (ax, counts) = plt.subplots(
+        2, 1, figsize=(5, 6.2), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
+    )
     ax.plot([0, 1], [0, 1], "k-", lw=1, label="perfectly calibrated")
-    for s in ev.scores.values():
-        pred, frac = s.calibration
-        ax.plot(pred, frac, "o-", label=f"{MODEL_NAMES.get(s.model, s.model)} ({s.brier:.3f})")
+    edges = np.linspace(0, 1, CALIBRATION_BINS + 1)
+    for i, s in enumerate(ev.scores.values()):
+        bins = calibration_bins(s.probabilities, ev.outcomes, ev.true_successes, ev.n_real)
+        color = f"C{i}"
+        error = np.stack([bins.frequency - bins.low, bins.high - bins.frequency])
+        ax.errorbar(bins.forecast, bins.frequency, error, color=color, lw=1, capsize=2, alpha=0.6)
+        ax.scatter(
+            bins.forecast,
+            bins.frequency,
+            s=12 + 120 * bins.count / bins.count.max(),
+            color=color,
+            zorder=3,
+            label=f"{model_name(s.model)} ({s.brier:.3f})",
+        )
+        ax.plot(bins.forecast, bins.rerun_frequency, "--", color=color, lw=1.5)
+        counts.hist(s.probabilities, bins=edges, histtype="step", color=color, lw=1.5)
+    ax.plot([], [], "k--", lw=1.5, label=f"dashed: in the {ev.n_real} re-runs")
     ax.set(
-        xlabel="forecast probability of success",
         ylabel="observed frequency of success",
         xlim=(0, 1),
-        ylim=(0, 1),
-        title=f"Calibration: {ev.task}",
+        ylim=(-0.02, 1.02),
+        title=f"Calibration: {ev.task}\nbars: 95% Wilson intervals; area: instances per bin",
     )
-    ax.legend(loc="upper left", fontsize=8)
+    ax.legend(loc="upper left", fontsize=7)
+    counts.set(xlabel="forecast probability of success", ylabel="instances")
     fig.tight_layout()
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
     plt.close(fig)
