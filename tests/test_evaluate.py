@@ -72,9 +72,13 @@ def test_stochastic_variant_spreads_the_true_probabilities(task):
 def test_trained_models_are_scored_against_the_truth(trained, task):
     ev = ground_truth(task, task.make_agent(), n_instances=6, n_real=4)
     for m in trained.values():
-        s = score_model(ev, task, m, task.make_agent(), n_samples=4)
+        s = score_model(ev, task, m, task.make_agent(), n_samples=4, name=m.kind)
         assert 0.0 <= s.brier <= 1.0 and s.probabilities.shape == (6,)
         assert s.brier_interval[0] <= s.brier <= s.brier_interval[1]
+        scored = ev.with_score(s)
+        assert s.model not in ev.scores and scored.n_samples == 4  # ev is left as it was
+        assert len(scored.scores) == len(ev.scores) + 1
+        ev = scored
     assert [r["model"] for r in ev.table()] == [*trained, "oracle"]
 
 

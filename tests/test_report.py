@@ -25,7 +25,7 @@ def hand_made(forecasts: dict[str, list[float]], k: list[int]) -> Evaluation:
     ev = Evaluation("hand", "none", np.arange(B), np.zeros((B, 1)), k > R / 2, k, R, 0, 0.0)
     ev.oracle = cp.oracle_brier(k, R)
     for kind, f in forecasts.items():
-        score_probabilities(ev, np.asarray(f), kind, n_samples=10)
+        ev = ev.with_score(score_probabilities(ev, np.asarray(f), kind, n_samples=10))
     return ev
 
 

@@ -5,8 +5,8 @@ from competency import policies
 from competency.data import collect, load_trajectories, save_trajectories
 from competency.envs import register_envs
 from competency.errors import CompetencyError, FileFormatError, InputError, UnknownNameError
-from competency.evaluate import brier_score, oracle_brier, paired_interval, rerun_brier, rollout
 from competency.forecast import forecast
+from competency.metrics import brier_score, oracle_brier, paired_interval, rerun_brier
 from competency.models import MODELS, DivergenceError, load_model, make_model, train
 from competency.outcomes import (
     Criterion,
@@ -17,6 +17,7 @@ from competency.outcomes import (
     statements,
     values,
 )
+from competency.rollout import rollout
 from competency.tasks import TASKS, Task, get_task
 from competency.types import Forecast, Trajectories
 from competency.version import __version__

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import zipfile
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -337,19 +337,19 @@ def run_variant(
             path,
         ),
     )
-    ev = load_truth(truth_path)
+    truth = ev = load_truth(truth_path)
     for name, model in setup.models.items():
 
         def make(out: Path, model: WorldModel = model) -> None:
             fc = forecast(
                 model,
                 setup.policy,
-                ev.s0,
+                truth.s0,
                 task.horizon,
                 preset.n_samples,
                 seed,
                 device=device,
-                params=ev.params,
+                params=truth.params,
                 progress=True,
             )
             f = probability(fc, task.success)
@@ -369,11 +369,12 @@ def run_variant(
             make,
         )
         f = np.load(score_path, allow_pickle=False)
-        score_probabilities(ev, f, name, preset.n_samples, stages.seconds[stage], seed)
+        ev = ev.with_score(
+            score_probabilities(ev, f, name, preset.n_samples, stages.seconds[stage], seed)
+        )
     prefix = task.name + "/"
-    ev.seconds = {
-        k.removeprefix(prefix): v for k, v in stages.seconds.items() if k.startswith(prefix)
-    }
+    seconds = {k.removeprefix(prefix): v for k, v in stages.seconds.items() if k.startswith(prefix)}
+    ev = replace(ev, seconds=seconds)
     result = VariantResult(ev, setup)
     if outcomes if outcomes is not None else len(task.outcomes) > 1:
         which = int(np.argmin(np.abs(ev.true_p - 0.5)))
