@@ -18,7 +18,7 @@ from competency import inputs, report
 from competency.data import collect as collect_data
 from competency.data import load_trajectories, save_trajectories
 from competency.errors import CompetencyError, InputError, unknown
-from competency.experiment import instance_statements, outcome_stage, prepare, run_variant
+from competency.experiment import Given, instance_statements, outcome_stage, prepare, run_variant
 from competency.forecast import forecast
 from competency.models import MODELS, load_model, make_model, train
 from competency.outcomes import spread, state_text, statements, values
@@ -156,7 +156,7 @@ def assess(
     the_task = inputs.task_of(m, model, variant, task)
     s0, params = inputs.start(the_task, m.state_dim, state, param, instance)
     with store(stages, _say) as cache:
-        setup = prepare(the_task, p, cache, seed, dev, agent=agent, checkpoints=[], planner=planner)
+        setup = prepare(the_task, p, cache, seed, dev, given=Given(agent, [], planner))
     fc = forecast(
         m, setup.policy, s0[None], the_task.horizon, samples, seed, device=dev, params=params
     )
@@ -189,9 +189,7 @@ def evaluate(
     p = inputs.sized(get_preset(preset), n_instances=instances, n_samples=samples, n_real=real)
     t0 = time.perf_counter()
     with store(stages, _say) as cache:
-        result = run_variant(
-            the_task, p, cache, seed, dev, agent=agent, checkpoints=model, planner=planner
-        )
+        result = run_variant(the_task, p, cache, seed, dev, given=Given(agent, model, planner))
     ev, wall = result.evaluation, time.perf_counter() - t0
     console.print(report.rich_table(ev))
     console.print(report.summary_line(ev, f"wall time {wall:.0f} s on {dev}"))
@@ -230,10 +228,8 @@ def histogram(
         raise InputError(f"--instance is a reset seed in [0, 2^32), got {instance}")
     t0 = time.perf_counter()
     with store(stages, _say) as cache:
-        setup = prepare(
-            the_task, p, cache, seed, dev, agent=agent, checkpoints=model, planner=planner
-        )
-        drawn = outcome_stage(setup, cache, instance, real, samples, seed, dev)
+        setup = prepare(the_task, p, cache, seed, dev, given=Given(agent, model, planner))
+        drawn = outcome_stage(setup, cache, instance, real, samples)
     path = report.outcome_figure(the_task, drawn, out)
     for line in report.median_lines(the_task, drawn):
         _say(line)

@@ -38,6 +38,18 @@ from competency.tasks import PLANNING_AGENTS, Task, get_task
 from competency.types import Params
 
 
+@dataclass(frozen=True)
+class Given:
+    """What a user brings to an experiment instead of the defaults."""
+
+    agent: str | None = None
+    """The task's agent to assess (default: `Task.agent_name`)."""
+    checkpoints: Sequence[Path] | None = None
+    """Trained world models to score instead of training the kinds asked for."""
+    planner: Path | None = None
+    """A trained planning model for a planning agent, instead of training one."""
+
+
 @dataclass
 class Setup:
     """What `prepare` made: the world models and the agent every later stage runs."""
@@ -53,6 +65,8 @@ class Setup:
     key: str
     """The key of the agent's runs: the env, the horizon, the agent, its resolved config,
     the planner's reward and the planning model's key."""
+    seed: int
+    device: torch.device
     planner: WorldModel | None = None
 
 
@@ -87,16 +101,14 @@ def prepare(
     seed: int = 0,
     device: str | torch.device = "cpu",
     kinds: Sequence[str] = COMPARED,
-    *,
-    agent: str | None = None,
-    checkpoints: Sequence[Path] | None = None,
-    planner: Path | None = None,
+    given: Given = Given(),
 ) -> Setup:
-    """The world models (trained, or loaded from ``checkpoints``) and the agent of ``task``
-    (`Task.build_agent`; a planning agent's RNN trained unless ``planner`` is given)."""
+    """The world models (trained, or the checkpoints ``given``) and the agent of ``task``
+    (`Task.build_agent`; a planning agent's RNN trained unless ``given``)."""
     task = get_task(task) if isinstance(task, str) else task
     device = torch.device(device)
-    agent = task.agent_name(preset, agent)
+    agent = task.agent_name(preset, given.agent)
+    checkpoints, planner = given.checkpoints, given.planner
     plans = agent in PLANNING_AGENTS
     made: list[tuple[Path, str]] = []
 
@@ -184,26 +196,21 @@ def prepare(
             "planner": plan_key,
         }
     )
-    return Setup(task, agent, policy, models, model_keys, key, plan)
+    return Setup(task, agent, policy, models, model_keys, key, seed, device, plan)
 
 
 def save_truth(ev: Evaluation, path: Path) -> None:
     """Write the ground truth of ``ev`` (``truth.npz``) atomically; `load_truth` reads it."""
     meta = {"task": ev.task, "agent": ev.agent, "n_real": ev.n_real, "oracle": ev.oracle}
-
-    def write(tmp: Path) -> None:
-        with open(tmp, "wb") as f:
-            np.savez(
-                f,
-                instance_seeds=ev.instance_seeds,
-                s0=ev.s0,
-                outcomes=ev.outcomes,
-                true_successes=ev.true_successes,
-                meta=np.array(json.dumps(meta)),
-                **param_arrays(ev.params),
-            )
-
-    atomic_write(path, write)
+    arrays = {
+        "instance_seeds": ev.instance_seeds,
+        "s0": ev.s0,
+        "outcomes": ev.outcomes,
+        "true_successes": ev.true_successes,
+        "meta": np.array(json.dumps(meta)),
+        **param_arrays(ev.params),
+    }
+    atomic_write(path, lambda tmp: _savez(tmp, arrays))
 
 
 def load_truth(path: Path) -> Evaluation:
@@ -233,17 +240,11 @@ def _file_name(name: str) -> str:
 
 
 def outcome_stage(
-    setup: Setup,
-    stages: Stages,
-    instance: int,
-    n_real: int,
-    n_samples: int,
-    seed: int = 0,
-    device: str | torch.device = "cpu",
+    setup: Setup, stages: Stages, instance: int, n_real: int, n_samples: int
 ) -> OutcomeSamples:
     """Every outcome of instance ``instance`` from ``n_real`` real runs and ``n_samples``
     forecasts of each model (`competency.evaluate.outcome_samples`), as a stage."""
-    task, device = setup.task, torch.device(device)
+    task, seed, device = setup.task, setup.seed, setup.device
     config = {
         "stage": "outcomes",
         "run": setup.key,
@@ -285,10 +286,7 @@ def run_variant(
     seed: int = 0,
     device: str | torch.device = "cpu",
     kinds: Sequence[str] = COMPARED,
-    *,
-    agent: str | None = None,
-    checkpoints: Sequence[Path] | None = None,
-    planner: Path | None = None,
+    given: Given = Given(),
     outcomes: bool | None = None,
 ) -> VariantResult:
     """Every stage of one task (see the module docstring), cached in ``stages``.
@@ -299,25 +297,13 @@ def run_variant(
         stages: where the artefacts live.
         seed: fixes every random stream.
         device: where models, planner and forecasts run.
-        kinds: the world models to train (unless ``checkpoints`` are given).
-        agent: the task's agent to assess (default: `Task.agent_name`).
-        checkpoints: trained world models to score instead of training ``kinds``.
-        planner: a trained planning model for a planning agent.
+        kinds: the world models to train (unless checkpoints are given).
+        given: the agent, checkpoints and planner a user brings (`Given`).
         outcomes: draw Figure 5's samples for the instance whose true probability is nearest
             a half (default: where the task has several outcomes).
     """
     device = torch.device(device)
-    setup = prepare(
-        task,
-        preset,
-        stages,
-        seed,
-        device,
-        kinds,
-        agent=agent,
-        checkpoints=checkpoints,
-        planner=planner,
-    )
+    setup = prepare(task, preset, stages, seed, device, kinds, given)
     task = setup.task
     truth_path, truth_key = stages.run(
         f"{task.name}/truth.npz",
@@ -379,9 +365,7 @@ def run_variant(
     if outcomes if outcomes is not None else len(task.outcomes) > 1:
         which = int(np.argmin(np.abs(ev.true_p - 0.5)))
         instance = int(ev.instance_seeds[which])
-        result.outcomes = outcome_stage(
-            setup, stages, instance, preset.n_real, preset.n_samples, seed, device
-        )
+        result.outcomes = outcome_stage(setup, stages, instance, preset.n_real, preset.n_samples)
     return result
 
 

@@ -1,9 +1,9 @@
 """Named presets that size every stage: ``tiny`` (tests, seconds), ``demo`` (the README's
-main job, about four minutes: ``cartpole-stochastic`` with the MPC agent, planning on a
-32-wide RNN), ``quick`` (`competency reproduce` on a 2-core CPU within an hour:
-five variants with the MPC agent, 160 instances, N = R = 20, a small planner),
-``cartpole-lqr`` (CartPole with the LQR agent at the paper's 1000 instances and N = R = 100,
-about 5 minutes), ``paper`` (the paper's sizes, the MPC agent at PDDM's M and H: GPU).
+main job: ``cartpole-stochastic`` with the MPC agent, planning on a 32-wide RNN),
+``quick`` (`competency reproduce` on a CPU: five variants with the MPC agent, 160
+instances, N = R = 20, a small planner), ``cartpole-lqr`` (CartPole with the LQR agent at
+the paper's 1000 instances and N = R = 100), ``paper`` (the paper's sizes, the MPC agent at
+PDDM's M and H: GPU). How long each takes, measured, is in the README.
 
 A preset holds each component's own config; library functions take only their component's.
 """
@@ -28,7 +28,7 @@ class Preset:
     collect_horizon: int
     """Steps per random-action episode (short: a randomly pushed pole soon lies far from
     upright, and data of a fallen or spinning pole teaches nothing about the regime the agent
-    keeps; 20 steps beat 30, 50 and 80, see the README)."""
+    keeps; the README compares lengths)."""
     train: TrainConfig
     """Training settings shared by the three models."""
     rvae: RVAEConfig = field(default_factory=RVAEConfig)
@@ -51,8 +51,8 @@ class Preset:
     """Planner settings when the agent is ``"mpc"``."""
     planner: RNNConfig = field(default_factory=lambda: RNNConfig(l1=True))
     """The MPC agent's planning RNN (its own, trained on the same data with another seed).
-    An absolute-error loss: with squared error the Pusher's resting ball drifted 4 cm in
-    8 planned steps, with absolute error 2 mm (median, on the agent's own trajectories)."""
+    An absolute-error loss, whose minimiser is the median: a ball at rest is predicted at
+    rest, where squared error lets it drift (measured in the README's Pusher section)."""
 
     def model_config(self, kind: str) -> object:
         """The config of model ``kind`` in this preset."""
@@ -65,8 +65,8 @@ class Preset:
 
 
 CPU_MPC = MPCConfig(horizon=8, candidates=50)
-"""A planner small enough for a CPU: it still keeps the pole up from Gymnasium's starting
-states in 100 of 100 episodes (PDDM's M = 500, H = 15 is GPU work inside a forecast)."""
+"""A planner small enough for a CPU that still keeps the pole up from Gymnasium's starting
+states (README, "Agents"; PDDM's M = 500, H = 15 is GPU work inside a forecast)."""
 
 QUICK = Preset(
     "quick",
@@ -80,7 +80,7 @@ QUICK = Preset(
     mpc=MPCConfig(horizon=8, candidates=32),
     planner=RNNConfig(hidden=64, head=64, l1=True),
 )
-"""`competency reproduce` on a 2-core CPU within an hour."""
+"""`competency reproduce` on a CPU (its time: README, "Reproducing the paper")."""
 
 PRESETS: dict[str, Preset] = {
     p.name: p

@@ -302,7 +302,7 @@ def _pusher_task(
             **params,
             "target": check_target(params["target"], p).astype(np.float32),
         },
-        planner_sigma=0.3,  # true-simulator MPC: 63% at 0.3, 40% at 0.5, 13% at 0.9
+        planner_sigma=0.3,  # gentler candidates for the gear-200 arm (README, "Agents")
         summary=summary,
     )
 
