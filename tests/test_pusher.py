@@ -243,12 +243,13 @@ def test_a_pusher_target_outside_the_arena_is_refused_by_forecast_and_env():
 
 
 def test_pusher_end_to_end_with_the_mpc_agent_on_the_tiny_preset(tiny, tmp_path):
-    from competency.experiment import run_variant
+    from competency.experiment import prepare, run_variant
     from competency.stages import Stages
 
     task = cp.get_task("pusher-partially-observable")
     preset = replace(tiny, n_instances=3, n_real=2, n_samples=2)
-    result = run_variant(task, preset, Stages(tmp_path, log=lambda line: None), outcomes=False)
+    stages = Stages(tmp_path, log=lambda line: None)
+    result = run_variant(prepare(task, preset, stages), stages, outcomes=False)
     ev = result.evaluation
     assert ev.agent == "mpc" and ev.params["target"].shape == (3, 2)
     assert set(ev.scores) == {"rvae", "rnn", "mlp"}

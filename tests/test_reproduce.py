@@ -69,7 +69,9 @@ def test_a_killed_run_resumes_without_redoing_finished_stages(tmp_path, small, m
 
 def test_the_tables_hold_every_model_and_the_oracle(tmp_path, small):
     stages = Stages(tmp_path, log=lambda line: None)
-    result = experiment.run_variant("cartpole-deterministic", small, stages)
+    result = experiment.run_variant(
+        experiment.prepare("cartpole-deterministic", small, stages), stages
+    )
     ev = result.evaluation
     assert set(ev.scores) == {"rvae", "rnn", "mlp"} and ev.oracle >= 0
     for s in ev.scores.values():
@@ -96,7 +98,8 @@ def test_the_tables_hold_every_model_and_the_oracle(tmp_path, small):
 
 def test_the_tables_survive_a_missing_model_and_an_extra_kind(tmp_path, small):
     stages = Stages(tmp_path, log=lambda line: None)
-    result = experiment.run_variant("cartpole-stochastic", small, stages, kinds=("rvae", "mlp"))
+    setup = experiment.prepare("cartpole-stochastic", small, stages, kinds=("rvae", "mlp"))
+    result = experiment.run_variant(setup, stages)
     ev = result.evaluation
     ev.scores["rvae-x"] = replace(ev.scores["rvae"], model="rvae-x")  # no display name
     tables = _env_tables({"cartpole-stochastic": result}, "CartPole", ["cartpole-stochastic"])
@@ -129,7 +132,7 @@ def test_a_changed_resolved_config_remakes_exactly_the_stages_that_depend_on_it(
 
     def ran(t, p=preset):
         stages = Stages(tmp_path, log=lambda line: None)
-        experiment.run_variant(t, p, stages)
+        experiment.run_variant(experiment.prepare(t, p, stages), stages)
         return set(stages.ran)
 
     v = "cartpole-stochastic/"

@@ -189,7 +189,8 @@ def evaluate(
     p = inputs.sized(get_preset(preset), n_instances=instances, n_samples=samples, n_real=real)
     t0 = time.perf_counter()
     with store(stages, _say) as cache:
-        result = run_variant(the_task, p, cache, seed, dev, given=Given(agent, model, planner))
+        setup = prepare(the_task, p, cache, seed, dev, given=Given(agent, model, planner))
+        result = run_variant(setup, cache)
     ev, wall = result.evaluation, time.perf_counter() - t0
     console.print(report.rich_table(ev))
     console.print(report.summary_line(ev, f"wall time {wall:.0f} s on {dev}"))

@@ -1,5 +1,6 @@
 """One experiment behind every command: `prepare` the world models and the agent, then
-`run_variant` draws the ground truth and scores every model on it.
+`run_variant` draws the ground truth and scores every model on it
+(``run_variant(prepare(task, preset, stages), stages)``).
 
 Per task: collect random-action data; train the world models and, for a planning agent, its
 planning RNN on the same data with its own seed (paper section III-B); draw the instances and
@@ -65,6 +66,8 @@ class Setup:
     key: str
     """The key of the agent's runs: the env, the horizon, the agent, its resolved config,
     the planner's reward and the planning model's key."""
+    preset: Preset
+    """The sizes of every stage."""
     seed: int
     device: torch.device
     planner: WorldModel | None = None
@@ -196,7 +199,7 @@ def prepare(
             "planner": plan_key,
         }
     )
-    return Setup(task, agent, policy, models, model_keys, key, seed, device, plan)
+    return Setup(task, agent, policy, models, model_keys, key, preset, seed, device, plan)
 
 
 def save_truth(ev: Evaluation, path: Path) -> None:
@@ -279,31 +282,12 @@ def _savez(tmp: Path, arrays: dict[str, np.ndarray]) -> None:
         np.savez(f, **arrays)
 
 
-def run_variant(
-    task: Task | str,
-    preset: Preset,
-    stages: Stages,
-    seed: int = 0,
-    device: str | torch.device = "cpu",
-    kinds: Sequence[str] = COMPARED,
-    given: Given = Given(),
-    outcomes: bool | None = None,
-) -> VariantResult:
-    """Every stage of one task (see the module docstring), cached in ``stages``.
-
-    Args:
-        task: the task, or a variant's name.
-        preset: sizes of data, models, agent and evaluation.
-        stages: where the artefacts live.
-        seed: fixes every random stream.
-        device: where models, planner and forecasts run.
-        kinds: the world models to train (unless checkpoints are given).
-        given: the agent, checkpoints and planner a user brings (`Given`).
-        outcomes: draw Figure 5's samples for the instance whose true probability is nearest
-            a half (default: where the task has several outcomes).
-    """
-    device = torch.device(device)
-    setup = prepare(task, preset, stages, seed, device, kinds, given)
+def run_variant(setup: Setup, stages: Stages, outcomes: bool | None = None) -> VariantResult:
+    """The ground truth of a prepared experiment (`prepare`), every model's forecasts and
+    scores, and Figure 5's samples for the instance whose true probability is nearest a half
+    (``outcomes``; default: where the task has several outcomes), each a stage in
+    ``stages`` (the store `prepare` used)."""
+    preset, seed, device = setup.preset, setup.seed, setup.device
     task = setup.task
     truth_path, truth_key = stages.run(
         f"{task.name}/truth.npz",

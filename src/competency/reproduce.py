@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 
 from competency.errors import InputError, unknown
-from competency.experiment import load_truth, run_variant, save_truth
+from competency.experiment import load_truth, prepare, run_variant, save_truth
 from competency.presets import Preset
 from competency.report.paper import write_paper_report
 from competency.stages import Stages
@@ -57,6 +57,6 @@ def reproduce(
     for i, v in enumerate(variants):
         name = v if isinstance(v, str) else v.name
         log(f"[{i + 1}/{len(variants)}] {name}")
-        results[name] = run_variant(v, preset, stages, seed, device)
+        results[name] = run_variant(prepare(v, preset, stages, seed, device), stages)
     wall = time.perf_counter() - t0
     return write_paper_report(results, out, preset, seed, device, command, wall, stages)
