@@ -331,3 +331,19 @@ def test_the_readmes_own_task_is_assessed_and_evaluated_from_the_command_line(tm
         r = run("evaluate", "--task", ref, *tiny, cwd=tmp_path)
         assert r.returncode == 1 and message in r.stderr, r.stderr
         assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_evaluate_keeps_its_stages_with_stages_and_reuses_them(workdir):
+    args = ("evaluate", "--preset", "tiny", "--model", "rvae.pt", "--stages", "kept")
+    first = run(*args, "--out", "kept-report", cwd=workdir)
+    assert first.returncode == 0, first.stderr
+    assert (workdir / "kept" / "cartpole-stochastic" / "truth.npz").exists()
+    again = run(*args, cwd=workdir)
+    assert again.returncode == 0, again.stderr
+    assert "truth.npz: done already" in again.stdout and " ..." not in again.stdout
+    table = [line for line in first.stdout.splitlines() if line.startswith("│ Recurrent")]
+    assert (
+        table
+        and table[0][:40]
+        == next(line for line in again.stdout.splitlines() if line.startswith("│ Recurrent"))[:40]
+    )

@@ -269,15 +269,7 @@ def demo(
 ) -> None:
     """The README's main job: train the three models on cartpole-stochastic, print the Brier
     table with the oracle, statements for two starting states, and write a report."""
-    evaluate(
-        "cartpole-stochastic",
-        preset=preset,
-        out=out,
-        agent=agent,
-        seed=seed,
-        device=device,
-        **dict.fromkeys(("task", "model", "planner", "instances", "samples", "real", "stages")),
-    )
+    evaluate("cartpole-stochastic", preset=preset, out=out, agent=agent, seed=seed, device=device)
 
 
 def main() -> None:
