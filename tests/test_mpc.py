@@ -100,3 +100,11 @@ def test_forecasts_and_real_rollouts_plan_with_independent_streams(true_model, t
     assert not np.allclose(real.actions[:, 0], a.numpy())
     again = cp.rollout(task.make_env(), agent, seeds=range(4), horizon=3, states=s0.numpy())
     np.testing.assert_array_equal(real.actions, again.actions)  # the seeds fix the agent
+
+
+def test_a_task_without_a_reward_refuses_the_mpc_agent_in_one_line(trained):
+    from dataclasses import replace
+
+    task = replace(cp.get_task("cartpole-stochastic"), reward=None)
+    with pytest.raises(cp.InputError, match="plans with the task's reward"):
+        task.make_agent("mpc", trained["rnn"])

@@ -135,8 +135,9 @@ def _mpc_agent(task: Task, planner: WorldModel | None, options: MPCConfig | None
         raise InputError(
             f"the planning model is of {planner.info.env_id}, the task runs {task.env_id}"
         )
-    assert task.reward is not None and options is not None  # `Task.agent_config` fills it
-    return MPCPolicy(planner, task.reward, options)
+    if task.reward is None:
+        raise InputError(f"the mpc agent plans with the task's reward; {task.name} has none")
+    return MPCPolicy(planner, task.reward, task.agent_config("mpc", options))
 
 
 @dataclass(frozen=True)
