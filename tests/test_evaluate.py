@@ -72,9 +72,13 @@ def test_stochastic_variant_spreads_the_true_probabilities(task):
 def test_trained_models_are_scored_against_the_truth(trained, task):
     ev = ground_truth(task, task.make_agent(), n_instances=6, n_real=4)
     for m in trained.values():
-        s = score_model(ev, task, m, task.make_agent(), n_samples=4)
+        s = score_model(ev, task, m, task.make_agent(), n_samples=4, name=m.kind)
         assert 0.0 <= s.brier <= 1.0 and s.probabilities.shape == (6,)
         assert s.brier_interval[0] <= s.brier <= s.brier_interval[1]
+        scored = ev.with_score(s)
+        assert s.model not in ev.scores and scored.n_samples == 4  # ev is left as it was
+        assert len(scored.scores) == len(ev.scores) + 1
+        ev = scored
     assert [r["model"] for r in ev.table()] == [*trained, "oracle"]
 
 
@@ -112,3 +116,19 @@ def test_the_paired_interval_sees_a_small_shared_shift_that_unpaired_intervals_m
     assert a_hi > b_lo  # unpaired intervals overlap
     with pytest.raises(cp.InputError, match="same length"):
         cp.paired_interval(a, b[:10])
+
+
+def test_calibration_bins_count_each_bin_with_its_wilson_interval_and_its_reruns():
+    from competency.evaluate import calibration_bins
+    from competency.outcomes import interval
+
+    f = np.array([0.05, 0.05, 0.95, 0.95, 0.97])
+    o = np.array([0, 1, 1, 1, 1])
+    k = np.array([1, 2, 4, 3, 4])
+    bins = calibration_bins(f, o, k, n_real=4)
+    np.testing.assert_allclose(bins.forecast, [0.05, (0.95 + 0.95 + 0.97) / 3])
+    np.testing.assert_allclose(bins.frequency, [0.5, 1.0])
+    assert bins.count.tolist() == [2, 3]
+    np.testing.assert_allclose([bins.low[0], bins.high[0]], interval(1, 2))
+    assert bins.low[1] < 1.0 == bins.high[1]  # 3 of 3 is not certainty
+    np.testing.assert_allclose(bins.rerun_frequency, [3 / 8, 11 / 12])
