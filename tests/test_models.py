@@ -316,34 +316,46 @@ def test_divergence_stops_with_the_epoch_and_term_and_keeps_the_last_good_state(
     assert all(torch.isfinite(p).all() for p in model.parameters())
 
 
-def test_the_rvae_keeps_a_hidden_per_episode_noise_level_through_a_forecast():
-    """Half the episodes are still, half are noisy, and nothing in the state says which: the
-    RVAE's episode latent is drawn once per forecast, so its forecasts are still or noisy
-    throughout (like the real episodes), while the Markovian MLP mixes both at every step."""
+def forecast_hidden_factor(step, action: float, n_samples: int) -> dict[str, np.ndarray]:
+    """Train the RVAE and the MLP on 400 synthetic 1-D episodes of 20 steps, each with a
+    hidden factor (``step(x, a, rng) -> x_next``, one factor per episode row), and forecast
+    each from 0 under a constant ``action``: ``{kind: [N, T] steps of each forecast}``."""
     rng = np.random.default_rng(0)
     E, T = 400, 20
-    level = np.where(rng.random(E) < 0.5, 0.0, 0.3)  # the hidden factor, one per episode
     obs = np.zeros((E, T + 1, 1), np.float32)
     actions = rng.uniform(-1, 1, (E, T, 1)).astype(np.float32)
+    factor = rng.random(E) < 0.5
     for t in range(T):
-        obs[:, t + 1, 0] = obs[:, t, 0] + level * rng.standard_normal(E)
+        obs[:, t + 1, 0] = step(obs[:, t, 0], actions[:, t, 0], factor, rng)
     meta = {"env_id": "synthetic", "action_low": [-1.0], "action_high": [1.0]}
     data = cp.Trajectories(obs, actions, np.full(E, T), meta)
     config = cp.models.TrainConfig(epochs=40, batch_size=32, patience=40)
-    spread = {}
+    steps = {}
     for kind, sizes in (("rvae", {"hidden": 32, "layers": 2}), ("mlp", {"hidden": 32})):
         m = cp.make_model(kind, data, seed=0, **sizes)
         cp.train(m, data, config, seed=0, progress=False)
         fc = cp.forecast(
             m,
-            cp.policies.from_callable(lambda o: np.zeros((len(o), 1))),
+            cp.policies.from_callable(lambda o: np.full((len(o), 1), action)),
             np.zeros((1, 1)),
             horizon=T,
-            n_samples=400,
+            n_samples=n_samples,
             seed=0,
         )
-        steps = np.abs(np.diff(fc.obs[0, :, :, 0], axis=1)).mean(1)  # [N] per forecast
-        spread[kind] = steps
+        steps[kind] = np.diff(fc.obs[0, :, :, 0], axis=1)
+    return steps
+
+
+def test_the_rvae_keeps_a_hidden_per_episode_noise_level_through_a_forecast():
+    """Half the episodes are still, half are noisy, and nothing in the state says which: the
+    RVAE's episode latent is drawn once per forecast, so its forecasts are still or noisy
+    throughout (like the real episodes), while the Markovian MLP mixes both at every step."""
+    steps = forecast_hidden_factor(
+        lambda x, a, noisy, rng: x + np.where(noisy, 0.3, 0.0) * rng.standard_normal(len(x)),
+        0.0,
+        400,
+    )
+    spread = {kind: np.abs(s).mean(1) for kind, s in steps.items()}  # [N] per forecast
     still = (spread["rvae"] < 0.05).mean()
     assert 0.3 < still < 0.7  # about half the RVAE's forecasts are still episodes
     assert (spread["mlp"] < 0.05).mean() < 0.05  # the MLP's are all alike
@@ -367,29 +379,10 @@ def test_the_rvae_infers_a_hidden_per_episode_strength_from_the_residuals():
     """Each episode's actions move the state by a hidden strength (0.3 or 1): the episode
     latent tells the two apart, and the RVAE's forecasts under a constant action move at one
     of the two speeds, where the Markovian MLP's never move at the weak one."""
-    rng = np.random.default_rng(0)
-    E, T = 400, 20
-    strength = np.where(rng.random(E) < 0.5, 0.3, 1.0)
-    obs = np.zeros((E, T + 1, 1), np.float32)
-    actions = rng.uniform(-1, 1, (E, T, 1)).astype(np.float32)
-    for t in range(T):
-        obs[:, t + 1, 0] = obs[:, t, 0] + 0.1 * strength * actions[:, t, 0]
-    meta = {"env_id": "synthetic", "action_low": [-1.0], "action_high": [1.0]}
-    data = cp.Trajectories(obs, actions, np.full(E, T), meta)
-    config = cp.models.TrainConfig(epochs=40, batch_size=32, patience=40)
-    speed = {}
-    for kind, sizes in (("rvae", {"hidden": 32, "layers": 2}), ("mlp", {"hidden": 32})):
-        m = cp.make_model(kind, data, seed=0, **sizes)
-        cp.train(m, data, config, seed=0, progress=False)
-        fc = cp.forecast(
-            m,
-            cp.policies.from_callable(lambda o: np.ones((len(o), 1))),
-            np.zeros((1, 1)),
-            horizon=T,
-            n_samples=200,
-            seed=0,
-        )
-        speed[kind] = np.diff(fc.obs[0, :, :, 0], axis=1).mean(1) / 0.1  # [N] per forecast
+    steps = forecast_hidden_factor(
+        lambda x, a, weak, rng: x + 0.1 * np.where(weak, 0.3, 1.0) * a, 1.0, 200
+    )
+    speed = {kind: s.mean(1) / 0.1 for kind, s in steps.items()}  # [N] per forecast
     weak, strong = np.abs(speed["rvae"] - 0.3) < 0.15, np.abs(speed["rvae"] - 1.0) < 0.15
     assert weak.mean() > 0.3 and strong.mean() > 0.3  # both strengths, each often
     assert (weak | strong).mean() > 0.9  # and little between them
