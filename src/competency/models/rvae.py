@@ -153,8 +153,10 @@ class RecurrentVAE(WorldModel):
             config.encoder,
         )
         self.decoder = mlp(S + A + C + Z, config.hidden, 2 * S, config.layers)
-        self.base = mlp(S + A, config.hidden, 2 * S, config.layers) if config.residual else None
-        enc_in = 2 * S + A + (S * (2 + A) if config.residual else 0)
+        # the base serves only the inference of c: without an episode latent it is not made
+        residual = config.residual and C > 0
+        self.base = mlp(S + A, config.hidden, 2 * S, config.layers) if residual else None
+        enc_in = 2 * S + A + (S * (2 + A) if residual else 0)
         self.encoder = nn.GRU(enc_in, E, batch_first=True) if C else None
         self.episode_posterior = nn.Linear(E, 2 * C) if C else None
         self.step_posterior = mlp(2 * S + A + C, E, 2 * Z) if Z else None
@@ -233,7 +235,7 @@ class RecurrentVAE(WorldModel):
         self, xd: Tensor, steps: Tensor
     ) -> tuple[tuple[Tensor, Tensor], tuple[Tensor, Tensor]]:
         """``q(c | first part)`` and ``q(c | second part)`` as (mean, log std), ``[Bt, C]``
-        each, from ``xd [Bt, T, 2S+A]`` and the real steps ``[Bt]``."""
+        each, from the GRU's inputs ``[Bt, T, F]`` (`_features`) and the real steps ``[Bt]``."""
         Bt, T, D = xd.shape
         rows = torch.arange(Bt, device=xd.device)
         if self.config.split == "interleaved":
