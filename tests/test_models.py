@@ -87,6 +87,37 @@ def test_bad_rvae_sizes_are_one_line():
         cp.models.RVAEConfig(hidden=0)
     with pytest.raises(cp.InputError, match="unknown rvae split 'thirds'; known: halves"):
         cp.models.RVAEConfig(split="thirds")
+    with pytest.raises(cp.InputError, match="rvae nll_beta must lie in \\[0, 1\\], got 1.5"):
+        cp.models.RVAEConfig(nll_beta=1.5)
+
+
+def test_beta_nll_weights_are_detached_powers_of_the_std_with_mean_one_over_real_steps():
+    from competency.models._nn import beta_nll_weight
+
+    std = torch.tensor([[[0.1, 0.4], [0.2, 0.2], [9.0, 9.0]]], requires_grad=True)  # [1, 3, 2]
+    mask = torch.tensor([[1.0, 1.0, 0.0]])  # the third step is padding
+    w = beta_nll_weight(std, 0.5, mask)
+    assert not w.requires_grad
+    torch.testing.assert_close(w[0, :2], torch.tensor([[0.1, 0.4], [0.2, 0.2]]) / 0.225)
+    assert (w[0, :2].mean() - 1).abs() < 1e-6
+
+
+def test_the_rvae_trains_on_beta_nll_and_validates_on_the_plain_elbo(data, tiny):
+    """The same weights score the same in eval mode (validation, early stopping) whatever
+    ``nll_beta``; in training mode beta-NLL reweighs the terms."""
+    plain = cp.make_model("rvae", data, replace(tiny.rvae, nll_beta=0.0), seed=0)
+    weighted = cp.make_model("rvae", data, replace(tiny.rvae, nll_beta=0.5), seed=0)
+    weighted.load_state_dict(plain.state_dict())
+    batch = Batch(
+        torch.as_tensor(data.obs[:8]), torch.as_tensor(data.actions[:8]), torch.ones(8, 20)
+    )
+
+    def loss(m, train):
+        m.train(train)
+        return m.loss(batch, 1.0, torch.Generator().manual_seed(0))[0].item()
+
+    assert loss(plain, False) == pytest.approx(loss(weighted, False), abs=1e-6)
+    assert abs(loss(plain, True) - loss(weighted, True)) > 1e-3
 
 
 @pytest.mark.parametrize("split", ["halves", "interleaved"])
@@ -187,19 +218,23 @@ def test_checkpoint_of_another_format_version_is_refused(trained, tmp_path):
 
 
 def test_an_rvae_checkpoint_of_competency_0_2_loads_as_the_model_it_holds(data, tiny, tmp_path):
-    """0.2 wrote no ``residual`` setting: its rvae read the raw steps only, and loads so."""
+    """0.2 wrote no ``residual``, ``split`` or ``nll_beta`` setting: its rvae read the raw
+    steps of the two halves of an episode, trained on the plain NLL, and loads so."""
     from safetensors import safe_open
     from safetensors.torch import save_file
 
-    old = cp.make_model("rvae", data, replace(tiny.rvae, residual=False), seed=0)
+    old = cp.make_model(
+        "rvae", data, replace(tiny.rvae, residual=False, split="halves", nll_beta=0.0), seed=0
+    )
     path = old.save(tmp_path / "m.pt")
     with safe_open(str(path), framework="pt") as f:
         header = json.loads(f.metadata()["competency"])
         tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
-    del header["config"]["residual"]
+    for setting in ("residual", "split", "nll_beta"):
+        del header["config"][setting]
     save_file(tensors, str(tmp_path / "old.pt"), metadata={"competency": json.dumps(header)})
     loaded = cp.load_model(tmp_path / "old.pt")
-    assert loaded.config.residual is False and loaded.base is None
+    assert loaded.config == old.config and loaded.base is None
     s0 = torch.as_tensor(data.obs[:5, 0])
     a = torch.zeros(5, 1)
     want = old.step(old.init_state(s0), a, None)[1]

@@ -35,9 +35,27 @@ def gaussian_head(raw: Tensor, min_std: float) -> tuple[Tensor, Tensor]:
     return mean, min_std + F.softplus(raw_std)
 
 
-def gaussian_nll(x: Tensor, mean: Tensor, std: Tensor) -> Tensor:
-    """``[...]`` negative log density of a diagonal Gaussian, summed over the last dim."""
-    return (0.5 * ((x - mean) / std) ** 2 + std.log() + 0.5 * LOG_2PI).sum(-1)
+def gaussian_nll(x: Tensor, mean: Tensor, std: Tensor, weight: Tensor | None = None) -> Tensor:
+    """``[...]`` negative log density of a diagonal Gaussian, summed over the last dim, each
+    dim's term times ``weight`` (same shape as ``x``) where one is given."""
+    nll = 0.5 * ((x - mean) / std) ** 2 + std.log() + 0.5 * LOG_2PI
+    return (nll if weight is None else nll * weight).sum(-1)
+
+
+def beta_nll_weight(std: Tensor, beta: float, mask: Tensor) -> Tensor:
+    """``[Bt, T, S]`` weights ``std^(2 beta)``, detached and scaled to mean 1 over the real
+    steps of ``mask [Bt, T]``: the beta-NLL of Seitzer et al. (ICLR 2022, "On the pitfalls
+    of heteroscedastic uncertainty estimation with probabilistic neural networks").
+
+    The plain NLL's gradient on a mean is ``(mean - x) / std^2``: the dims and states the
+    model already predicts sharply dominate the shared layers, and the mean of the rest stays
+    where it was fit first. Weighted by ``std^(2 beta)``, each mean's gradient is
+    ``(mean - x) / std^(2 - 2 beta)`` (beta = 1: least squares); the weights are constants,
+    so each std still goes to the spread of its errors, which the NLL's optimum is. Scaled
+    to mean 1, the loss keeps its size beside a KL term."""
+    w = std.detach() ** (2 * beta)
+    real = mask[..., None].expand_as(w)
+    return w / (w * real).sum().div(real.sum()).clamp_min(1e-12)
 
 
 def reparameterise(mu: Tensor, log_std: Tensor, generator: torch.Generator | None) -> Tensor:

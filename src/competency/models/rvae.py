@@ -33,7 +33,9 @@ strength). No gradient flows from the GRU into the base.
 
 Loss: the negative ELBO per real step, ``sum_t [NLL(s_{t+1}) + beta KL(q(z_t) || N(0, I))] +
 beta KL(q(c) || N(0, I))`` over the real steps of the batch (``beta = 1``: the ELBO itself,
-from the first step), plus the base model's NLL.
+from the first step), plus the base model's NLL. In training, each NLL is beta-NLL weighted
+(`RVAEConfig.nll_beta`), so that the mean of every dim is fit, not only of the sharpest;
+validation scores the plain ELBO.
 
 Why this form and not the paper's (``"rvae-paper"``, `models/rvae_paper.py`), whose next
 state comes from a decoder GRU fed a fresh ``z_t`` at every step:
@@ -66,6 +68,7 @@ from torch import Tensor, nn
 
 from competency.errors import InputError
 from competency.models._nn import (
+    beta_nll_weight,
     gaussian_head,
     gaussian_kl,
     gaussian_nll,
@@ -107,6 +110,13 @@ class RVAEConfig:
     half (competency 0.2). Interleaved, both parts span the same stretch of the episode: in
     the Pusher's 20-step episodes the two halves differ (the arm starts at rest), and the
     latent of one half learned how it differs from the other instead of the hidden factor."""
+    nll_beta: float = 0.5
+    """In training, each dim's NLL of the decoder and the base is weighted by its std to the
+    power ``2 nll_beta`` (beta-NLL, `beta_nll_weight`; 0: the plain NLL of competency 0.3).
+    Validation, and with it early stopping, scores the plain ELBO. With the plain NLL the
+    sharply predicted dims drive the shared layers: on Reacher-v5 the mean of the fingertip's
+    motion stayed so far off that forecasts of a controller that reaches the target 62% of
+    the time said 7%."""
     residual: bool = True
     """The inference GRU also reads each step's residual against a Markovian base model
     trained beside the decoder, ``r = (s_{t+1} - s_t - mu(s_t, a_t)) / sigma(s_t, a_t)``
@@ -122,6 +132,8 @@ class RVAEConfig:
                 f"bad rvae sizes: hidden {self.hidden}, layers {self.layers}, encoder "
                 f"{self.encoder}, latents {self.episode_latent} and {self.step_latent}"
             )
+        if not 0 <= self.nll_beta <= 1:
+            raise InputError(f"rvae nll_beta must lie in [0, 1], got {self.nll_beta}")
         if self.split not in SPLITS:
             raise InputError(f"unknown rvae split {self.split!r}; known: {', '.join(SPLITS)}")
 
@@ -140,7 +152,8 @@ class LatentState(NamedTuple):
 class RecurrentVAE(WorldModel):
     kind = "rvae"
     Config = RVAEConfig
-    saved_defaults = {"residual": False, "split": "halves"}  # competency 0.2's rvae
+    # what checkpoints of earlier versions were trained with: 0.2 lacks all three, 0.3 nll_beta
+    saved_defaults = {"residual": False, "split": "halves", "nll_beta": 0.0}
 
     def __init__(self, info: ModelInfo, config: RVAEConfig | None = None):
         config = config or RVAEConfig()
@@ -219,9 +232,16 @@ class RecurrentVAE(WorldModel):
         x = self.norm.inputs(s, batch.actions)
         return x, torch.cat([x, self.norm.delta(s, s_next)], -1), batch.mask.sum(1)
 
-    def _features(self, x: Tensor, xd: Tensor) -> tuple[Tensor, Tensor | None]:
-        """The inference GRU's inputs ``[Bt, T, F]`` and the base model's per-step NLL
-        ``[Bt, T]`` (None without a base)."""
+    def _nll(self, d: Tensor, mean: Tensor, std: Tensor, mask: Tensor) -> Tensor:
+        """Mean NLL per real step of the changes ``d [Bt, T, S]``; beta-NLL weighted in
+        training (`RVAEConfig.nll_beta`), plain in eval mode (validation)."""
+        beta = self.config.nll_beta
+        weight = beta_nll_weight(std, beta, mask) if self.training and beta > 0 else None
+        return masked_mean(gaussian_nll(d, mean, std, weight), mask)
+
+    def _features(self, x: Tensor, xd: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
+        """The inference GRU's inputs ``[Bt, T, F]`` and the base model's mean and std
+        ``[Bt, T, S]`` each (None without a base)."""
         if self.base is None:
             return xd, None
         d = xd[..., x.shape[-1] :]
@@ -229,7 +249,7 @@ class RecurrentVAE(WorldModel):
         r = ((d - mean) / std).detach()  # [Bt, T, S]
         a = x[..., -self.info.action_dim :]
         ra = (r[..., :, None] * a[..., None, :]).flatten(-2)  # [Bt, T, S*A]
-        return torch.cat([xd, r, r * r, ra], -1), gaussian_nll(d, mean, std)
+        return torch.cat([xd, r, r * r, ra], -1), (mean, std)
 
     def _episode_posteriors(
         self, xd: Tensor, steps: Tensor
@@ -268,7 +288,7 @@ class RecurrentVAE(WorldModel):
         Bt, T, _ = x.shape
         kl = x.new_zeros(())
         c = x.new_zeros(Bt, T, 0)
-        feats, nll_base = self._features(x, xd)
+        feats, base = self._features(x, xd)
         if self.encoder is not None:
             # c is inferred from one part of the episode and explains the other part (each
             # in turn): a factor fixed through the episode is in both parts, the noise of
@@ -287,9 +307,10 @@ class RecurrentVAE(WorldModel):
             kl = kl + masked_mean(gaussian_kl(mu, log_std), batch.mask)
             z = reparameterise(mu, log_std, generator)  # [Bt, T, Z]
         mean, std = gaussian_head(self.decoder(torch.cat([x, c, z], -1)), self.config.min_std)
-        nll = masked_mean(gaussian_nll(xd[..., x.shape[-1] :], mean, std), batch.mask)
+        d = xd[..., x.shape[-1] :]
+        nll = self._nll(d, mean, std, batch.mask)
         beta = self.beta(anneal)
         loss = nll + beta * kl
-        if nll_base is not None:  # the base learns on its own loss only
-            loss = loss + masked_mean(nll_base, batch.mask)
+        if base is not None:  # the base learns on its own loss only
+            loss = loss + self._nll(d, *base, batch.mask)
         return loss, {"nll": nll.item(), "kl": kl.item(), "beta": beta}
