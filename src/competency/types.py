@@ -88,8 +88,29 @@ def align_params(params: Params, x: Any) -> Params:
     }
 
 
+class _Dims:
+    """The sizes that trajectories read off their last axes, whatever batch axes lead them:
+    obs ``[..., T+1, S]`` and actions ``[..., T, A]`` (`Trajectories` and `Forecast`)."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+
+    @property
+    def horizon(self) -> int:
+        """``T``, the steps of each trajectory."""
+        return self.actions.shape[-2]
+
+    @property
+    def state_dim(self) -> int:
+        return self.obs.shape[-1]
+
+    @property
+    def action_dim(self) -> int:
+        return self.actions.shape[-1]
+
+
 @dataclass(frozen=True)
-class Trajectories:
+class Trajectories(_Dims):
     """A batch of episodes, padded to a common horizon.
 
     Attributes:
@@ -124,18 +145,6 @@ class Trajectories:
     def n_episodes(self) -> int:
         return self.obs.shape[0]
 
-    @property
-    def horizon(self) -> int:
-        return self.actions.shape[1]
-
-    @property
-    def state_dim(self) -> int:
-        return self.obs.shape[2]
-
-    @property
-    def action_dim(self) -> int:
-        return self.actions.shape[2]
-
     def __len__(self) -> int:
         return self.n_episodes
 
@@ -151,7 +160,7 @@ class Trajectories:
 
 
 @dataclass(frozen=True)
-class Forecast:
+class Forecast(_Dims):
     """N forecast trajectories for each of B instances (Algorithm 1's output).
 
     Attributes:
@@ -173,7 +182,3 @@ class Forecast:
     @property
     def n_samples(self) -> int:
         return self.obs.shape[1]
-
-    @property
-    def horizon(self) -> int:
-        return self.actions.shape[2]
