@@ -5,6 +5,9 @@ instances, N = R = 20, a small planner), ``cartpole-lqr`` (CartPole with the LQR
 the paper's 1000 instances and N = R = 100), ``paper`` (the paper's sizes, the MPC agent at
 PDDM's M and H: GPU). How long each takes, measured, is in the README.
 
+Presets stack: ``quick`` and ``cartpole-lqr`` are ``paper`` with what they change, ``demo``
+is ``quick`` with what it changes.
+
 A preset holds each component's own config; library functions take only their component's.
 """
 
@@ -68,19 +71,30 @@ CPU_MPC = MPCConfig(horizon=8, candidates=50)
 """A planner small enough for a CPU that still keeps the pole up from Gymnasium's starting
 states (README, "Agents"; PDDM's M = 500, H = 15 is GPU work inside a forecast)."""
 
-QUICK = Preset(
-    "quick",
-    n_episodes=6000,
+PAPER = Preset(
+    "paper",
+    n_episodes=20000,
     collect_horizon=20,
+    train=TrainConfig(epochs=100, batch_size=64),
+    n_instances=1000,
+    agent="mpc",
+)
+"""The paper's sizes: its 1000 instances, N = R = 100 (the defaults), and the MPC agent at
+PDDM's M and H (the default `MPCConfig`); GPU work."""
+
+QUICK = replace(
+    PAPER,
+    name="quick",
+    n_episodes=6000,
     train=TrainConfig(epochs=16, batch_size=32),
     n_instances=160,
     n_samples=20,
     n_real=20,
-    agent="mpc",
     mpc=MPCConfig(horizon=8, candidates=32),
     planner=RNNConfig(hidden=64, head=64, l1=True),
 )
-"""`competency reproduce` on a CPU (its time: README, "Reproducing the paper")."""
+"""The paper's run scaled down for a CPU: `competency reproduce` (its time: README,
+"Reproducing the paper")."""
 
 PRESETS: dict[str, Preset] = {
     p.name: p
@@ -104,26 +118,15 @@ PRESETS: dict[str, Preset] = {
             QUICK, name="demo", n_instances=120, planner=RNNConfig(hidden=32, head=32, l1=True)
         ),
         QUICK,
-        Preset(
-            "cartpole-lqr",
+        replace(  # the paper's scoring of the LQR agent, on less data and training
+            PAPER,
+            name="cartpole-lqr",
             n_episodes=10000,
-            collect_horizon=20,
             train=TrainConfig(epochs=30, batch_size=32),
-            n_instances=1000,
-            n_samples=100,
-            n_real=100,
+            agent=None,
             mpc=CPU_MPC,
         ),
-        Preset(
-            "paper",
-            n_episodes=20000,
-            collect_horizon=20,
-            train=TrainConfig(epochs=100, batch_size=64),
-            n_instances=1000,
-            n_samples=100,
-            n_real=100,
-            agent="mpc",
-        ),
+        PAPER,
     )
 }
 """Presets by name."""
