@@ -8,7 +8,7 @@ a bang-bang push.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -16,7 +16,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 
-from competency.envs.hidden import NoiseBlocks, draw, hidden_range
+from competency.envs.hidden import NoiseBlocks, config_record, draw, hidden_range
 from competency.errors import InputError
 
 NOISE_BLOCK = 256
@@ -194,11 +194,7 @@ class CartPoleContinuousEnv(gym.Env):
 
     def config(self) -> dict[str, Any]:
         """What recreates this env: recorded in data files and checkpoints."""
-        return {
-            "params": asdict(self.params),
-            "action_noise": list(self.noise),
-            "terminate": self.terminate,
-        }
+        return config_record(self.params, action_noise=self.noise, terminate=self.terminate)
 
 
 def _check_state(state: Any) -> np.ndarray:

@@ -1,9 +1,12 @@
 """Hidden per-episode factors (an action-noise level, an arm strength): checked once, drawn
-from the episode's own rng in a fixed order, so that a reset seed fixes an episode."""
+from the episode's own rng in a fixed order, so that a reset seed fixes an episode; and the
+record of an env's settings, its ranges among them, that recreates it."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import asdict
+from typing import Any
 
 import numpy as np
 
@@ -23,6 +26,13 @@ def hidden_range(
             f"{name} must lie in {'(' if open_low else '['}{low:g}, {high:g}], got {value}"
         )
     return lo, hi
+
+
+def config_record(params: Any, **settings: Any) -> dict[str, Any]:
+    """What recreates one of our envs, for data files and checkpoints: its ``params``
+    dataclass as a dict, then each other constructor argument, a range as a list."""
+    ranges_as_lists = {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}
+    return {"params": asdict(params), **ranges_as_lists}
 
 
 def draw(rng: np.random.Generator, bounds: tuple[float, float]) -> float:

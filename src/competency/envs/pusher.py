@@ -16,7 +16,7 @@ and an episode of 150 steps is the paper's 15 s.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -26,7 +26,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from mujoco import rollout
 
-from competency.envs.hidden import NoiseBlocks, draw, hidden_range
+from competency.envs.hidden import NoiseBlocks, config_record, draw, hidden_range
 from competency.errors import InputError
 
 PUSHER_XML = """
@@ -352,11 +352,7 @@ class PusherEnv(gym.Env):
 
     def config(self) -> dict[str, Any]:
         """What recreates this env: recorded in data files and checkpoints."""
-        return {
-            "params": asdict(self.params),
-            "action_noise": list(self.noise),
-            "strength": list(self.strength),
-        }
+        return config_record(self.params, action_noise=self.noise, strength=self.strength)
 
 
 class PusherBatch:
