@@ -274,7 +274,7 @@ def test_pusher_end_to_end_with_the_mpc_agent_on_the_tiny_preset(tiny, tmp_path)
         ),
         (
             lambda t, b: b.reset(np.arange(2), params={"goal": np.zeros((2, 2))}),
-            "task parameter is 'target', not 'goal'",
+            "Pusher takes no task parameters besides 'target', got 'goal'",
         ),
         (lambda t, b: b.reset(np.arange(2), params={"target": np.zeros((2, 3))}), "is \\(x, y\\)"),
         (lambda t, b: b.reset(np.arange(2), params={"target": np.zeros((3, 2))}), "need 2 Pusher"),

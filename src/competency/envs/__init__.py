@@ -15,10 +15,12 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
+from competency.envs.batch import BatchBase
 from competency.envs.cartpole import CartPoleBatch, CartPoleContinuousEnv, CartPoleParams
 from competency.envs.pusher import PusherEnv, PusherParams
 from competency.envs.restore import SIM_STATE, mechanism, restore, snapshot
 from competency.errors import InputError, UnknownNameError
+from competency.types import Params
 
 __all__ = [
     "BatchedEnv",
@@ -95,7 +97,7 @@ def _box_dims(env: gym.Env) -> tuple[int, int]:
     return obs.shape[0], act.shape[0]
 
 
-class GymBatch:
+class GymBatch(BatchBase):
     """K copies of any Gymnasium env with 1-D Box spaces, stepped one by one.
 
     Where the env can be restored (MuJoCo's ``set_state`` or a classic ``state``,
@@ -108,6 +110,8 @@ class GymBatch:
     observation is the simulator state (MountainCar, InvertedPendulum).
     """
 
+    takes = (SIM_STATE,)
+
     def __init__(self, factory: Callable[[], gym.Env], num_envs: int):
         self.envs = [factory() for _ in range(num_envs)]
         self.num_envs = num_envs
@@ -119,19 +123,8 @@ class GymBatch:
         self._snapshots: np.ndarray | None = None
         self.name = env_id(self.envs[0])
 
-    def reset(
-        self,
-        seeds: np.ndarray,
-        states: np.ndarray | None = None,
-        params: dict[str, np.ndarray] | None = None,
-    ) -> np.ndarray:
-        params = dict(params or {})
-        snaps = params.pop(SIM_STATE, None)
-        if params:
-            raise InputError(
-                f"{self.name} takes no task parameters besides {SIM_STATE!r}, got "
-                f"{sorted(params)[0]!r}"
-            )
+    def _start(self, seeds: np.ndarray, states: np.ndarray | None, params: Params) -> np.ndarray:
+        snaps = params.get(SIM_STATE)
         obs = []
         for k, (env, seed) in enumerate(zip(self.envs, seeds, strict=True)):
             o = env.reset(seed=int(seed))[0]  # the seed's hidden draws, then the given state

@@ -16,8 +16,10 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 
+from competency.envs.batch import BatchBase
 from competency.envs.hidden import NoiseBlocks, config_record, draw, hidden_range
 from competency.errors import InputError
+from competency.types import Params
 
 NOISE_BLOCK = 256
 """Standard normals drawn at a time per episode, so that the scalar env and the batched twin
@@ -204,11 +206,13 @@ def _check_state(state: Any) -> np.ndarray:
     return s
 
 
-class CartPoleBatch:
+class CartPoleBatch(BatchBase):
     """K CartPole episodes stepped together, identical to K scalar envs with the same seeds.
 
-    Implements the `competency.envs.BatchedEnv` protocol.
+    Implements the `competency.envs.BatchedEnv` protocol; it takes no task parameters.
     """
+
+    name = "CartPole"
 
     def __init__(
         self,
@@ -227,15 +231,9 @@ class CartPoleBatch:
         self._i = 0
         self.state = np.zeros((num_envs, 4))
 
-    def reset(
-        self,
-        seeds: np.ndarray,
-        states: np.ndarray | None = None,
-        params: dict[str, np.ndarray] | None = None,
-    ) -> np.ndarray:
-        """Start K episodes: ``seeds [K]``, optional exact starting ``states [K, 4]``."""
-        if params:
-            raise InputError(f"CartPole has no task parameters, got {sorted(params)}")
+    def _start(self, seeds: np.ndarray, states: np.ndarray | None, params: Params) -> np.ndarray:
+        """Each episode drawn from its seed as the scalar env draws it; ``states [K, 4]``
+        replace the starting states drawn."""
         self._episodes = [
             _Episode(seeding.np_random(int(s))[0], self.params, self.noise) for s in seeds
         ]

@@ -26,8 +26,10 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from mujoco import rollout
 
+from competency.envs.batch import BatchBase
 from competency.envs.hidden import NoiseBlocks, config_record, draw, hidden_range
 from competency.errors import InputError
+from competency.types import Params
 
 PUSHER_XML = """
 <mujoco model="competency-pusher">
@@ -355,7 +357,7 @@ class PusherEnv(gym.Env):
         return config_record(self.params, action_noise=self.noise, strength=self.strength)
 
 
-class PusherBatch:
+class PusherBatch(BatchBase):
     """K Pusher episodes stepped together with ``mujoco.rollout`` on two threads; the same
     draws, in the same order, as K scalar envs with the same seeds.
 
@@ -363,6 +365,8 @@ class PusherBatch:
     target, ``task_params() == {"target": [K, 2]}``.
     """
 
+    name = "Pusher"
+    takes = ("target",)
     SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
     def __init__(
@@ -383,14 +387,9 @@ class PusherBatch:
         self.targets = np.zeros((num_envs, 2))
         self._episodes: list[Episode] = []
 
-    def reset(
-        self,
-        seeds: np.ndarray,
-        states: np.ndarray | None = None,
-        params: dict[str, np.ndarray] | None = None,
-    ) -> np.ndarray:
-        """Start K episodes from ``seeds [K]``; optional exact ``states [K, 12]`` and task
-        parameters ``{"target": [K, 2]}`` replace what the seeds draw."""
+    def _start(self, seeds: np.ndarray, states: np.ndarray | None, params: Params) -> np.ndarray:
+        """Each episode drawn from its seed as the scalar env draws it; ``states [K, 12]``
+        and ``{"target": [K, 2]}`` replace the states and targets drawn."""
         K = self.num_envs
         eps = [
             Episode(seeding.np_random(int(s))[0], self.p, self.noise, self.strength) for s in seeds
@@ -403,10 +402,7 @@ class PusherBatch:
         self.targets = np.stack([e.target for e in eps])
         if states is not None:
             qpos, qvel = joint_state(np.asarray(states).reshape(K, 12), self.p)
-        unknown = sorted(set(params or {}) - {"target"})
-        if unknown:
-            raise InputError(f"the Pusher's task parameter is 'target', not {unknown[0]!r}")
-        if params and params.get("target") is not None:
+        if params.get("target") is not None:
             targets = check_target(params["target"], self.p)
             if len(targets) != K:
                 raise InputError(f"need {K} Pusher targets, got {len(targets)}")
