@@ -114,20 +114,22 @@ class WorldModel(nn.Module):
     """Base of the three world models: normalisation, dims, checkpoints.
 
     Subclasses set ``kind`` and ``Config`` and implement ``init_state``, ``step`` and
-    ``loss``; they differ only inside their own files.
+    ``loss``; they differ only inside their own files. A model made without a config gets
+    its kind's defaults, ``Config()``.
     """
 
     kind: ClassVar[str]
-    Config: ClassVar[type]
+    Config: ClassVar[type | None] = None
+    """The kind's config dataclass (None: a model without settings, a test's exact physics)."""
     stochastic: ClassVar[bool] = True
     saved_defaults: ClassVar[dict[str, Any]] = {}
     """Config settings added after checkpoints of this format were first written, with the
     values that reproduce the model those checkpoints hold (their configs lack them)."""
 
-    def __init__(self, info: ModelInfo, config: Any):
+    def __init__(self, info: ModelInfo, config: Any = None):
         super().__init__()
         self.info = info
-        self.config = config
+        self.config = self.Config() if config is None and self.Config is not None else config
         self.norm = Normaliser(info.state_dim, info.action_dim)
 
     @property

@@ -32,10 +32,9 @@ class ProbabilisticMLP(WorldModel):
     Config = MLPConfig
 
     def __init__(self, info: ModelInfo, config: MLPConfig | None = None):
-        config = config or MLPConfig()
         super().__init__(info, config)
         S, A = info.state_dim, info.action_dim
-        self.net = mlp(S + A, config.hidden, 2 * S, config.layers)
+        self.net = mlp(S + A, self.config.hidden, 2 * S, self.config.layers)
 
     def init_state(self, s0: Tensor, generator: torch.Generator | None = None) -> Tensor:
         return s0

@@ -38,11 +38,10 @@ class DeterministicRNN(WorldModel):
     stochastic = False
 
     def __init__(self, info: ModelInfo, config: RNNConfig | None = None):
-        config = config or RNNConfig()
         super().__init__(info, config)
-        S, A = info.state_dim, info.action_dim
-        self.gru = nn.GRU(S + A, config.hidden, batch_first=True)
-        self.out = mlp(config.hidden, config.head, S, config.head_layers)
+        S, A, c = info.state_dim, info.action_dim, self.config
+        self.gru = nn.GRU(S + A, c.hidden, batch_first=True)
+        self.out = mlp(c.hidden, c.head, S, c.head_layers)
 
     def init_state(self, s0: Tensor, generator: torch.Generator | None = None) -> RecurrentState:
         return RecurrentState(s0.new_zeros(len(s0), self.config.hidden), s0)

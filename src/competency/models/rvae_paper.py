@@ -92,15 +92,15 @@ class PaperRVAE(WorldModel):
     Config = PaperRVAEConfig
 
     def __init__(self, info: ModelInfo, config: PaperRVAEConfig | None = None):
-        config = config or PaperRVAEConfig()
         super().__init__(info, config)
-        S, A, H, Z = info.state_dim, info.action_dim, config.hidden, config.latent
+        c = self.config
+        S, A, H, Z = info.state_dim, info.action_dim, c.hidden, c.latent
         self.encoder = nn.GRU(2 * S + A, H, batch_first=True)
         self.posterior = nn.Linear(H, 2 * Z)
         self.decoder = nn.GRU(S + A + Z, H, batch_first=True)
-        self.out = mlp(H + S + A + Z, config.head, S)  # the mean, from [h_dec, s, a, z]
-        self.std_net = mlp(S + A, config.head, S) if config.std == "input" else None
-        self.log_std = nn.Parameter(torch.zeros(S)) if config.std == "global" else None
+        self.out = mlp(H + S + A + Z, c.head, S)  # the mean, from [h_dec, s, a, z]
+        self.std_net = mlp(S + A, c.head, S) if c.std == "input" else None
+        self.log_std = nn.Parameter(torch.zeros(S)) if c.std == "global" else None
 
     def init_state(self, s0: Tensor, generator: torch.Generator | None = None) -> RecurrentState:
         return RecurrentState(s0.new_zeros(len(s0), self.config.hidden), s0)
