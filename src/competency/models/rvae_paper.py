@@ -57,6 +57,9 @@ from competency.models._nn import (
 )
 from competency.models.base import Batch, ModelInfo, RecurrentState, WorldModel
 
+STD_FORMS = ("input", "global")
+"""The decoder std's forms (`PaperRVAEConfig.std`)."""
+
 
 @dataclass(frozen=True)
 class PaperRVAEConfig:
@@ -81,10 +84,6 @@ class PaperRVAEConfig:
     def __post_init__(self) -> None:
         if self.std not in STD_FORMS:
             raise unknown("decoder std form", self.std, STD_FORMS)
-
-
-STD_FORMS = ("input", "global")
-"""The decoder std's forms (`PaperRVAEConfig.std`)."""
 
 
 class PaperRVAE(WorldModel):
