@@ -55,7 +55,9 @@ def test_same_seed_gives_identical_training(kind, data, tiny):
 def test_the_rvae_decoder_noise_follows_the_state():
     """Where one state dim is noisy only while another is positive (an arm that moves the
     ball only when it touches it), the RVAE's one-step forecasts spread there and stay put
-    elsewhere: its std is a function of the step's state and action (models/rvae.py)."""
+    elsewhere: its std is a function of the step's state and action (models/rvae.py). Under
+    beta-NLL, whose weight on a term falls with its std, the noiseless side's std shrinks
+    towards 0 more slowly: after 30 epochs it is about a tenth of the noisy side's."""
     rng = np.random.default_rng(0)
     E, T = 300, 10
     obs = np.zeros((E, T + 1, 2), np.float32)
@@ -74,7 +76,7 @@ def test_the_rvae_decoder_noise_follows_the_state():
     with torch.no_grad():
         _, nxt = m.step(m.init_state(s0), torch.zeros(200, 1), torch.Generator().manual_seed(0))
     noisy, quiet = nxt[:, 1].reshape(100, 2).std(0).tolist()
-    assert 0.15 < noisy < 0.6 and quiet < noisy / 10
+    assert 0.15 < noisy < 0.6 and quiet < noisy / 5
 
 
 def test_an_unknown_decoder_std_form_of_the_paper_rvae_is_one_line():

@@ -51,7 +51,10 @@ state comes from a decoder GRU fed a fresh ``z_t`` at every step:
 - ``z_t`` carries noise that moves several state dims together within a step (CartPole's
   force noise moves both velocities), which a diagonal Gaussian cannot correlate. Through
   the MLP it can bend as the dynamics do; a linear form, ``mu + W z_t`` integrated out
-  exactly, fit the data better and forecast worse (``docs/results/models.md``).
+  exactly, fit the data better and forecast worse (README, "The world models"). It has one
+  dimension: at forecast time ``z_t`` comes from ``N(0, I)``, not from the posterior that saw
+  the step's change, and the more dimensions the posterior has, the more it carries that
+  the prior does not give back (``RVAEConfig.step_latent``).
 
 This is the residual structure of the authors' follow-up (arXiv 2302.08669: a probabilistic
 base that carries what it can, a latent for what it cannot), with the episode latent inferred
@@ -92,8 +95,12 @@ class RVAEConfig:
     """Hidden layers of the decoder MLP."""
     episode_latent: int = 4
     """Dimension of the episode latent ``c`` (0: none)."""
-    step_latent: int = 4
-    """Dimension of the step latent ``z_t`` (0: none)."""
+    step_latent: int = 1
+    """Dimension of the step latent ``z_t`` (0: none). One carries a within-step noise that
+    moves several dims together (CartPole's force noise; without it cartpole-stochastic's
+    forecasts lose most of their lead); with four, on the Pusher with a hidden actuator
+    noise, forecasts put the ball on the target twice as often as the re-runs did (README,
+    "The world models")."""
     encoder: int = 64
     """Width of the inference GRU and MLP (training only)."""
     beta: float = 1.0
@@ -115,8 +122,8 @@ class RVAEConfig:
     power ``2 nll_beta`` (beta-NLL, `beta_nll_weight`; 0: the plain NLL of competency 0.3).
     Validation, and with it early stopping, scores the plain ELBO. With the plain NLL the
     sharply predicted dims drive the shared layers: on Reacher-v5 the mean of the fingertip's
-    motion stayed so far off that forecasts of a controller that reaches the target 62% of
-    the time said 7%."""
+    motion stayed so far off that forecasts of a controller that mostly reaches the target
+    said it almost never does (README, "The world models")."""
     residual: bool = True
     """The inference GRU also reads each step's residual against a Markovian base model
     trained beside the decoder, ``r = (s_{t+1} - s_t - mu(s_t, a_t)) / sigma(s_t, a_t)``
