@@ -163,8 +163,8 @@ class RecurrentVAE(WorldModel):
     saved_defaults = {"residual": False, "split": "halves", "nll_beta": 0.0}
 
     def __init__(self, info: ModelInfo, config: RVAEConfig | None = None):
-        config = config or RVAEConfig()
         super().__init__(info, config)
+        config = self.config
         S, A, C, Z, E = (
             info.state_dim,
             info.action_dim,
