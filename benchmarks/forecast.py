@@ -4,7 +4,9 @@ Prints model-steps per second (one model step = one trajectory advanced one time
 policy included) for:
   * batched: `competency.forecast`, all B x N rows stepped together (chunked);
   * loop: Algorithm 1 as written, one sample at a time (batch of one);
-  * roofline: a bare ``nn.GRUCell`` of the RVAE decoder's size at the same batch size.
+  * roofline: a bare ``nn.GRUCell`` of the RVAE decoder's size at the same batch size;
+  * with ``--ensemble E``: an ensemble of E such models at the same rows (each row one
+    member's, the members stepped as one batched op), against the single model.
 The last line is JSON with the ratios. Run: ``python benchmarks/forecast.py``.
 """
 
@@ -39,6 +41,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=100, help="N (B x N rows in the batch)")
     ap.add_argument("--horizon", type=int, default=50, help="T steps per measurement")
     ap.add_argument("--loop-samples", type=int, default=10, help="samples timed in the loop")
+    ap.add_argument("--ensemble", type=int, default=0, help="also time an ensemble of E")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = ap.parse_args()
@@ -87,6 +90,22 @@ def main() -> None:
     r_batched = rate(batched, rows * T)
     r_loop = rate(loop, n_loop * T, repeat=2)
     r_gru = rate(roofline, B * N * T)
+    extra = {}
+    if args.ensemble:
+        config = preset.model_config(args.model)
+        ens = cp.make_model(args.model, data, config, ensemble=args.ensemble).to(device).eval()
+
+        def ensemble() -> None:
+            cp.forecast(ens, agent, s0, T, N, seed=0, device=device)
+            sync()
+
+        ensemble()  # warm up
+        r_ens = rate(ensemble, B * N * T)  # an ensemble forecasts every sample
+        extra = {
+            "ensemble": args.ensemble,
+            "ensemble_steps_per_s": round(r_ens),
+            "ensemble_vs_single": round(r_ens / r_batched, 2),
+        }
     print(
         f"{args.model} (hidden {hidden}) on {device}, {torch.get_num_threads()} threads, "
         f"B x N = {B * N} rows, T = {T}"
@@ -94,6 +113,11 @@ def main() -> None:
     print(f"  batched forecast : {r_batched:12,.0f} model-steps/s")
     print(f"  per-sample loop  : {r_loop:12,.0f} model-steps/s")
     print(f"  raw GRUCell      : {r_gru:12,.0f} cell-steps/s")
+    if extra:
+        print(
+            f"  ensemble of {args.ensemble:<4} : {extra['ensemble_steps_per_s']:12,.0f} "
+            "model-steps/s"
+        )
     print(
         json.dumps(
             {
@@ -105,6 +129,7 @@ def main() -> None:
                 "gru_steps_per_s": round(r_gru),
                 "batched_vs_loop": round(r_batched / r_loop, 1),
                 "vs_gru_roofline": round(r_batched / r_gru, 2),
+                **extra,
             }
         )
     )

@@ -15,6 +15,7 @@ from competency.outcomes import (
     probability,
     statement,
     statements,
+    uncertainty,
     values,
 )
 from competency.rollout import rollout
@@ -56,5 +57,6 @@ __all__ = [
     "statement",
     "statements",
     "train",
+    "uncertainty",
     "values",
 ]

@@ -102,8 +102,11 @@ def train_cmd(
     ] = False,
     seed: Seed = 0,
     device: Device = "cpu",
+    ensemble: Annotated[
+        int | None, typer.Option(help="Train an ensemble of this many models (one checkpoint).")
+    ] = None,
 ) -> None:
-    """Train one world model on a data file and save its checkpoint.
+    """Train one world model (or an ensemble) on a data file and save its checkpoint.
 
     The full training state is written to OUT.train-state after every epoch, so that
     --resume continues a killed run; it is removed when training finishes."""
@@ -112,7 +115,7 @@ def train_cmd(
     if model not in MODELS:
         raise unknown("model", model, MODELS)
     episodes = load_trajectories(data)
-    m = make_model(model, episodes, p.model_config(model), seed=seed)
+    m = make_model(model, episodes, p.model_config(model), seed=seed, ensemble=ensemble)
     out = out or Path(f"{model}.pt")
     state = out.with_name(out.name + ".train-state")
     if resume and not state.exists():
@@ -124,7 +127,7 @@ def train_cmd(
     path = m.save(out)
     state.unlink(missing_ok=True)
     _say(
-        f"trained {model} for {len(result.history)} epochs in "
+        f"trained {getattr(m, 'name', model)} for {len(result.history)} epochs in "
         f"{time.perf_counter() - t0:.1f} s (best validation loss {result.best_val:.4f}"
         f" at epoch {result.best_epoch}) -> {path}"
     )

@@ -23,6 +23,7 @@ from competency.models.base import (
     init_model_state,
     map_state_s,
 )
+from competency.models.ensemble import member_of_rows
 from competency.policies.base import Policy, check_actions, reset_policy
 from competency.types import Forecast, Params, check_params
 
@@ -127,7 +128,9 @@ def forecast(
         progress: show a progress bar with ETA.
 
     Returns:
-        `Forecast` with obs ``[B, N, T+1, S]``, actions ``[B, N, T, A]`` (numpy) and params.
+        `Forecast` with obs ``[B, N, T+1, S]``, actions ``[B, N, T, A]`` (numpy), params and,
+        from an `Ensemble`, each sample's member (sample ``j`` of instance ``b`` is row
+        ``b N + j``: member ``(b N + j) mod E``).
     """
     if horizon < 1:
         raise InputError(f"horizon must be >= 1, got {horizon}")
@@ -138,6 +141,8 @@ def forecast(
     chunk_size = chunk_size or (GPU_CHUNK if device.type == "cuda" else CPU_CHUNK)
     if chunk_size < 1:
         raise InputError(f"chunk_size must be >= 1, got {chunk_size}")
+    E = getattr(model, "n_members", 1)
+    chunk_size = max(E, chunk_size - chunk_size % E)  # row r of every chunk: member r mod E
     model.to(device).eval()
     B, S = x0.shape
     params = check_params(params, B, "the instances' task parameters")
@@ -163,4 +168,5 @@ def forecast(
     if N != n_samples:  # deterministic model and policy: every sample is the same trajectory
         obs = np.broadcast_to(obs, (B, n_samples, *obs.shape[2:]))
         actions = np.broadcast_to(actions, (B, n_samples, *actions.shape[2:]))
-    return Forecast(obs, actions, model.kind, params)
+    members = member_of_rows(B * n_samples, E).reshape(B, n_samples) if E > 1 else None
+    return Forecast(obs, actions, model.kind, params, members)

@@ -154,14 +154,66 @@ def successes(fc: Forecast, criterion: Criterion | CriterionFn) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class Uncertainty:
+    """How sure a forecast's probabilities are, per instance (all ``[B]``, members ``[B, E]``).
+
+    With each sample's success a draw of Bernoulli(p_m) from its ensemble member m, the law
+    of total variance splits the variance of the success, ``p (1 - p)``, into the mean of
+    the members' own, ``sum_m w_m p_m (1 - p_m)`` (aleatoric: what the world leaves to
+    chance) and the variance between members, ``sum_m w_m (p_m - p)^2`` (epistemic: what
+    the models do not know), with ``w_m`` the share of the instance's samples member m
+    forecast. A single model has one member and no epistemic share. Each member's
+    probability is estimated from its own N/E samples, so their spread holds that sampling
+    noise too (about ``p (1 - p) E / N``): with few samples the epistemic share reads high.
+    """
+
+    probability: np.ndarray
+    """The pooled probability, `probability`."""
+    members: np.ndarray
+    """``[B, E]`` each member's probability from its own samples."""
+    aleatoric: np.ndarray
+    epistemic: np.ndarray
+
+    @property
+    def total(self) -> np.ndarray:
+        """``p (1 - p)``, the sum of the two shares."""
+        return self.aleatoric + self.epistemic
+
+    @property
+    def epistemic_share(self) -> np.ndarray:
+        """``[B]`` epistemic / total (0 where the total is 0)."""
+        total = self.total
+        return np.divide(self.epistemic, total, out=np.zeros_like(total), where=total > 0)
+
+
+def uncertainty(fc: Forecast, criterion: Criterion | CriterionFn) -> Uncertainty:
+    """The pooled probability of ``criterion`` per instance, each ensemble member's, and
+    the aleatoric and epistemic shares of its variance (`Uncertainty`)."""
+    hit = met(criterion, fc).astype(np.float64)  # [B, N]
+    members = fc.members if fc.members is not None else np.zeros(hit.shape, np.int64)
+    E = int(members.max()) + 1
+    onehot = members[..., None] == np.arange(E)  # [B, N, E]
+    counts = onehot.sum(1)  # [B, E]
+    p_m = np.divide(
+        (hit[..., None] * onehot).sum(1), counts, out=np.zeros(counts.shape), where=counts > 0
+    )
+    w = counts / counts.sum(1, keepdims=True)
+    p = (w * p_m).sum(1)
+    return Uncertainty(p, p_m, (w * p_m * (1 - p_m)).sum(1), (w * (p_m - p[:, None]) ** 2).sum(1))
+
+
+@dataclass(frozen=True)
 class Statement:
-    """A competency statement: a probability with its 95% interval, in words."""
+    """A competency statement: a probability with its 95% interval, in words; from an
+    ensemble, the range of its members' probabilities too."""
 
     probability: float
     low: float
     high: float
     n: int
     text: str
+    models: tuple[float, float] | None = None
+    """The lowest and highest member probability (None: one model)."""
 
     def __str__(self) -> str:
         return self.text
@@ -174,26 +226,40 @@ def interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
 
 
 def statement(
-    k: int, n: int, description: str, confidence: float = 0.95, runs: str = "forecasts"
+    k: int,
+    n: int,
+    description: str,
+    confidence: float = 0.95,
+    runs: str = "forecasts",
+    models: np.ndarray | None = None,
 ) -> Statement:
     """ "87% confidence (95% interval 80-92%, 100 forecasts) that <description>" from k of n
-    trajectories (``runs`` names them)."""
+    trajectories (``runs`` names them); given the members' probabilities ``models [E]`` of
+    an ensemble, "...100 forecasts; the 5 models disagree: 71-95%)"."""
     if n < 1 or not 0 <= k <= n:
         raise InputError(f"a statement needs 0 <= k <= n and n >= 1, got k={k}, n={n}")
     p = k / n
     lo, hi = interval(k, n, confidence)
     level = f"{100 * confidence:.0f}%"
+    spread, rng = "", None
+    if models is not None and len(models) > 1:
+        rng = (float(np.min(models)), float(np.max(models)))
+        spread = f"; the {len(models)} models disagree: {100 * rng[0]:.0f}-{100 * rng[1]:.0f}%"
     text = (
         f"{100 * p:.0f}% confidence ({level} interval {100 * lo:.0f}-{100 * hi:.0f}%, "
-        f"{n} {runs}) that {description}"
+        f"{n} {runs}{spread}) that {description}"
     )
-    return Statement(p, lo, hi, n, text)
+    return Statement(p, lo, hi, n, text, rng)
 
 
 def statements(fc: Forecast, criterion: Criterion) -> list[Statement]:
-    """One `Statement` per instance of ``fc`` about ``criterion``."""
+    """One `Statement` per instance of ``fc`` about ``criterion`` (from an ensemble, with
+    its members' range)."""
+    k = successes(fc, criterion)
+    members = uncertainty(fc, criterion).members if fc.members is not None else [None] * len(k)
     return [
-        statement(int(k), fc.n_samples, criterion.description) for k in successes(fc, criterion)
+        statement(int(k_b), fc.n_samples, criterion.description, models=m)
+        for k_b, m in zip(k, members, strict=True)
     ]
 
 

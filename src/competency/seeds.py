@@ -19,6 +19,10 @@ ROLLOUT_AGENT = 0xA6E
 """Salt of an agent's own sampling (the MPC planner's) in real rollouts (`rollout_stream`)."""
 RERUNS = 0x0AC1E
 """Salt of the reset seeds of an instance's R re-runs (`rerun_seeds`)."""
+MEMBERS = 0xE45E
+"""Salt of the seeds of an ensemble's members after the first (`member_seed`)."""
+BOOTSTRAP = 0xB007
+"""Salt of an ensemble member's resample of the training episodes (`bootstrap_rng`)."""
 INSTANCE_BLOCK = 1_000_000
 """Instances of seed ``s`` are the reset seeds ``INSTANCE_BLOCK * (s + 1) + i``: apart from
 small ids and from each other seed's first million."""
@@ -54,3 +58,17 @@ def rollout_stream(seeds: np.ndarray) -> int:
 def planner_seed(seed: int) -> int:
     """The planning RNN's seed: its own, beside the world models' ``seed``."""
     return seed + 1
+
+
+def member_seed(seed: int, i: int) -> int:
+    """The seed of an ensemble's member ``i`` (its initial weights, its training): the
+    first member's is ``seed`` itself, so that an ensemble of one is the single model."""
+    if i == 0:
+        return seed
+    return int(np.random.SeedSequence([seed, MEMBERS, i]).generate_state(1)[0] >> 1)
+
+
+def bootstrap_rng(seed: int) -> np.random.Generator:
+    """The stream of an ensemble member's resample of the training episodes (``seed``: the
+    member's own)."""
+    return np.random.default_rng([seed, BOOTSTRAP])

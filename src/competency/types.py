@@ -168,12 +168,14 @@ class Forecast(_Dims):
         actions: ``[B, N, T, A]`` the policy's actions on the forecast states.
         model: the world model's kind (``"rvae"``, ``"rnn"``, ``"mlp"``).
         params: the instances' task parameters, name -> ``[B, P]``.
+        members: ``[B, N]`` the ensemble member behind each sample (None: one model).
     """
 
     obs: np.ndarray
     actions: np.ndarray
     model: str = ""
     params: Params = field(default_factory=dict)
+    members: np.ndarray | None = None
 
     @property
     def n_instances(self) -> int:

@@ -11,11 +11,13 @@ import torch
 
 from competency.errors import FileFormatError, InputError, unknown
 from competency.models.base import Batch, ModelInfo, WorldModel, read_checkpoint
+from competency.models.ensemble import Ensemble
 from competency.models.gaussian_mlp import MLPConfig, ProbabilisticMLP
 from competency.models.rnn import DeterministicRNN, RNNConfig
 from competency.models.rvae import RecurrentVAE, RVAEConfig
 from competency.models.rvae_paper import PaperRVAE, PaperRVAEConfig
 from competency.models.train import DivergenceError, TrainConfig, TrainResult, train
+from competency.seeds import member_seed
 from competency.types import Trajectories
 
 MODELS: dict[str, type[WorldModel]] = {
@@ -36,6 +38,7 @@ __all__ = [
     "MODELS",
     "Batch",
     "DivergenceError",
+    "Ensemble",
     "MLPConfig",
     "PaperRVAEConfig",
     "ModelInfo",
@@ -57,7 +60,14 @@ def _model_class(kind: str) -> type[WorldModel]:
 
 
 def make_model(
-    kind: str, data: Trajectories, config: Any = None, *, seed: int = 0, **overrides: Any
+    kind: str,
+    data: Trajectories,
+    config: Any = None,
+    *,
+    seed: int = 0,
+    ensemble: int | None = None,
+    bootstrap: bool = True,
+    **overrides: Any,
 ) -> WorldModel:
     """A new world model of ``kind`` sized for ``data`` and normalised on it.
 
@@ -67,8 +77,20 @@ def make_model(
             statistics come from it.
         config: the kind's config dataclass (e.g. `RVAEConfig`); defaults where omitted.
         seed: fixes the initial weights (the global torch stream is left as it was).
+        ensemble: make an `Ensemble` of this many members of ``kind`` (None: one model);
+            member ``i`` starts from the weights of seed `member_seed` ``(seed, i)``.
+        bootstrap: an ensemble's members each train on their own bootstrap resample of
+            the training episodes (False: on the same episodes, differing in seed only).
         **overrides: fields of that config to change (``hidden=64``).
     """
+    if ensemble is not None:
+        if isinstance(ensemble, bool) or not isinstance(ensemble, int) or ensemble < 1:
+            raise InputError(f"an ensemble needs at least one member, got {ensemble!r}")
+        members = [
+            make_model(kind, data, config, seed=member_seed(seed, i), **overrides)
+            for i in range(ensemble)
+        ]
+        return Ensemble(members, bootstrap=bootstrap)
     cls = _model_class(kind)
     if not np.all(np.isfinite(data.obs)) or not np.all(np.isfinite(data.actions)):
         raise InputError("training data contain NaN or inf")
@@ -115,7 +137,14 @@ def load_model(
                 "action_high": tuple(info_d["action_high"]),
             }
         )
-        model = cls(info, cls.Config(**{**cls.saved_defaults, **header["config"]}))
+        config = cls.Config(**{**cls.saved_defaults, **header["config"]})
+        if "ensemble" in header:
+            E = header["ensemble"]
+            if not isinstance(E, int) or E < 1:
+                raise KeyError(f"ensemble of {E!r} members")
+            model = Ensemble([cls(info, config) for _ in range(E)], bool(header["bootstrap"]))
+        else:
+            model = cls(info, config)
         model.load_state_dict(tensors)
     except (KeyError, TypeError, RuntimeError) as e:
         raise FileFormatError(

@@ -166,9 +166,9 @@ class WorldModel(nn.Module):
         """Called by `train` with the training episodes once the kept weights are in place:
         a model whose prior is fitted to the data (the RVAE's episode prior) fits it here."""
 
-    def save(self, path: str | Path) -> Path:
-        """Write weights, config, normalisation and provenance to one safetensors file."""
-        header = {
+    def checkpoint_header(self) -> dict[str, Any]:
+        """What a checkpoint says about the model beside its tensors."""
+        return {
             "format": "competency.model",
             "format_version": CHECKPOINT_FORMAT,
             "kind": self.kind,
@@ -176,6 +176,10 @@ class WorldModel(nn.Module):
             "info": asdict(self.info),
             "package_version": __version__,
         }
+
+    def save(self, path: str | Path) -> Path:
+        """Write weights, config, normalisation and provenance to one safetensors file."""
+        header = self.checkpoint_header()
         tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
         return atomic_write(
             path,

@@ -8,6 +8,7 @@ import copy
 import json
 import math
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +24,8 @@ from rich.progress import (
 from competency._io import atomic_write, existing_file
 from competency.errors import CompetencyError, FileFormatError, InputError
 from competency.models.base import Batch, WorldModel
+from competency.models.ensemble import Ensemble
+from competency.seeds import bootstrap_rng, member_seed
 from competency.types import Trajectories
 
 
@@ -117,14 +120,17 @@ def train(
     """Fit ``model`` to ``data`` in place and keep the weights of the best validation epoch.
 
     Args:
-        model: a `WorldModel` made for this data (`make_model`).
+        model: a `WorldModel` made for this data (`make_model`); an `Ensemble`'s members
+            train one after the other, each with its own seed (`member_seed`) and, where
+            the ensemble bootstraps, its own resample of the training episodes.
         data: `Trajectories` ``[E, T+1, S]``; episodes are split into train and validation.
         config: training settings; ``epochs`` overrides its epoch count.
         seed: fixes the split, the batches and the model's sampling noise.
         device: where to train (default: the model's device).
         progress: show a progress bar with the losses.
         state_path: where to write the full training state after every epoch (weights,
-            optimiser, schedule, random streams, history), atomically.
+            optimiser, schedule, random streams, history; an ensemble's finished members),
+            atomically.
         resume: continue from ``state_path`` as if the run had never stopped; a run killed
             mid-epoch loses only that epoch.
 
@@ -141,7 +147,66 @@ def train(
             f"data has state/action dims {data.state_dim}/{data.action_dim}, the model "
             f"{model.state_dim}/{model.action_dim}"
         )
+    if resume and state_path is None:
+        raise InputError("resume needs the training state file (state_path)")
     device = torch.device(device) if device is not None else model.device
+    run = partial(
+        _train, data=data, config=config, n_epochs=n_epochs, device=device, progress=progress
+    )
+    if not isinstance(model, Ensemble):
+        return run(model, seed=seed, state_path=state_path, resume=resume)
+    E, first, finished = model.n_members, 0, []
+    if resume:
+        saved = _load_state(Path(state_path), device)
+        first = saved["header"]["run"].get("member", [0, E])[0]
+        finished = saved.get("finished", [])
+        if len(finished) != first or first >= E:
+            raise InputError(f"{state_path} is the state of another training run")
+    results = []
+    for i, member in enumerate(model.members):
+        if i < first:
+            member.load_state_dict(finished[i])
+            member.to(device).eval()
+            results.append(TrainResult())
+            continue
+        results.append(
+            run(
+                member,
+                seed=member_seed(seed, i),
+                state_path=state_path,
+                resume=resume and i == first,
+                member=(i, E),
+                finished=finished,
+                bootstrap=model.bootstrap and E > 1,
+            )
+        )
+        finished = [*finished, copy.deepcopy(member.state_dict())]
+    model.eval()
+    history = [{**row, "member": i} for i, r in enumerate(results) for row in r.history]
+    best = [r.best_val for r in results if math.isfinite(r.best_val)]
+    return TrainResult(
+        history, max(r.best_epoch for r in results), float(np.mean(best)) if best else math.inf
+    )
+
+
+def _train(
+    model: WorldModel,
+    *,
+    data: Trajectories,
+    config: TrainConfig,
+    n_epochs: int,
+    seed: int,
+    device: torch.device,
+    progress: bool,
+    state_path: str | Path | None,
+    resume: bool,
+    member: tuple[int, int] | None = None,
+    finished: list[dict] | None = None,
+    bootstrap: bool = False,
+) -> TrainResult:
+    """`train` of one model: ``member`` is its index and the ensemble's size, ``finished``
+    the weights of the members trained before it (kept in the state file), ``bootstrap``
+    resamples its training episodes."""
     model.to(device)
     rng = np.random.default_rng(seed)
     order = rng.permutation(data.n_episodes)
@@ -149,6 +214,8 @@ def train(
     val_idx, train_idx = order[:n_val], order[n_val:]
     if len(train_idx) == 0:
         raise InputError("need at least two episodes to train (one is held out)")
+    if bootstrap:
+        train_idx = bootstrap_rng(seed).choice(train_idx, len(train_idx), replace=True)
     full = _to_batch(data, device)
     val = _rows(full, torch.as_tensor(val_idx, device=device)) if n_val else None
     gen = torch.Generator(device=device).manual_seed(seed)  # reparameterisation noise
@@ -175,10 +242,9 @@ def train(
         "epochs": n_epochs,
         "seed": seed,
         "data": list(data.obs.shape),
+        **({"member": list(member)} if member is not None else {}),
     }
     if resume:
-        if state_path is None:
-            raise InputError("resume needs the training state file (state_path)")
         saved = _load_state(Path(state_path), device)
         if saved["header"]["run"] != run_id:
             raise InputError(
@@ -269,6 +335,7 @@ def train(
                         "sched": sched.state_dict(),
                         "gen": gen.get_state(),
                         "header": json.dumps(header),
+                        **({"finished": finished} if member is not None else {}),
                     },
                 )
             shown = "  ".join(f"{k} {v:.3f}" for k, v in row.items() if k not in ("epoch",))

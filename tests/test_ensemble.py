@@ -1,0 +1,170 @@
+"""Ensembles of world models: TS-inf members, seeds, checkpoints, resume, the epistemic share."""
+
+from __future__ import annotations
+
+import importlib
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+import competency as cp
+from competency.models import Ensemble
+from competency.seeds import member_seed
+
+
+@pytest.fixture(scope="module")
+def ensembles(data, tiny):
+    """A tiny trained ensemble of three of each kind the forecast steps differently."""
+    out = {}
+    for kind in ("rvae", "rnn", "mlp"):
+        ens = cp.make_model(kind, data, tiny.model_config(kind), seed=0, ensemble=3)
+        cp.train(ens, data, tiny.train, seed=0, progress=False)
+        out[kind] = ens
+    return out
+
+
+def test_each_sample_keeps_one_member_for_its_whole_trajectory(ensembles, data, task):
+    """TS-inf: with deterministic members (the RNN) and a deterministic agent, sample j of
+    instance b is exactly member (b N + j) mod E's own forecast."""
+    ens, agent = ensembles["rnn"], task.make_agent()
+    s0 = data.obs[:4, 0]
+    fc = cp.forecast(ens, agent, s0, 25, 5, seed=0)
+    assert fc.members.tolist() == (np.arange(20) % 3).reshape(4, 5).tolist()
+    own = [cp.forecast(m, agent, s0, 25, 1, seed=0).obs[:, 0] for m in ens.members]
+    for b in range(4):
+        for j in range(5):
+            np.testing.assert_allclose(fc.obs[b, j], own[fc.members[b, j]][b], atol=1e-5)
+    # the members differ, so the samples of one instance do too
+    assert np.abs(own[0] - own[1]).max() > 1e-3
+
+
+def test_member_assignment_survives_chunking(ensembles, data, task):
+    """The chunk size is rounded to a multiple of E: a sample's member does not depend on it."""
+    ens, agent = ensembles["rnn"], task.make_agent()
+    a = cp.forecast(ens, agent, data.obs[:4, 0], 10, 5, seed=0)
+    b = cp.forecast(ens, agent, data.obs[:4, 0], 10, 5, seed=0, chunk_size=7)
+    np.testing.assert_allclose(a.obs, b.obs, atol=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["rvae", "mlp"])
+def test_ensemble_forecasts_repeat_bit_for_bit_and_differ_by_seed(ensembles, data, task, kind):
+    ens, agent = ensembles[kind], task.make_agent()
+    a = cp.forecast(ens, agent, data.obs[:3, 0], 15, 6, seed=4)
+    b = cp.forecast(ens, agent, data.obs[:3, 0], 15, 6, seed=4)
+    c = cp.forecast(ens, agent, data.obs[:3, 0], 15, 6, seed=5)
+    assert np.array_equal(a.obs, b.obs)
+    assert not np.array_equal(a.obs, c.obs)
+
+
+def test_members_start_from_their_own_seeds_and_the_first_is_the_single_model(data, tiny):
+    one = cp.make_model("mlp", data, tiny.mlp, seed=3)
+    ens = cp.make_model("mlp", data, tiny.mlp, seed=3, ensemble=3)
+    again = cp.make_model("mlp", data, tiny.mlp, seed=3, ensemble=3)
+    for a, b in zip(one.parameters(), ens.members[0].parameters(), strict=True):
+        assert torch.equal(a, b)
+    for a, b in zip(ens.parameters(), again.parameters(), strict=True):
+        assert torch.equal(a, b)
+    first, second = (next(m.parameters()) for m in ens.members[:2])
+    assert not torch.equal(first, second)
+    assert len({member_seed(3, i) for i in range(10)}) == 10
+
+
+def test_members_train_on_their_own_bootstrap(data, tiny):
+    """Members see different resamples: trained alike from the same weights, they differ."""
+    ens = cp.make_model("mlp", data, tiny.mlp, seed=0, ensemble=2)
+    ens.members[1].load_state_dict(ens.members[0].state_dict())
+    cp.train(ens, data, tiny.train, epochs=1, seed=0, progress=False)
+    a, b = (next(m.parameters()) for m in ens.members)
+    assert not torch.equal(a, b)
+
+
+def test_an_ensemble_checkpoint_round_trips_and_a_bad_one_is_refused(
+    ensembles, data, task, tmp_path
+):
+    ens, agent = ensembles["rvae"], task.make_agent()
+    path = ens.save(tmp_path / "ens.pt")
+    back = cp.load_model(path, env_id=task.env_id)
+    assert isinstance(back, Ensemble) and back.n_members == 3 and back.name == "rvae x3"
+    a = cp.forecast(ens, agent, data.obs[:2, 0], 10, 6, seed=1)
+    b = cp.forecast(back, agent, data.obs[:2, 0], 10, 6, seed=1)
+    assert np.array_equal(a.obs, b.obs)
+    tensors = load_file(str(path))
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        header = json.loads(f.metadata()["competency"])
+    for bad in (0, "three", 4):
+        save_file(
+            tensors,
+            str(tmp_path / "bad.pt"),
+            {"competency": json.dumps({**header, "ensemble": bad})},
+        )
+        with pytest.raises(cp.FileFormatError, match="does not match a rvae model"):
+            cp.load_model(tmp_path / "bad.pt")
+
+
+def test_a_killed_ensemble_training_resumes_as_an_unbroken_run(data, tiny, tmp_path, monkeypatch):
+    """Killed in the second member's first epoch, the resumed run keeps the first member
+    and ends with exactly the weights of a run that was never stopped."""
+    train_module = importlib.import_module("competency.models.train")
+    config = replace(tiny.train, patience=10)
+
+    def fresh():
+        return cp.make_model("mlp", data, tiny.mlp, seed=0, ensemble=3)
+
+    unbroken = fresh()
+    cp.train(unbroken, data, config, epochs=2, seed=0, progress=False)
+    state = tmp_path / "state"
+    save, saves = train_module._save_state, []
+
+    def save_then_die(path, payload):
+        save(path, payload)
+        saves.append(path)
+        if len(saves) == 3:  # member 0's two epochs, then member 1's first
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_module, "_save_state", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        cp.train(fresh(), data, config, epochs=2, seed=0, progress=False, state_path=state)
+    monkeypatch.setattr(train_module, "_save_state", save)
+    resumed = fresh()
+    cp.train(resumed, data, config, epochs=2, seed=0, progress=False, state_path=state, resume=True)
+    for a, b in zip(unbroken.parameters(), resumed.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    single = cp.make_model("mlp", data, tiny.mlp, seed=0)
+    with pytest.raises(cp.InputError, match="another training run"):
+        cp.train(
+            single, data, config, epochs=2, seed=0, progress=False, state_path=state, resume=True
+        )
+
+
+@pytest.mark.parametrize("bad", [0, -2, 1.5, True])
+def test_an_ensemble_of_fewer_than_one_member_is_refused(data, tiny, bad):
+    with pytest.raises(cp.InputError, match="at least one member"):
+        cp.make_model("mlp", data, tiny.mlp, ensemble=bad)
+
+
+def test_the_variance_splits_into_aleatoric_and_epistemic_shares(data, task):
+    """By hand: member 0 meets the criterion in 3 of its 4 samples, member 1 in 1 of 4."""
+    hits = np.array([[1, 1, 1, 0, 1, 0, 0, 0]], bool)  # samples of members 0,1,0,1,...
+    obs = np.zeros((1, 8, 2, 1), np.float32)
+    obs[0, :, 1, 0] = hits[0]
+    fc = cp.Forecast(obs, np.zeros((1, 8, 1, 1), np.float32), "x", {}, np.arange(8)[None] % 2)
+    crit = cp.Criterion("up", lambda o, a: o[..., -1, 0] > 0.5, "it ends up")
+    u = cp.uncertainty(fc, crit)
+    # member 0: samples 0,2,4,6 -> 1,1,1,0 (3/4); member 1: samples 1,3,5,7 -> 1,0,0,0 (1/4)
+    np.testing.assert_allclose(u.members, [[0.75, 0.25]])
+    np.testing.assert_allclose(u.probability, [0.5])
+    np.testing.assert_allclose(u.aleatoric, [0.1875])
+    np.testing.assert_allclose(u.epistemic, [0.0625])
+    np.testing.assert_allclose(u.total, [0.25])  # p (1 - p)
+    np.testing.assert_allclose(u.epistemic_share, [0.25])
+    text = str(cp.statements(fc, crit)[0])
+    assert "50% confidence" in text and "the 2 models disagree: 25-75%" in text
+    single = cp.Forecast(obs, fc.actions, "x", {})
+    assert cp.uncertainty(single, crit).epistemic.tolist() == [0.0]
+    assert "disagree" not in str(cp.statements(single, crit)[0])
