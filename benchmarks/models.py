@@ -70,6 +70,7 @@ from competency.evaluate import (
     oracle_seeds,
     real_successes,
 )
+from competency.models import ENSEMBLE_NAME
 
 INSTANCE_OFFSET = 1_000_000
 """Instance ``i`` is the reset seed ``INSTANCE_OFFSET + i`` (as `ground_truth` with seed 0)."""
@@ -982,7 +983,11 @@ def _jsonable(x: Any) -> Any:
 def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", default=",".join(ROWS), help=f"any of {', '.join(ROWS)}")
-    ap.add_argument("--models", default="rvae,mlp,rnn", help=f"any of {', '.join(cp.MODELS)}")
+    ap.add_argument(
+        "--models",
+        default="rvae,mlp,rnn",
+        help=f"any of {', '.join(cp.MODELS)}, or <kind>-x<E>: an ensemble of E",
+    )
     ap.add_argument("--seeds", default="0", help="training seeds, comma-separated")
     ap.add_argument("--size", default="default", choices=list(SIZES), help="named sizes")
     for field, what in [
@@ -1007,7 +1012,8 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
 
 def _names(text: str, known: Sequence[str], what: str) -> list[str]:
     names = [n.strip() for n in text.split(",") if n.strip()]
-    bad = [n for n in names if n not in known]
+    named = ENSEMBLE_NAME.match if what == "model" else lambda n: None
+    bad = [n for n in names if n not in known and not (named(n) and named(n)["kind"] in known)]
     if bad or not names:
         raise SystemExit(f"unknown {what} {bad[0] if bad else text!r}; known: {', '.join(known)}")
     return names

@@ -88,7 +88,7 @@ def test_an_ensemble_checkpoint_round_trips_and_a_bad_one_is_refused(
     ens, agent = ensembles["rvae"], task.make_agent()
     path = ens.save(tmp_path / "ens.pt")
     back = cp.load_model(path, env_id=task.env_id)
-    assert isinstance(back, Ensemble) and back.n_members == 3 and back.name == "rvae x3"
+    assert isinstance(back, Ensemble) and back.n_members == 3 and back.name == "rvae-x3"
     a = cp.forecast(ens, agent, data.obs[:2, 0], 10, 6, seed=1)
     b = cp.forecast(back, agent, data.obs[:2, 0], 10, 6, seed=1)
     assert np.array_equal(a.obs, b.obs)
@@ -168,3 +168,14 @@ def test_the_variance_splits_into_aleatoric_and_epistemic_shares(data, task):
     single = cp.Forecast(obs, fc.actions, "x", {})
     assert cp.uncertainty(single, crit).epistemic.tolist() == [0.0]
     assert "disagree" not in str(cp.statements(single, crit)[0])
+
+
+def test_an_ensemble_is_named_like_a_kind(data, tiny):
+    ens = cp.make_model("mlp-x2", data, tiny.mlp)
+    assert isinstance(ens, Ensemble) and ens.n_members == 2 and ens.name == "mlp-x2"
+    with pytest.raises(cp.UnknownNameError, match="unknown model 'gp-x3'"):
+        cp.make_model("gp-x3", data)
+    with pytest.raises(cp.InputError, match="at least one member"):
+        cp.make_model("mlp-x0", data)
+    with pytest.raises(cp.InputError, match="an ensemble of 2, not 3"):
+        cp.make_model("mlp-x2", data, ensemble=3)

@@ -169,4 +169,4 @@ def forecast(
         obs = np.broadcast_to(obs, (B, n_samples, *obs.shape[2:]))
         actions = np.broadcast_to(actions, (B, n_samples, *actions.shape[2:]))
     members = member_of_rows(B * n_samples, E).reshape(B, n_samples) if E > 1 else None
-    return Forecast(obs, actions, model.kind, params, members)
+    return Forecast(obs, actions, getattr(model, "name", model.kind), params, members)

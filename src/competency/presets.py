@@ -58,7 +58,9 @@ class Preset:
     rest, where squared error lets it drift (measured in the README's Pusher section)."""
 
     def model_config(self, kind: str) -> object:
-        """The config of model ``kind`` in this preset."""
+        """The config of model ``kind`` in this preset (of an ensemble ``"rvae-x5"``, its
+        members')."""
+        kind = kind.rsplit("-x", 1)[0] if kind.rsplit("-x", 1)[-1].isdigit() else kind
         return {
             "rvae": self.rvae,
             "rnn": self.rnn,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -49,8 +50,25 @@ __all__ = [
     "WorldModel",
     "load_model",
     "make_model",
+    "parse_name",
     "train",
 ]
+
+
+ENSEMBLE_NAME = re.compile(r"^(?P<kind>.+)-x(?P<members>[0-9]+)$")
+"""``"rvae-x5"``: an ensemble of five ``"rvae"`` models, wherever a model kind is named."""
+
+
+def parse_name(name: str) -> tuple[str, int | None]:
+    """``"rvae-x5"`` -> ``("rvae", 5)``, ``"rvae"`` -> ``("rvae", None)``; an unknown kind
+    or an ensemble of fewer than one member is a one-line error."""
+    match = ENSEMBLE_NAME.match(name)
+    kind, members = (match["kind"], int(match["members"])) if match else (name, None)
+    if kind not in MODELS:
+        raise unknown("model", name, [*MODELS, "<kind>-x<E> (an ensemble of E)"])
+    if members is not None and members < 1:
+        raise InputError(f"an ensemble needs at least one member, got {name!r}")
+    return kind, members
 
 
 def _model_class(kind: str) -> type[WorldModel]:
@@ -72,7 +90,8 @@ def make_model(
     """A new world model of ``kind`` sized for ``data`` and normalised on it.
 
     Args:
-        kind: ``"rvae"``, ``"rnn"``, ``"mlp"`` or ``"rvae-paper"``.
+        kind: ``"rvae"``, ``"rnn"``, ``"mlp"`` or ``"rvae-paper"``; ``"<kind>-x<E>"``
+            (``"rvae-x5"``) is ``ensemble=E`` of that kind.
         data: training `Trajectories`; the state and action dims and the normalisation
             statistics come from it.
         config: the kind's config dataclass (e.g. `RVAEConfig`); defaults where omitted.
@@ -83,6 +102,11 @@ def make_model(
             the training episodes (False: on the same episodes, differing in seed only).
         **overrides: fields of that config to change (``hidden=64``).
     """
+    kind, named = parse_name(kind)
+    if named is not None:
+        if ensemble is not None and ensemble != named:
+            raise InputError(f"model {kind}-x{named} is an ensemble of {named}, not {ensemble}")
+        ensemble = named
     if ensemble is not None:
         if isinstance(ensemble, bool) or not isinstance(ensemble, int) or ensemble < 1:
             raise InputError(f"an ensemble needs at least one member, got {ensemble!r}")

@@ -79,9 +79,10 @@ def _ungroup(x: Tensor, K: int) -> Tensor:
 class Ensemble(WorldModel):
     """E trained world models of one kind behind the `WorldModel` protocol.
 
-    ``kind`` is the members' (``"rvae"``), so that an ensemble stands wherever its kind
-    does; ``n_members`` says how many it holds and `name` labels it (``"rvae x5"``).
-    `competency.models.train` trains the members one after the other.
+        ``kind`` is the members' (``"rvae"``), so that an ensemble stands wherever its kind
+        does; ``n_members`` says how many it holds and `name` names it (``"rvae-x5"``, the name
+    `competency.models.make_model` takes).
+        `competency.models.train` trains the members one after the other.
     """
 
     stochastic = True  # even of deterministic members, the samples of different members differ
@@ -109,7 +110,7 @@ class Ensemble(WorldModel):
 
     @property
     def name(self) -> str:
-        return f"{self.kind} x{self.n_members}"
+        return f"{self.kind}-x{self.n_members}"
 
     @property
     def norm(self) -> Normaliser:  # type: ignore[override]

@@ -28,6 +28,7 @@ from competency.evaluate import (  # noqa: E402
     uncertain_fraction,
 )
 from competency.experiment import InstanceStatements, OutcomeSamples  # noqa: E402
+from competency.models import ENSEMBLE_NAME  # noqa: E402
 from competency.outcomes import Outcome, state_text  # noqa: E402
 from competency.tasks import Task  # noqa: E402
 
@@ -50,8 +51,20 @@ REFERENCE = "rvae"
 
 
 def model_name(kind: str) -> str:
-    """The display name of a model kind, or the kind itself."""
+    """The display name of a model kind (``"Recurrent VAE x5"`` of an ensemble
+    ``"rvae-x5"``), or the kind itself."""
+    match = ENSEMBLE_NAME.match(kind)
+    if match and match["kind"] in MODEL_NAMES:
+        return f"{MODEL_NAMES[match['kind']]} x{match['members']}"
     return MODEL_NAMES.get(kind, kind)
+
+
+def short_name(kind: str) -> str:
+    """``"RVAE"``, ``"RVAE x5"``: a model's name in the label of a paired difference."""
+    match = ENSEMBLE_NAME.match(kind)
+    if match and match["kind"] in SHORT_NAMES:
+        return f"{SHORT_NAMES[match['kind']]} x{match['members']}"
+    return SHORT_NAMES.get(kind, kind)
 
 
 def model_order(kinds: Iterable[str]) -> list[str]:
@@ -62,7 +75,7 @@ def model_order(kinds: Iterable[str]) -> list[str]:
 
 def paired_label(a: str, b: str) -> str:
     """``"RVAE - MLP"``: the label of the paired difference of kinds ``a`` and ``b``."""
-    return f"{SHORT_NAMES.get(a, a)} - {SHORT_NAMES.get(b, b)}"
+    return f"{short_name(a)} - {short_name(b)}"
 
 
 class Paired(NamedTuple):
