@@ -61,6 +61,19 @@ def test_collect_train_assess(workdir):
     assert "time the pole stays upright: median" in r.stdout
 
 
+def test_an_ensemble_trains_and_assesses_with_its_spread_and_self_confidence(workdir):
+    args = ["--preset", "tiny", "--model", "mlp", "--ensemble", "2", "--out", "ens.pt"]
+    r = run("train", "data.npz", *args, cwd=workdir)
+    assert r.returncode == 0, r.stderr
+    assert "trained mlp-x2" in r.stdout
+    state = ["--state", "0.1,0,0.05,0", "--samples", "20", "--standard", "time_upright>=3"]
+    r = run("assess", "ens.pt", "--preset", "tiny", *state, cwd=workdir)
+    assert r.returncode == 0, r.stderr
+    assert "Probabilistic MLP x2 forecasts" in r.stdout
+    assert "20 forecasts; the 2 models disagree:" in r.stdout
+    assert "(FaMSeC outcome assessment, -1 to 1) that time_upright >= 3 s" in r.stdout
+
+
 def test_evaluate_scores_given_checkpoints_and_writes_a_report(workdir):
     r = run(
         "evaluate",
@@ -130,6 +143,9 @@ def test_demo_runs_end_to_end_on_the_tiny_preset(tmp_path):
         (["collect", "--preset", "tiny", "--episodes", "0"], "n_episodes must be >= 1"),
         (["assess", "rvae.pt", "--instance", "-1"], "--instance is a reset seed"),
         (["train", "data.npz", "--resume", "--out", "fresh.pt"], "nothing to resume"),
+        (["train", "data.npz", "--preset", "tiny", "--ensemble", "0"], "at least one member"),
+        (["assess", "rvae.pt", "--standard", "speed<=3"], "unknown outcome 'speed'"),
+        (["assess", "rvae.pt", "--standard", "time_upright=3"], "a standard reads"),
     ],
 )
 def test_bad_input_gives_one_line_and_no_traceback(workdir, args, message):

@@ -179,3 +179,48 @@ def test_an_ensemble_is_named_like_a_kind(data, tiny):
         cp.make_model("mlp-x0", data)
     with pytest.raises(cp.InputError, match="an ensemble of 2, not 3"):
         cp.make_model("mlp-x2", data, ensemble=3)
+
+
+TIME = cp.Outcome("time_to_target", lambda o, a: o[..., -1, 0], "s", "time to the target")
+
+
+@pytest.mark.parametrize(
+    ("samples", "text", "expected"),
+    [
+        # margins 8 - x: 3, 1, -2 -> UPM (3 + 1) / 3, LPM 2 / 3 -> (4 - 2) / (4 + 2)
+        ([5.0, 7.0, 10.0], "time_to_target<=8", 1 / 3),
+        # never (inf) counts as the bound |z*| = 8: UPM 6 / 2, LPM 8 / 2 -> (6 - 8) / 14
+        ([2.0, np.inf], "time_to_target<=8", -1 / 7),
+        ([1.0, 2.0], "time_to_target<=8", 1.0),  # LPM 0
+        ([9.0, np.inf], "time_to_target<=8", -1.0),  # UPM 0
+        # >=: margins x - 4: 2, -1, -1 -> (2 - 2) / 4
+        ([6.0, 3.0, 3.0], "time_to_target>=4", 0.0),
+        ([8.0, 8.0], "time_to_target<=8", 1.0),  # at the standard: met
+        ([8.0, 8.0], "time_to_target<8", -1.0),  # at the standard: missed
+        # z* = 0 bounds margins by 1: x = -3 -> 1 (bounded), x = 0.5 -> -0.5
+        ([-3.0, 0.5], "time_to_target<=0", (1 - 0.5) / 1.5),
+    ],
+)
+def test_outcome_assessment_matches_the_hand_computed_values(samples, text, expected):
+    std = cp.parse_standard(text, [TIME])
+    oa = cp.outcome_assessment(np.array([samples]), std)
+    np.testing.assert_allclose(oa, [expected])
+    # the logistic form FaMSeC writes equals the ratio form where both moments are positive
+    if -1 < expected < 1 and expected != 0:
+        ratio = (1 + expected) / (1 - expected)  # UPM / LPM
+        np.testing.assert_allclose(2 / (1 + np.exp(-np.log(ratio))) - 1, expected)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("speed<=3", "unknown outcome 'speed'"),
+        ("time_to_target=<8", "a standard reads"),
+        ("time_to_target<=", "a standard reads"),
+        ("time_to_target<=fast", "must be a number"),
+        ("time_to_target<=nan", "must be finite"),
+    ],
+)
+def test_a_bad_standard_is_a_one_line_error(text, message):
+    with pytest.raises(cp.CompetencyError, match=message):
+        cp.parse_standard(text, [TIME])

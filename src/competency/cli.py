@@ -14,7 +14,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from competency import inputs, report
+from competency import inputs, outcomes, report
 from competency.data import collect as collect_data
 from competency.data import load_trajectories, save_trajectories
 from competency.errors import CompetencyError, InputError, unknown
@@ -148,6 +148,10 @@ def assess(
     planner: Planner = None,
     preset: PresetOpt = "quick",
     samples: Annotated[int, typer.Option(help="Forecasts (N).")] = 100,
+    standard: Annotated[
+        list[str] | None,
+        typer.Option(help='Self-confidence against a standard, e.g. "time_to_target<=8".'),
+    ] = None,
     seed: Seed = 0,
     device: Device = "cpu",
     stages: StagesOpt = None,
@@ -157,6 +161,7 @@ def assess(
     dev, p = inputs.device(device), get_preset(preset)
     m = load_model(model, device=dev)
     the_task = inputs.task_of(m, model, variant, task)
+    standards = [outcomes.parse_standard(text, the_task.outcomes) for text in standard or []]
     s0, params = inputs.start(the_task, m.state_dim, state, param, instance)
     with store(stages, _say) as cache:
         setup = prepare(the_task, p, cache, seed, dev, given=Given(agent, [], planner))
@@ -164,10 +169,13 @@ def assess(
         m, setup.policy, s0[None], the_task.horizon, samples, seed, device=dev, params=params
     )
     where = f"{the_task.name} from {state_text(s0, params)}"
-    _say(f"{report.model_name(m.kind)} forecasts of {where} with agent {setup.agent}:")
+    _say(f"{report.model_name(fc.model)} forecasts of {where} with agent {setup.agent}:")
     _say(f"  {statements(fc, the_task.success)[0]}")
     for outcome in the_task.outcomes:
         _say(f"  {outcome.description}: {spread(values(outcome, fc)[0], outcome.unit)}")
+    for std in standards:
+        oa = outcomes.outcome_assessment(values(std.outcome, fc), std)[0]
+        _say(f"  self-confidence {oa:+.2f} (FaMSeC outcome assessment, -1 to 1) that {std}")
 
 
 @app.command()

@@ -9,13 +9,14 @@ A criterion maps ``obs [..., T+1, S]`` and ``actions [..., T, A]`` to a bool per
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import re
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.stats import binomtest
 
-from competency.errors import InputError
+from competency.errors import InputError, unknown
 from competency.types import (
     Forecast,
     Params,
@@ -281,3 +282,82 @@ def spread(values: np.ndarray, unit: str) -> str:
         return "never" + never
     low, high = np.quantile(finite, 0.05), np.quantile(finite, 0.95)
     return f"median {np.median(finite):.2f} {unit}, 5-95% {low:.2f}-{high:.2f} {unit}{never}"
+
+
+STANDARD = re.compile(
+    r"^\s*(?P<name>[A-Za-z_][A-Za-z0-9_]*)\s*(?P<op><=|>=|<|>)\s*(?P<value>[^<>=\s]\S*)\s*$"
+)
+"""A standard: ``<outcome><op><value>``, op one of ``<= < >= >`` (``"time_to_target<=8"``)."""
+
+
+@dataclass(frozen=True)
+class Standard:
+    """What the user asks of a numeric outcome: ``outcome op value``."""
+
+    outcome: Outcome
+    op: str
+    value: float
+
+    @property
+    def lower_is_better(self) -> bool:
+        return self.op in ("<", "<=")
+
+    def __str__(self) -> str:
+        return f"{self.outcome.name} {self.op} {self.value:g} {self.outcome.unit}".rstrip()
+
+
+def parse_standard(text: str, outcomes: Sequence[Outcome]) -> Standard:
+    """``"time_to_target<=8"`` -> `Standard`; an unknown outcome or a malformed standard is
+    a one-line error."""
+    match = STANDARD.match(text)
+    if match is None:
+        raise InputError(
+            f"a standard reads <outcome><op><value> with op one of <=, <, >=, > "
+            f"(time_to_target<=8), got {text!r}"
+        )
+    by_name = {o.name: o for o in outcomes}
+    if match["name"] not in by_name:
+        raise unknown("outcome", match["name"], by_name)
+    try:
+        value = float(match["value"])
+    except ValueError:
+        raise InputError(f"the standard's value must be a number, got {match['value']!r}") from None
+    if not np.isfinite(value):
+        raise InputError(f"the standard's value must be finite, got {match['value']!r}")
+    return Standard(by_name[match["name"]], match["op"], value)
+
+
+def outcome_assessment(samples: np.ndarray, standard: Standard) -> np.ndarray:
+    """FaMSeC's outcome assessment of forecast outcome ``samples [..., N]`` against a
+    standard, in [-1, 1]: 1, every sample meets it with room to spare; -1, none does.
+
+    From the upper and lower partial moments (first order) of the samples about the
+    standard's value z*, ``UPM = E[(margin)^+]`` and ``LPM = E[(-margin)^+]``, where the
+    margin is how far a sample lies on the good side of z* (``z* - x`` for a standard
+    ``x <= z*``, ``x - z*`` for ``x >= z*``):
+    ``OA = 2 / (1 + exp(-ln(UPM / LPM))) - 1 = (UPM - LPM) / (UPM + LPM)``, 1 where LPM
+    is 0 and -1 where UPM is 0 (Aitken, "Assured human-autonomy interaction through
+    machine self-confidence", 2016; Israelsen, Ahmed et al., "A good bot always knows its
+    limitations", ACM THRI 2025). FaMSeC computes the moments over ranked outcome bins,
+    whose last bin bounds how far a sample can count; here the margin is bounded by
+    ``|z*|`` (1 where z* is 0) instead, so that an outcome that never happens (a time of
+    inf) counts as the worst bin does, not as an infinite loss. A sample exactly at z*
+    adds to neither moment; where every sample is at z*, OA is 1 for a standard of ``<=``
+    or ``>=`` (met) and -1 for ``<`` or ``>`` (missed).
+    """
+    x = np.asarray(samples, dtype=np.float64)
+    if x.ndim < 1 or x.shape[-1] < 1:
+        raise InputError(f"outcome samples must be [..., N] with N >= 1, got {list(x.shape)}")
+    if np.isnan(x).any():
+        raise InputError("outcome samples contain NaN")
+    z = standard.value
+    bound = abs(z) if z != 0 else 1.0
+    margin = np.clip(z - x if standard.lower_is_better else x - z, -bound, bound)
+    upm = np.maximum(margin, 0).mean(-1)
+    lpm = np.maximum(-margin, 0).mean(-1)
+    strict = standard.op in ("<", ">")
+    both_zero = np.where(strict, -1.0, 1.0)
+    total = upm + lpm
+    return np.where(total > 0, (upm - lpm) / np.where(total > 0, total, 1.0), both_zero).astype(
+        np.float64
+    )
