@@ -224,3 +224,32 @@ def test_outcome_assessment_matches_the_hand_computed_values(samples, text, expe
 def test_a_bad_standard_is_a_one_line_error(text, message):
     with pytest.raises(cp.CompetencyError, match=message):
         cp.parse_standard(text, [TIME])
+
+
+def test_trust_sees_a_forecast_leave_the_training_data(ensembles, data, task, tmp_path):
+    """Starts at ten times the data's velocities leave it; the data's own starts stay."""
+    from competency.trust import has_support, trust
+
+    model = cp.load_model(ensembles["mlp"].save(tmp_path / "m.pt"))  # the support is saved
+    assert has_support(model)
+    agent = task.make_agent()
+    inside = data.obs[:6, 0]
+    outside = inside.copy()
+    outside[:, [1, 3]] = 10 * np.abs(data.obs[:, :, [1, 3]]).max((0, 1))
+    fc_in = cp.forecast(model, agent, inside, 20, 8, seed=0)
+    fc_out = cp.forecast(model, agent, outside, 20, 8, seed=0)
+    t_in, t_out = trust(model, fc_in, task.dt), trust(model, fc_out, task.dt)
+    assert t_out.score.min() > t_in.score.max()
+    assert t_out.low.all() and not t_in.low.any()
+    assert t_out.leaves_at.tolist() == [0.0] * 6  # off the data from the first step
+    assert t_out.warning(0) == "low trust: the forecast leaves the training data at t = 0.0 s"
+    assert t_in.warning(0) == ""
+
+
+def test_trust_of_a_model_without_its_datas_support_is_a_one_line_error(data, tiny, task):
+    from competency.trust import trust
+
+    model = cp.make_model("mlp", data, tiny.mlp)  # untrained: no support kept
+    fc = cp.forecast(model, task.make_agent(), data.obs[:2, 0], 5, 2, seed=0)
+    with pytest.raises(cp.InputError, match="keeps no sample of its training data"):
+        trust(model, fc, task.dt)

@@ -21,7 +21,7 @@ from competency.errors import CompetencyError, InputError, unknown
 from competency.experiment import Given, instance_statements, outcome_stage, prepare, run_variant
 from competency.forecast import forecast
 from competency.models import MODELS, load_model, make_model, train
-from competency.outcomes import spread, state_text, statements, values
+from competency.outcomes import state_text
 from competency.presets import PRESETS, get_preset
 from competency.reproduce import reproduce
 from competency.stages import store
@@ -170,12 +170,8 @@ def assess(
     )
     where = f"{the_task.name} from {state_text(s0, params)}"
     _say(f"{report.model_name(fc.model)} forecasts of {where} with agent {setup.agent}:")
-    _say(f"  {statements(fc, the_task.success)[0]}")
-    for outcome in the_task.outcomes:
-        _say(f"  {outcome.description}: {spread(values(outcome, fc)[0], outcome.unit)}")
-    for std in standards:
-        oa = outcomes.outcome_assessment(values(std.outcome, fc), std)[0]
-        _say(f"  self-confidence {oa:+.2f} (FaMSeC outcome assessment, -1 to 1) that {std}")
+    for line in report.assessment_lines(m, fc, the_task, standards):
+        _say(f"  {line}")
 
 
 @app.command()

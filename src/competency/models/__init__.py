@@ -19,6 +19,7 @@ from competency.models.rvae import RecurrentVAE, RVAEConfig
 from competency.models.rvae_paper import PaperRVAE, PaperRVAEConfig
 from competency.models.train import DivergenceError, TrainConfig, TrainResult, train
 from competency.seeds import member_seed
+from competency.trust import make_room_for_support
 from competency.types import Trajectories
 
 MODELS: dict[str, type[WorldModel]] = {
@@ -169,6 +170,7 @@ def load_model(
             model = Ensemble([cls(info, config) for _ in range(E)], bool(header["bootstrap"]))
         else:
             model = cls(info, config)
+        make_room_for_support(model, tensors)
         model.load_state_dict(tensors)
     except (KeyError, TypeError, RuntimeError) as e:
         raise FileFormatError(

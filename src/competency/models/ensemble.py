@@ -118,6 +118,8 @@ class Ensemble(WorldModel):
         return self.members[0].norm
 
     def _weights(self) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+        # the template again: training may have added buffers to the members since
+        object.__setattr__(self, "_method", _Method(copy.deepcopy(self.members[0]).to("meta")))
         params, buffers = stack_module_state(list(self.members))
         return (
             {f"m.{k}": v for k, v in params.items()},

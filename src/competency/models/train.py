@@ -26,6 +26,7 @@ from competency.errors import CompetencyError, FileFormatError, InputError
 from competency.models.base import Batch, WorldModel
 from competency.models.ensemble import Ensemble
 from competency.seeds import bootstrap_rng, member_seed
+from competency.trust import attach_support, make_room_for_support
 from competency.types import Trajectories
 
 
@@ -165,6 +166,7 @@ def train(
     results = []
     for i, member in enumerate(model.members):
         if i < first:
+            make_room_for_support(member, finished[i])
             member.load_state_dict(finished[i])
             member.to(device).eval()
             results.append(TrainResult())
@@ -345,4 +347,5 @@ def _train(
     model.load_state_dict(best_state)
     model.eval()
     model.fit_prior(_rows(full, torch.as_tensor(train_idx, device=device)))
+    attach_support(model, data)
     return result

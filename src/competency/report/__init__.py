@@ -28,9 +28,19 @@ from competency.evaluate import (  # noqa: E402
     uncertain_fraction,
 )
 from competency.experiment import InstanceStatements, OutcomeSamples  # noqa: E402
-from competency.models import ENSEMBLE_NAME  # noqa: E402
-from competency.outcomes import Outcome, state_text  # noqa: E402
+from competency.models import ENSEMBLE_NAME, WorldModel  # noqa: E402
+from competency.outcomes import (  # noqa: E402
+    Outcome,
+    Standard,
+    outcome_assessment,
+    spread,
+    state_text,
+    statements,
+    values,
+)
 from competency.tasks import Task  # noqa: E402
+from competency.trust import has_support, trust  # noqa: E402
+from competency.types import Forecast  # noqa: E402
 
 MODEL_NAMES = {
     "rvae": "Recurrent VAE",
@@ -329,6 +339,24 @@ def uncertain_text(ev: Evaluation) -> str:
         f"{uncertain_fraction(ev.true_p):.0%} of instances have a true probability strictly "
         f"between {low:.0%} and {high:.0%}"
     )
+
+
+def assessment_lines(
+    model: WorldModel, fc: Forecast, task: Task, standards: Sequence[Standard] = ()
+) -> list[str]:
+    """What `competency assess` says of one instance's forecasts: the statement (with the
+    ensemble's spread), a low-trust warning where the forecasts leave the model's training
+    data, each outcome's spread and the self-confidence against each standard."""
+    lines = [str(statements(fc, task.success)[0])]
+    if has_support(model):
+        warning = trust(model, fc, task.dt).warning(0)
+        lines += [warning] if warning else []
+    for outcome in task.outcomes:
+        lines.append(f"{outcome.description}: {spread(values(outcome, fc)[0], outcome.unit)}")
+    for std in standards:
+        oa = outcome_assessment(values(std.outcome, fc), std)[0]
+        lines.append(f"self-confidence {oa:+.2f} (FaMSeC outcome assessment, -1 to 1) that {std}")
+    return lines
 
 
 def statement_lines(items: list[InstanceStatements]) -> list[str]:

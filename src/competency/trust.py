@@ -1,0 +1,137 @@
+"""When not to trust a forecast: how far the states and actions it visits lie from the
+data the world model was trained on.
+
+`train` keeps a sample of the training transitions' normalised ``[s_t, a_t]`` in the
+model (`attach_support`, saved in its checkpoint) and the radius within which held-out
+training transitions find their k-th nearest neighbour in it (the `QUANTILE` of their
+distances). A forecast step whose ``[s, a]`` lies farther than that radius from the sample
+is off the data: there the model extrapolates, and nothing it was shown says how well.
+`trust` scores each instance by how far its forecasts go beyond the radius and says when
+the forecast leaves the data.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from competency.errors import InputError
+from competency.types import Forecast, Trajectories
+
+SUPPORT_POINTS = 4096
+"""Training transitions kept as the data's support (fewer where the data hold fewer)."""
+NEIGHBOURS = 5
+"""A point's distance to the data is to its k-th nearest support point."""
+QUANTILE = 0.99
+"""The support's radius: this quantile of held-out training transitions' distances."""
+SAMPLES, CHECKS = 20, 25
+"""`trust` checks the first SAMPLES forecasts of each instance at CHECKS evenly spaced
+steps: enough to see a forecast leave the data, at a small share of the forecast's cost."""
+
+
+def _points(model: torch.nn.Module, obs: Tensor, actions: Tensor) -> Tensor:
+    """``[..., S + A]`` normalised ``[s_t, a_t]`` of ``obs [..., T+1, S]``, ``actions
+    [..., T, A]`` (the last state has no action and is left out)."""
+    return model.norm.inputs(obs[..., :-1, :], actions)
+
+
+def _knn(points: Tensor, support: Tensor, k: int, chunk: int = 8192) -> Tensor:
+    """``[P]`` distance of each of ``points [P, D]`` to its k-th nearest ``support`` row."""
+    out = []
+    for i in range(0, len(points), chunk):
+        d = torch.cdist(points[i : i + chunk], support)
+        out.append(d.topk(min(k, support.shape[0]), largest=False).values[:, -1])
+    return torch.cat(out) if out else points.new_zeros(0)
+
+
+@torch.no_grad()
+def attach_support(model: torch.nn.Module, data: Trajectories, seed: int = 0) -> None:
+    """Keep a sample of ``data``'s transitions in ``model`` (buffers ``support [M, S+A]``
+    and ``support_radius []``, saved with its weights) for `trust`."""
+    T = data.horizon
+    real = np.arange(T)[None, :] < data.lengths[:, None]  # [E, T]
+    obs = torch.as_tensor(data.obs, device=model.device)
+    actions = torch.as_tensor(data.actions, device=model.device)
+    points = _points(model, obs, actions)[torch.as_tensor(real, device=model.device)]
+    rng = np.random.default_rng(seed)
+    order = torch.as_tensor(rng.permutation(len(points)), device=model.device)
+    held = min(len(points) // 5, SUPPORT_POINTS // 4)
+    kept = points[order[held : held + SUPPORT_POINTS]]
+    if len(kept) <= NEIGHBOURS or held < 1:
+        return  # too little data to say where it ends
+    radius = torch.quantile(_knn(points[order[:held]], kept, NEIGHBOURS), QUANTILE)
+    for name, value in (("support", kept), ("support_radius", radius)):
+        if name in model._buffers:
+            model._buffers[name] = value
+        else:
+            model.register_buffer(name, value)
+
+
+def make_room_for_support(model: torch.nn.Module, tensors: dict[str, Tensor]) -> None:
+    """Register the support buffers a checkpoint's ``tensors`` hold (``support``, or
+    ``members.<i>.support`` of an ensemble) on ``model``, so that they load with it."""
+    for key, value in tensors.items():
+        path, _, name = key.rpartition(".")
+        if name in ("support", "support_radius"):
+            owner = model.get_submodule(path) if path else model
+            owner.register_buffer(name, torch.empty_like(value))
+
+
+def has_support(model: torch.nn.Module) -> bool:
+    """Whether ``model`` keeps its training data's support (checkpoints before 0.4 do not)."""
+    members = getattr(model, "members", None)
+    target = members[0] if members is not None else model
+    return "support" in target._buffers
+
+
+@dataclass(frozen=True)
+class Trust:
+    """How far each instance's forecasts leave the training data (all ``[B]``)."""
+
+    score: np.ndarray
+    """The mean over the checked forecasts of their largest distance from the data, in
+    support radii: below 1 the forecasts stay where the model was trained."""
+    leaves_at: np.ndarray
+    """The time (s) by which half the checked forecasts have left the data (inf: never)."""
+
+    @property
+    def low(self) -> np.ndarray:
+        """``[B]`` True where half the forecasts leave the data."""
+        return np.isfinite(self.leaves_at)
+
+    def warning(self, b: int) -> str:
+        """``"low trust: the forecast leaves the training data at t = 1.2 s"`` for
+        instance ``b``, or ``""``."""
+        if not self.low[b]:
+            return ""
+        return f"low trust: the forecast leaves the training data at t = {self.leaves_at[b]:.1f} s"
+
+
+@torch.no_grad()
+def trust(model: torch.nn.Module, fc: Forecast, dt: float) -> Trust:
+    """`Trust` of the forecasts ``fc`` of ``model`` (a model trained by this version's
+    `train`, which keeps its data's support; ``dt`` seconds a step)."""
+    members = getattr(model, "members", None)
+    owner = members[0] if members is not None else model
+    if not has_support(model):
+        raise InputError(
+            f"the {fc.model} model keeps no sample of its training data (trained before "
+            "competency 0.4): retrain it to see where its forecasts leave the data"
+        )
+    B, N, T1, S = fc.obs.shape
+    T = T1 - 1
+    n = min(N, SAMPLES)
+    steps = np.unique(np.linspace(0, T - 1, min(T, CHECKS)).round().astype(int))
+    device = owner.device
+    obs = torch.as_tensor(np.ascontiguousarray(fc.obs[:, :n]), device=device)
+    actions = torch.as_tensor(np.ascontiguousarray(fc.actions[:, :n]), device=device)
+    points = _points(owner, obs, actions)[:, :, steps]  # [B, n, C, S+A]
+    d = _knn(points.reshape(-1, points.shape[-1]), owner.support, NEIGHBOURS)
+    r = (d / owner.support_radius.clamp_min(1e-12)).reshape(B, n, len(steps)).cpu().numpy()
+    score = r.max(-1).mean(-1)
+    left = np.maximum.accumulate(r > 1, axis=-1).mean(1) >= 0.5  # [B, C]
+    first = np.where(left.any(-1), steps[np.argmax(left, -1)] * dt, np.inf)
+    return Trust(score, first)
