@@ -176,7 +176,8 @@ def prepare(
     else:
         for path in checkpoints:
             m = load_model(path, device=device, env_id=task.env_id)
-            name = m.kind if m.kind not in models else f"{m.kind}:{Path(path).name}"
+            kind = getattr(m, "name", m.kind)  # an ensemble's: "rvae-x5"
+            name = kind if kind not in models else f"{kind}:{Path(path).name}"
             models[name], model_keys[name] = m, file_digest(path)
     plan, plan_key = None, None
     if plans and planner is not None:

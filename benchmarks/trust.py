@@ -1,0 +1,112 @@
+"""Does the trust score pick out the forecasts that miss? AUROC on CartPole, in and out of
+the training distribution.
+
+On cartpole-stochastic with the LQR agent: random-action data from Gymnasium's starting
+states; instances drawn as the task draws them ("in"), and the same starts with the cart's
+and the pole's velocities drawn uniformly within ``--scale`` times the largest the data
+hold ("out", most of them beyond anything in the data). Each instance's true probability
+comes from R real re-runs from its state; a forecast *misses* where its probability is more
+than ``--miss`` from the re-runs' frequency. Per model of ``--models`` (an ensemble is
+``<kind>-x<E>``) it prints the AUROC of `competency.trust.trust`'s score (how far the
+forecasts leave the data) for picking out the misses, per set and on both together, and
+for an ensemble also that of the members' disagreement (the epistemic std of p) and of the
+two ranks' mean. The last line is JSON. Run: ``python benchmarks/trust.py`` (about 20
+minutes on 2 cores at the default sizes; ``--episodes 200 --epochs 2 --instances 20`` for a
+smoke run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+from scipy.stats import rankdata
+from sklearn.metrics import roc_auc_score
+
+import competency as cp
+from competency.evaluate import ground_truth, real_successes
+from competency.models.train import TrainConfig
+from competency.seeds import instance_seeds
+from competency.trust import trust
+
+
+def auroc(score: np.ndarray, miss: np.ndarray) -> float | None:
+    """AUROC of ``score`` for ``miss``; None where one class is empty."""
+    return float(roc_auc_score(miss, score)) if 0 < miss.sum() < len(miss) else None
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--models", default="rvae,rvae-x5", help="kinds or <kind>-x<E>")
+    ap.add_argument("--episodes", type=int, default=3000)
+    ap.add_argument("--epochs", type=int, default=16)
+    ap.add_argument("--instances", type=int, default=200, help="B per set")
+    ap.add_argument("--reruns", type=int, default=20, help="R")
+    ap.add_argument("--samples", type=int, default=40, help="N")
+    ap.add_argument("--scale", type=float, default=3.0, help="out-of-data velocity range")
+    ap.add_argument("--miss", type=float, default=0.3, help="|p - p_true| that is a miss")
+    ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--json", default=None, help="write the JSON line here, too")
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    t0 = time.perf_counter()
+    task = cp.get_task("cartpole-stochastic")
+    agent = task.make_agent()
+    data = cp.collect(task.make_env(), args.episodes, 20, seed=0, variant=task.name)
+    ev = ground_truth(task, agent, args.instances, args.reruns, seed=0)
+    rng = np.random.default_rng(0)
+    reach = np.abs(data.obs[..., [1, 3]]).max((0, 1))  # the data's largest velocities
+    s0_out = ev.s0.copy()
+    s0_out[:, [1, 3]] = rng.uniform(-args.scale, args.scale, (args.instances, 2)) * reach
+    seeds_out = instance_seeds(1, args.instances)
+    k_out = real_successes(
+        task.make_env(), agent, task.success, s0_out, seeds_out, args.reruns, task.horizon
+    )
+    sets = {"in": (ev.s0, ev.true_p), "out": (s0_out, k_out / args.reruns)}
+    outside = (np.abs(s0_out[:, [1, 3]]) > reach).any(-1).mean()
+    print(
+        f"cartpole-stochastic, LQR: {args.episodes} x 20 random steps, B = {args.instances} "
+        f"per set, R = {args.reruns}, N = {args.samples}; {outside:.0%} of the out starts "
+        f"beyond the data's velocities; truth in {time.perf_counter() - t0:.0f} s"
+    )
+    result = {"sizes": vars(args), "outside": float(outside), "models": {}}
+    train = TrainConfig(epochs=args.epochs, batch_size=32)
+    for name in [n.strip() for n in args.models.split(",") if n.strip()]:
+        t1 = time.perf_counter()
+        model = cp.make_model(name, data, seed=0)
+        cp.train(model, data, train, seed=0, progress=False)
+        scores: dict[str, dict[str, np.ndarray]] = {}
+        for key, (s0, p_true) in sets.items():
+            fc = cp.forecast(model, agent, s0, task.horizon, args.samples, seed=0)
+            u = cp.uncertainty(fc, task.success)
+            scores[key] = {
+                "miss": np.abs(u.probability - p_true) > args.miss,
+                "trust": trust(model, fc, task.dt).score,
+                "disagreement": np.sqrt(u.epistemic),
+            }
+        both = {k: np.concatenate([scores["in"][k], scores["out"][k]]) for k in scores["in"]}
+        scores["both"] = both
+        kinds = ["trust"] + (["disagreement", "combined"] if fc.members is not None else [])
+        row: dict[str, dict[str, float | int | None]] = {}
+        for key, s in scores.items():
+            s["combined"] = rankdata(s["trust"]) + rankdata(s["disagreement"])
+            row[key] = {"misses": int(s["miss"].sum()), "n": len(s["miss"])}
+            row[key].update({k: auroc(s[k], s["miss"]) for k in kinds})
+        result["models"][name] = row
+        print(f"{name} ({time.perf_counter() - t1:.0f} s): AUROC for |p - p_true| > {args.miss}")
+        for key, r in row.items():
+            cells = "  ".join(f"{k} {'-' if r[k] is None else format(r[k], '.3f')}" for k in kinds)
+            print(f"  {key:>4}: {r['misses']:>3} misses of {r['n']:>3}  {cells}")
+    line = json.dumps(result)
+    print(line)
+    if args.json:
+        with open(args.json, "w") as f:
+            f.write(line + "\n")
+
+
+if __name__ == "__main__":
+    main()
