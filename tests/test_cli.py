@@ -74,6 +74,13 @@ def test_an_ensemble_trains_and_assesses_with_its_spread_and_self_confidence(wor
     assert "(FaMSeC outcome assessment, -1 to 1) that time_upright >= 3 s" in r.stdout
 
 
+def test_validate_prints_the_table_and_writes_the_plot(workdir):
+    r = run("validate", "rvae.pt", "--data", "data.npz", "--samples", "4", cwd=workdir)
+    assert r.returncode == 0, r.stderr
+    assert "| held-out | " in r.stdout and "90% coverage" in r.stdout
+    assert (workdir / "validation.png").read_bytes()[:4] == b"\x89PNG"
+
+
 def test_evaluate_scores_given_checkpoints_and_writes_a_report(workdir):
     r = run(
         "evaluate",
@@ -145,6 +152,7 @@ def test_demo_runs_end_to_end_on_the_tiny_preset(tmp_path):
         (["train", "data.npz", "--resume", "--out", "fresh.pt"], "nothing to resume"),
         (["train", "data.npz", "--preset", "tiny", "--ensemble", "0"], "at least one member"),
         (["assess", "rvae.pt", "--standard", "speed<=3"], "unknown outcome 'speed'"),
+        (["validate", "rvae.pt", "--data", "rvae.pt"], "not a competency data file"),
         (["assess", "rvae.pt", "--standard", "time_upright=3"], "a standard reads"),
     ],
 )

@@ -14,7 +14,9 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from competency import _cli_options as opt
 from competency import inputs, outcomes, report
+from competency import validate as validation
 from competency.data import collect as collect_data
 from competency.data import load_trajectories, save_trajectories
 from competency.errors import CompetencyError, InputError, unknown
@@ -22,10 +24,10 @@ from competency.experiment import Given, instance_statements, outcome_stage, pre
 from competency.forecast import forecast
 from competency.models import MODELS, load_model, make_model, train
 from competency.outcomes import state_text
-from competency.presets import PRESETS, get_preset
+from competency.presets import get_preset
 from competency.reproduce import reproduce
 from competency.stages import store
-from competency.tasks import TASKS, VARIANTS
+from competency.tasks import VARIANTS
 
 app = typer.Typer(
     add_completion=False,
@@ -37,44 +39,19 @@ console = Console()
 err = Console(stderr=True)
 
 
-Variant = Annotated[str, typer.Option(help=f"Task variant: {', '.join(TASKS)}.")]
-TaskRef = Annotated[
-    str | None,
-    typer.Option("--task", help="A Task of your own, module:attr (instead of --variant)."),
-]
-PresetOpt = Annotated[str, typer.Option(help=f"Sizes of the run: {', '.join(PRESETS)}.")]
-Seed = Annotated[int, typer.Option(help="Seed of every random stream.")]
-Device = Annotated[str, typer.Option(help="Torch device for models and forecasts.")]
-Agent = Annotated[
-    str | None, typer.Option(help="Agent to assess (default: the preset's, else the task's first).")
-]
-Planner = Annotated[
-    Path | None,
-    typer.Option(help="Planning model (an rnn checkpoint) for --agent mpc; default: train one."),
-]
-Models = Annotated[
-    list[Path] | None,
-    typer.Option("--model", help="Checkpoints to score (repeatable); default: train all three."),
-]
-StagesOpt = Annotated[
-    Path | None,
-    typer.Option(help="Keep every stage's artefacts here and reuse them (default: a temp folder)."),
-]
-
-
 def _say(text: str) -> None:
     console.print(text, highlight=False, soft_wrap=True)
 
 
 @app.command()
 def collect(
-    variant: Variant = "cartpole-stochastic",
-    task: TaskRef = None,
+    variant: opt.Variant = "cartpole-stochastic",
+    task: opt.TaskRef = None,
     out: Annotated[Path, typer.Option(help="Data file to write (.npz).")] = Path("data.npz"),
-    preset: PresetOpt = "quick",
+    preset: opt.PresetOpt = "quick",
     episodes: Annotated[int | None, typer.Option(help="Episodes (default: preset's).")] = None,
     horizon: Annotated[int | None, typer.Option(help="Steps per episode.")] = None,
-    seed: Seed = 0,
+    seed: opt.Seed = 0,
 ) -> None:
     """Collect random-action episodes (task-independent training data)."""
     inputs.seed_everything(seed)
@@ -95,13 +72,13 @@ def train_cmd(
     data: Annotated[Path, typer.Argument(help="Data file from `competency collect`.")],
     model: Annotated[str, typer.Option(help=f"Model kind: {', '.join(MODELS)}.")] = "rvae",
     out: Annotated[Path | None, typer.Option(help="Checkpoint to write.")] = None,
-    preset: PresetOpt = "quick",
+    preset: opt.PresetOpt = "quick",
     epochs: Annotated[int | None, typer.Option(help="Epochs (default: preset's).")] = None,
     resume: Annotated[
         bool, typer.Option(help="Continue a killed run from its training state (OUT.train-state).")
     ] = False,
-    seed: Seed = 0,
-    device: Device = "cpu",
+    seed: opt.Seed = 0,
+    device: opt.Device = "cpu",
     ensemble: Annotated[
         int | None, typer.Option(help="Train an ensemble of this many models (one checkpoint).")
     ] = None,
@@ -143,18 +120,18 @@ def assess(
     ] = None,
     instance: Annotated[int | None, typer.Option(help="Or: a reset seed of the task.")] = None,
     variant: Annotated[str | None, typer.Option(help="Task (default: the model's).")] = None,
-    task: TaskRef = None,
-    agent: Agent = None,
-    planner: Planner = None,
-    preset: PresetOpt = "quick",
+    task: opt.TaskRef = None,
+    agent: opt.Agent = None,
+    planner: opt.Planner = None,
+    preset: opt.PresetOpt = "quick",
     samples: Annotated[int, typer.Option(help="Forecasts (N).")] = 100,
     standard: Annotated[
         list[str] | None,
         typer.Option(help='Self-confidence against a standard, e.g. "time_to_target<=8".'),
     ] = None,
-    seed: Seed = 0,
-    device: Device = "cpu",
-    stages: StagesOpt = None,
+    seed: opt.Seed = 0,
+    device: opt.Device = "cpu",
+    stages: opt.StagesOpt = None,
 ) -> None:
     """Competency statements for one starting state."""
     inputs.seed_everything(seed)
@@ -176,19 +153,19 @@ def assess(
 
 @app.command()
 def evaluate(
-    variant: Variant = "cartpole-stochastic",
-    task: TaskRef = None,
-    preset: PresetOpt = "quick",
-    model: Models = None,
+    variant: opt.Variant = "cartpole-stochastic",
+    task: opt.TaskRef = None,
+    preset: opt.PresetOpt = "quick",
+    model: opt.Models = None,
     out: Annotated[Path | None, typer.Option(help="Report folder.")] = None,
-    agent: Agent = None,
-    planner: Planner = None,
+    agent: opt.Agent = None,
+    planner: opt.Planner = None,
     instances: Annotated[int | None, typer.Option(help="Instances B (default: preset's).")] = None,
     samples: Annotated[int | None, typer.Option(help="Forecasts per instance N.")] = None,
     real: Annotated[int | None, typer.Option(help="Real rollouts per instance R.")] = None,
-    seed: Seed = 0,
-    device: Device = "cpu",
-    stages: StagesOpt = None,
+    seed: opt.Seed = 0,
+    device: opt.Device = "cpu",
+    stages: opt.StagesOpt = None,
 ) -> None:
     """The Brier table of the three world models on one task variant."""
     inputs.seed_everything(seed)
@@ -214,19 +191,19 @@ def evaluate(
 
 @app.command()
 def histogram(
-    variant: Variant = "pusher-stochastic",
-    task: TaskRef = None,
+    variant: opt.Variant = "pusher-stochastic",
+    task: opt.TaskRef = None,
     instance: Annotated[int, typer.Option(help="The starting state: a reset seed.")] = 0,
-    model: Models = None,
+    model: opt.Models = None,
     out: Annotated[Path, typer.Option(help="PNG to write.")] = Path("outcomes.png"),
-    agent: Agent = None,
-    planner: Planner = None,
-    preset: PresetOpt = "quick",
+    agent: opt.Agent = None,
+    planner: opt.Planner = None,
+    preset: opt.PresetOpt = "quick",
     real: Annotated[int, typer.Option(help="Real rollouts R.")] = 100,
     samples: Annotated[int, typer.Option(help="Forecasts per model N.")] = 100,
-    seed: Seed = 0,
-    device: Device = "cpu",
-    stages: StagesOpt = None,
+    seed: opt.Seed = 0,
+    device: opt.Device = "cpu",
+    stages: opt.StagesOpt = None,
 ) -> None:
     """Histograms of every outcome for one starting state: R real rollouts beside each
     model's N forecasts, the deterministic RNN as a single marker (paper Figure 5)."""
@@ -247,14 +224,14 @@ def histogram(
 
 @app.command("reproduce")
 def reproduce_cmd(
-    preset: PresetOpt = "quick",
+    preset: opt.PresetOpt = "quick",
     out: Annotated[Path, typer.Option(help="Folder of stages and report.")] = Path("reproduce"),
     variant: Annotated[
         list[str] | None, typer.Option(help="Only these variants (repeatable); default: all five.")
     ] = None,
     task: Annotated[list[str] | None, typer.Option(help="Tasks of your own, module:attr.")] = None,
-    seed: Seed = 0,
-    device: Device = "cpu",
+    seed: opt.Seed = 0,
+    device: opt.Device = "cpu",
 ) -> None:
     """The paper's experiments on all five variants: data, the three models and the planner,
     ground truth with the agent in the loop, forecasts, tables, figures, an HTML report.
@@ -266,13 +243,32 @@ def reproduce_cmd(
     _say(f"report -> {path} and {path.with_suffix('.html')}")
 
 
+@app.command("validate")
+def validate_cmd(
+    model: Annotated[Path, typer.Argument(help="Checkpoint from `competency train`.")],
+    data: Annotated[Path, typer.Option(help="Held-out random-action data (`collect`).")],
+    rollouts: Annotated[Path | None, typer.Option(help="Real runs of the agent, too.")] = None,
+    out: Annotated[Path, typer.Option(help="Plot to write.")] = Path("validation.png"),
+    samples: Annotated[int, typer.Option(help="Samples per episode.")] = 20,
+    seed: opt.Seed = 0,
+) -> None:
+    """Open-loop k-step errors, interval coverage and MMD of a model on held-out data."""
+    m = load_model(model)
+    sets = [("held-out", data), *([("agent", rollouts)] if rollouts else [])]
+    runs = [validation.validate(m, load_trajectories(f, env_id=m.info.env_id), n, samples, seed)
+            for n, f in sets]  # fmt: skip
+    for line in validation.validation_lines(runs):
+        _say(line)
+    _say(f"plot -> {validation.validation_figure(runs, out)}")
+
+
 @app.command()
 def demo(
     out: Annotated[Path, typer.Option(help="Report folder.")] = Path("demo-report"),
-    preset: PresetOpt = "demo",
-    agent: Agent = None,
-    seed: Seed = 0,
-    device: Device = "cpu",
+    preset: opt.PresetOpt = "demo",
+    agent: opt.Agent = None,
+    seed: opt.Seed = 0,
+    device: opt.Device = "cpu",
 ) -> None:
     """The README's main job: train the three models on cartpole-stochastic, print the Brier
     table with the oracle, statements for two starting states, and write a report."""

@@ -1,0 +1,35 @@
+"""The options several `competency` commands share, declared once."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from competency.presets import PRESETS
+from competency.tasks import TASKS
+
+Variant = Annotated[str, typer.Option(help=f"Task variant: {', '.join(TASKS)}.")]
+TaskRef = Annotated[
+    str | None,
+    typer.Option("--task", help="A Task of your own, module:attr (instead of --variant)."),
+]
+PresetOpt = Annotated[str, typer.Option(help=f"Sizes of the run: {', '.join(PRESETS)}.")]
+Seed = Annotated[int, typer.Option(help="Seed of every random stream.")]
+Device = Annotated[str, typer.Option(help="Torch device for models and forecasts.")]
+Agent = Annotated[
+    str | None, typer.Option(help="Agent to assess (default: the preset's, else the task's first).")
+]
+Planner = Annotated[
+    Path | None,
+    typer.Option(help="Planning model (an rnn checkpoint) for --agent mpc; default: train one."),
+]
+Models = Annotated[
+    list[Path] | None,
+    typer.Option("--model", help="Checkpoints to score (repeatable); default: train all three."),
+]
+StagesOpt = Annotated[
+    Path | None,
+    typer.Option(help="Keep every stage's artefacts here and reuse them (default: a temp folder)."),
+]
