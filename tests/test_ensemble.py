@@ -253,3 +253,18 @@ def test_trust_of_a_model_without_its_datas_support_is_a_one_line_error(data, ti
     fc = cp.forecast(model, task.make_agent(), data.obs[:2, 0], 5, 2, seed=0)
     with pytest.raises(cp.InputError, match="keeps no sample of its training data"):
         trust(model, fc, task.dt)
+
+
+def test_reports_give_an_ensembles_epistemic_share(data, tiny, tmp_path):
+    from competency.evaluate import epistemic_share
+    from competency.experiment import prepare, run_variant
+    from competency.report import results
+    from competency.stages import Stages
+
+    np.testing.assert_allclose(epistemic_share(np.array([[0.75, 0.25], [0.5, 0.5]])), 0.0625 / 0.5)
+    setup = prepare("cartpole-stochastic", tiny, Stages(tmp_path), kinds=("mlp", "mlp-x2"))
+    ev = run_variant(setup, Stages(tmp_path)).evaluation
+    assert ev.scores["mlp"].epistemic_share is None
+    share = ev.scores["mlp-x2"].epistemic_share
+    assert 0 <= share <= 1
+    assert results(ev)["models"]["mlp-x2"]["epistemic_share"] == share

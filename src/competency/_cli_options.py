@@ -33,3 +33,7 @@ StagesOpt = Annotated[
     Path | None,
     typer.Option(help="Keep every stage's artefacts here and reuse them (default: a temp folder)."),
 ]
+Ensemble = Annotated[
+    int | None,
+    typer.Option(help="Also score an ensemble of this many models of each kind (rvae-xE ...)."),
+]

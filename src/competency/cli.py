@@ -163,6 +163,7 @@ def evaluate(
     instances: Annotated[int | None, typer.Option(help="Instances B (default: preset's).")] = None,
     samples: Annotated[int | None, typer.Option(help="Forecasts per instance N.")] = None,
     real: Annotated[int | None, typer.Option(help="Real rollouts per instance R.")] = None,
+    ensemble: opt.Ensemble = None,
     seed: opt.Seed = 0,
     device: opt.Device = "cpu",
     stages: opt.StagesOpt = None,
@@ -173,10 +174,13 @@ def evaluate(
     p = inputs.sized(get_preset(preset), n_instances=instances, n_samples=samples, n_real=real)
     t0 = time.perf_counter()
     with store(stages, _say) as cache:
-        setup = prepare(the_task, p, cache, seed, dev, given=Given(agent, model, planner))
+        given, kinds = Given(agent, model, planner), inputs.kinds(ensemble)
+        setup = prepare(the_task, p, cache, seed, dev, kinds, given)
         result = run_variant(setup, cache)
     ev, wall = result.evaluation, time.perf_counter() - t0
     console.print(report.rich_table(ev))
+    if report.epistemic_text(ev):
+        _say(report.epistemic_text(ev))
     console.print(report.summary_line(ev, f"wall time {wall:.0f} s on {dev}"))
     lines = report.statement_lines(instance_statements(result, 2, p.n_samples, seed))
     for line in lines:
@@ -230,6 +234,7 @@ def reproduce_cmd(
         list[str] | None, typer.Option(help="Only these variants (repeatable); default: all five.")
     ] = None,
     task: Annotated[list[str] | None, typer.Option(help="Tasks of your own, module:attr.")] = None,
+    ensemble: opt.Ensemble = None,
     seed: opt.Seed = 0,
     device: opt.Device = "cpu",
 ) -> None:
@@ -239,7 +244,8 @@ def reproduce_cmd(
     inputs.seed_everything(seed)
     p, dev = get_preset(preset), inputs.device(device)
     tasks = [*(variant or ([] if task else VARIANTS)), *(inputs.task("", t) for t in task or [])]
-    path = reproduce(p, out, seed, dev, tasks, f"competency {' '.join(sys.argv[1:])}", _say)
+    command = f"competency {' '.join(sys.argv[1:])}"
+    path = reproduce(p, out, seed, dev, tasks, command, _say, inputs.kinds(ensemble))
     _say(f"report -> {path} and {path.with_suffix('.html')}")
 
 

@@ -84,6 +84,9 @@ class ModelScore:
     """Brier = reliability - resolution + uncertainty (`brier_decomposition`)."""
     n_samples: int = 0
     """Forecasts per instance behind ``probabilities``."""
+    epistemic_share: float | None = None
+    """An ensemble's: the members' disagreement as a share of the forecasts' variance,
+    summed over instances (`epistemic_share`; None: one model)."""
 
 
 @dataclass
@@ -195,7 +198,9 @@ def score_model(
         model, policy, ev.s0, task.horizon, n_samples, seed, device=device, params=ev.params
     )
     f = probability(fc, task.success)
-    return score_probabilities(ev, f, name or model.kind, n_samples, time.perf_counter() - t0, seed)
+    return score_probabilities(
+        ev, f, name or getattr(model, "name", model.kind), n_samples, time.perf_counter() - t0, seed
+    )
 
 
 def score_probabilities(
@@ -205,9 +210,11 @@ def score_probabilities(
     n_samples: int,
     seconds: float = 0.0,
     seed: int = 0,
+    members: np.ndarray | None = None,
 ) -> ModelScore:
     """The scores of forecast probabilities ``f [B]`` of model ``name`` against ``ev``'s
-    outcomes (Brier, its bootstrap interval, ECE, calibration curve, decomposition);
+    outcomes (Brier, its bootstrap interval, ECE, calibration curve, decomposition; of an
+    ensemble, with its members' probabilities ``members [B, E]``, the epistemic share);
     `Evaluation.with_score` adds them to an evaluation."""
     f = np.asarray(f, np.float64)
     o = ev.outcomes.astype(np.float64)
@@ -223,8 +230,19 @@ def score_probabilities(
         seconds,
         brier_decomposition(f, o),
         n_samples,
+        None if members is None else epistemic_share(members),
     )
     return score
+
+
+def epistemic_share(members: np.ndarray) -> float:
+    """The between-member variance of the members' probabilities ``[B, E]`` (each member
+    weighted equally) as a share of the total variance of the outcome, summed over the
+    instances (`competency.outcomes.Uncertainty`)."""
+    p = members.mean(1)
+    epistemic = ((members - p[:, None]) ** 2).mean(1).sum()
+    total = (p * (1 - p)).sum()
+    return float(epistemic / total) if total > 0 else 0.0
 
 
 def outcome_samples(

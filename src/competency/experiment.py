@@ -30,7 +30,7 @@ from competency.errors import FileFormatError
 from competency.evaluate import Evaluation, ground_truth, outcome_samples, score_probabilities
 from competency.forecast import forecast
 from competency.models import COMPARED, WorldModel, load_model, make_model, train
-from competency.outcomes import Statement, probability, statement, statements
+from competency.outcomes import Statement, probability, statement, statements, uncertainty
 from competency.policies import Policy
 from competency.presets import Preset
 from competency.seeds import planner_seed
@@ -324,6 +324,8 @@ def run_variant(setup: Setup, stages: Stages, outcomes: bool | None = None) -> V
                 progress=True,
             )
             f = probability(fc, task.success)
+            if fc.members is not None:  # an ensemble's: [B, 1 + E], pooled then each member's
+                f = np.concatenate([f[:, None], uncertainty(fc, task.success).members], 1)
             atomic_write(out, lambda tmp: np.save(tmp, f, allow_pickle=False))
 
         stage = f"{task.name}/forecast-{_file_name(name)}.npy"
@@ -340,8 +342,10 @@ def run_variant(setup: Setup, stages: Stages, outcomes: bool | None = None) -> V
             make,
         )
         f = np.load(score_path, allow_pickle=False)
+        f, members = (f, None) if f.ndim == 1 else (f[:, 0], f[:, 1:])
+        seconds = stages.seconds[stage]
         ev = ev.with_score(
-            score_probabilities(ev, f, name, preset.n_samples, stages.seconds[stage], seed)
+            score_probabilities(ev, f, name, preset.n_samples, seconds, seed, members)
         )
     prefix = task.name + "/"
     seconds = {k.removeprefix(prefix): v for k, v in stages.seconds.items() if k.startswith(prefix)}

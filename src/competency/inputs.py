@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from competency.errors import InputError, unknown
+from competency.models import COMPARED
 from competency.models.base import WorldModel
 from competency.presets import Preset
 from competency.tasks import Task, get_task
@@ -141,3 +142,12 @@ def task_of(model: WorldModel, path: Path, variant: str | None, ref: str | None)
             f"{path} is a model of {model.info.env_id}, task {found.name} runs {found.env_id}"
         )
     return found
+
+
+def kinds(ensemble: int | None) -> tuple[str, ...]:
+    """The compared kinds, and with ``--ensemble E`` an ensemble of E of each."""
+    if ensemble is None:
+        return COMPARED
+    if ensemble < 1:
+        raise InputError(f"--ensemble needs at least one member, got {ensemble}")
+    return (*COMPARED, *(f"{k}-x{ensemble}" for k in COMPARED))

@@ -245,7 +245,12 @@ def statement(
     spread, rng = "", None
     if models is not None and len(models) > 1:
         rng = (float(np.min(models)), float(np.max(models)))
-        spread = f"; the {len(models)} models disagree: {100 * rng[0]:.0f}-{100 * rng[1]:.0f}%"
+        low, high = f"{100 * rng[0]:.0f}", f"{100 * rng[1]:.0f}"
+        spread = (
+            f"; the {len(models)} models agree"
+            if low == high
+            else f"; the {len(models)} models disagree: {low}-{high}%"
+        )
     text = (
         f"{100 * p:.0f}% confidence ({level} interval {100 * lo:.0f}-{100 * hi:.0f}%, "
         f"{n} {runs}{spread}) that {description}"

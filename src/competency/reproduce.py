@@ -19,6 +19,7 @@ import torch
 
 from competency.errors import InputError, unknown
 from competency.experiment import load_truth, prepare, run_variant, save_truth
+from competency.models import COMPARED
 from competency.presets import Preset
 from competency.report.paper import write_paper_report
 from competency.stages import Stages
@@ -38,10 +39,12 @@ def reproduce(
     variants: Sequence[str | Task] = VARIANTS,
     command: str = "",
     log: Callable[[str], None] = print,
+    kinds: Sequence[str] = COMPARED,
 ) -> Path:
     """Run (or resume) every stage of every variant (a paper variant's name, or a `Task` of
-    your own, reported after the paper's) under ``out`` and write the report; returns the
-    Markdown summary's path."""
+    your own, reported after the paper's) under ``out`` and write the report, for the
+    world models ``kinds`` (an ensemble named ``"rvae-x5"``); returns the Markdown
+    summary's path."""
     for v in variants:
         if isinstance(v, str) and v not in VARIANTS:
             raise unknown("variant", v, VARIANTS)
@@ -57,6 +60,6 @@ def reproduce(
     for i, v in enumerate(variants):
         name = v if isinstance(v, str) else v.name
         log(f"[{i + 1}/{len(variants)}] {name}")
-        results[name] = run_variant(prepare(v, preset, stages, seed, device), stages)
+        results[name] = run_variant(prepare(v, preset, stages, seed, device, kinds), stages)
     wall = time.perf_counter() - t0
     return write_paper_report(results, out, preset, seed, device, command, wall, stages)

@@ -383,6 +383,22 @@ def outcome_figure(task: Task, samples: OutcomeSamples, path: Path) -> Path:
     )
 
 
+def epistemic_text(ev: Evaluation) -> str:
+    """``Epistemic share of the forecast variance (...): Recurrent VAE x5 12%`` for the
+    ensembles of ``ev``, or ``""``."""
+    shares = [
+        f"{model_name(k)} {s.epistemic_share:.0%}"
+        for k, s in ev.scores.items()
+        if s.epistemic_share is not None
+    ]
+    if not shares:
+        return ""
+    return (
+        "Epistemic share of the forecast variance (the ensemble members' disagreement about "
+        "p, as a share of p(1 - p), over the instances): " + ", ".join(shares) + "."
+    )
+
+
 def summary_line(ev: Evaluation, suffix: str = "") -> str:
     """``real success rate 61.2%; true probabilities strictly between 5% and 95% for 17% of
     instances``, then ``suffix``."""
@@ -430,6 +446,7 @@ def write_report(
             f'{RERUN_TEXT} It is the last column, "{TABLE_HEADER[-1]}", with its 95% bootstrap '
             f"interval; the rows below the oracle are paired differences of it. {PAIRED_TEXT}",
             table_markdown(ev),
+            epistemic_text(ev),
             "![calibration](calibration.png)\n\n![true probabilities](true_probabilities.png)",
             extra if statements else "",
             "Wall time: " + ", ".join(f"{k} {v:.1f} s" for k, v in ev.seconds.items()),
@@ -470,6 +487,7 @@ def results(ev: Evaluation) -> dict[str, object]:
                 "seconds": s.seconds,
                 "rerun_brier": float(reruns[k].mean()),
                 "rerun_interval": list(intervals[k]),
+                "epistemic_share": s.epistemic_share,
             }
             for k, s in ev.scores.items()
         },
