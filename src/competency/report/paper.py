@@ -91,7 +91,10 @@ def _env_tables(results: dict[str, VariantResult], env: str, variants: list[str]
             row_rerun.append(f"**{cell}**" if reruns[k].mean() == best_rerun else cell)
             cell = f"{s.brier:.3f} [{s.brier_interval[0]:.3f}-{s.brier_interval[1]:.3f}]"
             row.append(f"**{cell}**" if s.brier == best else cell)
-            row_ece.append(f"{s.ece:.3f}")
+            share = s.epistemic_share
+            row_ece.append(
+                f"{s.ece:.3f}" + (f" ({share:.0%} epistemic)" if share is not None else "")
+            )
             rel, res, unc = s.decomposition
             row_dec.append(f"{rel:.3f} / {res:.3f} / {unc:.3f}")
             pooled[k].append(scored[k])
@@ -261,6 +264,8 @@ def write_paper_report(
             "first table): noisier, one outcome per instance instead of R.",
             _markdown_table(tables.paired_brier),
             "### Expected calibration error (10 bins)",
+            "An ensemble's cell also gives its epistemic share: the members' disagreement "
+            "about p as a share of the forecasts' variance p(1 - p), over the instances.",
             _markdown_table(tables.ece),
             "### Brier decomposition: reliability / resolution / uncertainty",
             _markdown_table(tables.decomposition),
