@@ -48,6 +48,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=40, help="N")
     ap.add_argument("--scale", type=float, default=3.0, help="out-of-data velocity range")
     ap.add_argument("--miss", type=float, default=0.3, help="|p - p_true| that is a miss")
+    ap.add_argument("--data", default=None, help="training data (.npz) instead of collecting")
+    ap.add_argument("--checkpoints", default=None, help="trained models to score, comma-separated")
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--json", default=None, help="write the JSON line here, too")
     args = ap.parse_args()
@@ -56,7 +58,10 @@ def main() -> None:
     t0 = time.perf_counter()
     task = cp.get_task("cartpole-stochastic")
     agent = task.make_agent()
-    data = cp.collect(task.make_env(), args.episodes, 20, seed=0, variant=task.name)
+    if args.data:
+        data = cp.load_trajectories(args.data, env_id=task.env_id)
+    else:
+        data = cp.collect(task.make_env(), args.episodes, 20, seed=0, variant=task.name)
     ev = ground_truth(task, agent, args.instances, args.reruns, seed=0)
     rng = np.random.default_rng(0)
     reach = np.abs(data.obs[..., [1, 3]]).max((0, 1))  # the data's largest velocities
@@ -69,16 +74,21 @@ def main() -> None:
     sets = {"in": (ev.s0, ev.true_p), "out": (s0_out, k_out / args.reruns)}
     outside = (np.abs(s0_out[:, [1, 3]]) > reach).any(-1).mean()
     print(
-        f"cartpole-stochastic, LQR: {args.episodes} x 20 random steps, B = {args.instances} "
+        f"cartpole-stochastic, LQR: {data.n_episodes} x {data.horizon} random steps, "
+        f"B = {args.instances} "
         f"per set, R = {args.reruns}, N = {args.samples}; {outside:.0%} of the out starts "
         f"beyond the data's velocities; truth in {time.perf_counter() - t0:.0f} s"
     )
     result = {"sizes": vars(args), "outside": float(outside), "models": {}}
     train = TrainConfig(epochs=args.epochs, batch_size=32)
-    for name in [n.strip() for n in args.models.split(",") if n.strip()]:
+    given = [p for p in (args.checkpoints or "").split(",") if p]
+    for name in given or [n.strip() for n in args.models.split(",") if n.strip()]:
         t1 = time.perf_counter()
-        model = cp.make_model(name, data, seed=0)
-        cp.train(model, data, train, seed=0, progress=False)
+        if given:
+            model = cp.load_model(name, env_id=task.env_id)
+        else:
+            model = cp.make_model(name, data, seed=0)
+            cp.train(model, data, train, seed=0, progress=False)
         scores: dict[str, dict[str, np.ndarray]] = {}
         for key, (s0, p_true) in sets.items():
             fc = cp.forecast(model, agent, s0, task.horizon, args.samples, seed=0)

@@ -1,7 +1,7 @@
 """competency: how likely is an agent to succeed from this starting state, and what will
 happen on the way? Forecasts with probabilistic world models and the agent in the loop."""
 
-from competency import policies
+from competency import policies, trust
 from competency.data import collect, load_trajectories, save_trajectories
 from competency.envs import register_envs
 from competency.errors import CompetencyError, FileFormatError, InputError, UnknownNameError
@@ -61,6 +61,7 @@ __all__ = [
     "statement",
     "statements",
     "train",
+    "trust",
     "uncertainty",
     "values",
 ]
