@@ -79,10 +79,10 @@ def _ungroup(x: Tensor, K: int) -> Tensor:
 class Ensemble(WorldModel):
     """E trained world models of one kind behind the `WorldModel` protocol.
 
-        ``kind`` is the members' (``"rvae"``), so that an ensemble stands wherever its kind
-        does; ``n_members`` says how many it holds and `name` names it (``"rvae-x5"``, the name
-    `competency.models.make_model` takes).
-        `competency.models.train` trains the members one after the other.
+    ``kind`` is the members' (``"rvae"``), so that an ensemble stands wherever its kind
+    does; ``n_members`` says how many it holds and `name` names it (``"rvae-x5"``, the name
+    `competency.models.make_model` takes). `competency.models.train` trains the members one
+    after the other.
     """
 
     stochastic = True  # even of deterministic members, the samples of different members differ
@@ -100,9 +100,6 @@ class Ensemble(WorldModel):
         self.config = first.config
         self.bootstrap = bootstrap
         self.members = nn.ModuleList(members)
-        # a weightless copy of one member, outside the module tree (no state_dict entries);
-        # `functional_call` runs it with each member's stacked weights
-        object.__setattr__(self, "_method", _Method(copy.deepcopy(first).to("meta")))
 
     @property
     def n_members(self) -> int:
@@ -118,7 +115,9 @@ class Ensemble(WorldModel):
         return self.members[0].norm
 
     def _weights(self) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
-        # the template again: training may have added buffers to the members since
+        """The members' stacked weights and buffers; makes ``_method``, a weightless copy
+        of a member outside the module tree (no state_dict entries) that `functional_call`
+        runs with them (made anew each time: training adds buffers to the members)."""
         object.__setattr__(self, "_method", _Method(copy.deepcopy(self.members[0]).to("meta")))
         params, buffers = stack_module_state(list(self.members))
         return (
