@@ -2,9 +2,10 @@
 the training distribution.
 
 On cartpole-stochastic with the LQR agent: random-action data from Gymnasium's starting
-states; instances drawn as the task draws them ("in"), and the same starts with the cart's
-and the pole's velocities drawn uniformly within ``--scale`` times the largest the data
-hold ("out", most of them beyond anything in the data). Each instance's true probability
+states; instances drawn as the task draws them ("in"), and the same starts with the state
+dims ``--dims`` (default the cart's and the pole's velocities; 0 is the cart's position)
+drawn uniformly within ``--scale`` times the largest the data hold ("out", most of them
+beyond anything in the data). Each instance's true probability
 comes from R real re-runs from its state; a forecast *misses* where its probability is more
 than ``--miss`` from the re-runs' frequency. Per model of ``--models`` (an ensemble is
 ``<kind>-x<E>``) it prints the AUROC of `competency.trust.trust`'s score (how far the
@@ -46,7 +47,10 @@ def main() -> None:
     ap.add_argument("--instances", type=int, default=200, help="B per set")
     ap.add_argument("--reruns", type=int, default=20, help="R")
     ap.add_argument("--samples", type=int, default=40, help="N")
-    ap.add_argument("--scale", type=float, default=3.0, help="out-of-data velocity range")
+    ap.add_argument("--scale", type=float, default=3.0, help="out-of-data range, x the data's")
+    ap.add_argument(
+        "--dims", default="1,3", help="state dims drawn out of the data (1,3: the velocities)"
+    )
     ap.add_argument("--miss", type=float, default=0.3, help="|p - p_true| that is a miss")
     ap.add_argument("--data", default=None, help="training data (.npz) instead of collecting")
     ap.add_argument("--checkpoints", default=None, help="trained models to score, comma-separated")
@@ -64,20 +68,21 @@ def main() -> None:
         data = cp.collect(task.make_env(), args.episodes, 20, seed=0, variant=task.name)
     ev = ground_truth(task, agent, args.instances, args.reruns, seed=0)
     rng = np.random.default_rng(0)
-    reach = np.abs(data.obs[..., [1, 3]]).max((0, 1))  # the data's largest velocities
+    dims = [int(d) for d in args.dims.split(",")]
+    reach = np.abs(data.obs[..., dims]).max((0, 1))  # the data's largest values
     s0_out = ev.s0.copy()
-    s0_out[:, [1, 3]] = rng.uniform(-args.scale, args.scale, (args.instances, 2)) * reach
+    s0_out[:, dims] = rng.uniform(-args.scale, args.scale, (args.instances, len(dims))) * reach
     seeds_out = instance_seeds(1, args.instances)
     k_out = real_successes(
         task.make_env(), agent, task.success, s0_out, seeds_out, args.reruns, task.horizon
     )
     sets = {"in": (ev.s0, ev.true_p), "out": (s0_out, k_out / args.reruns)}
-    outside = (np.abs(s0_out[:, [1, 3]]) > reach).any(-1).mean()
+    outside = (np.abs(s0_out[:, dims]) > reach).any(-1).mean()
     print(
         f"cartpole-stochastic, LQR: {data.n_episodes} x {data.horizon} random steps, "
         f"B = {args.instances} "
         f"per set, R = {args.reruns}, N = {args.samples}; {outside:.0%} of the out starts "
-        f"beyond the data's velocities; truth in {time.perf_counter() - t0:.0f} s"
+        f"beyond the data in dims {args.dims}; truth in {time.perf_counter() - t0:.0f} s"
     )
     result = {"sizes": vars(args), "outside": float(outside), "models": {}}
     train = TrainConfig(epochs=args.epochs, batch_size=32)
