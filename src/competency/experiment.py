@@ -36,6 +36,7 @@ from competency.presets import Preset
 from competency.seeds import planner_seed
 from competency.stages import Stages, describe, digest, file_digest
 from competency.tasks import PLANNING_AGENTS, Task, get_task
+from competency.trust import has_support, trust
 from competency.types import Params
 
 
@@ -375,7 +376,8 @@ def instance_statements(
 ) -> list[InstanceStatements]:
     """Statements of every model about the ``n`` instances whose true probability is
     nearest a half (the interesting ones), each from its own ``n_samples`` forecasts, next
-    to the R real re-runs."""
+    to the R real re-runs; a statement whose forecasts leave the model's training data says
+    so (`competency.trust`)."""
     ev, setup = result.evaluation, result.setup
     task = setup.task
     which = [int(i) for i in np.argsort(np.abs(ev.true_p - 0.5), kind="stable")[:n]]
@@ -394,7 +396,9 @@ def instance_statements(
                 device=model.device,
                 params=params,
             )
-            by_model[name] = statements(fc, task.success)[0]
+            said = statements(fc, task.success)[0]
+            warning = trust(model, fc, task.dt).warning(0) if has_support(model) else ""
+            by_model[name] = replace(said, text=f"{said.text}; {warning}") if warning else said
         k = int(ev.true_successes[i])
         real = statement(k, ev.n_real, task.success.description, runs="real runs")
         out.append(InstanceStatements(i, s0, params, by_model, real, bool(ev.outcomes[i])))
