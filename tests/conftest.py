@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 import pytest
 import torch
@@ -62,6 +64,24 @@ class TrueCartPole(WorldModel):
         )
         s = torch.as_tensor(nxt.astype(np.float32))
         return s, s
+
+
+def train_killed_after(monkeypatch, n_saves: int, run) -> None:
+    """Call ``run()`` (a training with a state file) and kill it, as a KeyboardInterrupt,
+    right after its ``n_saves``-th write of the training state; writes work again after."""
+    train_module = importlib.import_module("competency.models.train")
+    save, saves = train_module._save_state, []
+
+    def save_then_die(path, payload):
+        save(path, payload)
+        saves.append(path)
+        if len(saves) == n_saves:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_module, "_save_state", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        run()
+    monkeypatch.setattr(train_module, "_save_state", save)
 
 
 @pytest.fixture

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 import json
 from dataclasses import replace
 
@@ -14,6 +13,7 @@ from safetensors.torch import load_file, save_file
 import competency as cp
 from competency.models import Ensemble
 from competency.seeds import member_seed
+from conftest import train_killed_after
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +110,6 @@ def test_an_ensemble_checkpoint_round_trips_and_a_bad_one_is_refused(
 def test_a_killed_ensemble_training_resumes_as_an_unbroken_run(data, tiny, tmp_path, monkeypatch):
     """Killed in the second member's first epoch, the resumed run keeps the first member
     and ends with exactly the weights of a run that was never stopped."""
-    train_module = importlib.import_module("competency.models.train")
     config = replace(tiny.train, patience=10)
 
     def fresh():
@@ -119,18 +118,12 @@ def test_a_killed_ensemble_training_resumes_as_an_unbroken_run(data, tiny, tmp_p
     unbroken = fresh()
     cp.train(unbroken, data, config, epochs=2, seed=0, progress=False)
     state = tmp_path / "state"
-    save, saves = train_module._save_state, []
-
-    def save_then_die(path, payload):
-        save(path, payload)
-        saves.append(path)
-        if len(saves) == 3:  # member 0's two epochs, then member 1's first
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(train_module, "_save_state", save_then_die)
-    with pytest.raises(KeyboardInterrupt):
-        cp.train(fresh(), data, config, epochs=2, seed=0, progress=False, state_path=state)
-    monkeypatch.setattr(train_module, "_save_state", save)
+    # killed after member 0's two epochs and member 1's first
+    train_killed_after(
+        monkeypatch,
+        3,
+        lambda: cp.train(fresh(), data, config, epochs=2, seed=0, progress=False, state_path=state),
+    )
     resumed = fresh()
     cp.train(resumed, data, config, epochs=2, seed=0, progress=False, state_path=state, resume=True)
     for a, b in zip(unbroken.parameters(), resumed.parameters(), strict=True):

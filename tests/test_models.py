@@ -1,6 +1,5 @@
 """The three world models behind one protocol: shapes, training, checkpoints."""
 
-import importlib
 import json
 import pathlib
 from dataclasses import replace
@@ -11,7 +10,7 @@ import torch
 
 import competency as cp
 from competency.models.base import Batch
-from conftest import KINDS
+from conftest import KINDS, train_killed_after
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -276,8 +275,6 @@ def test_step_without_a_generator_is_the_deterministic_mean(kind, trained):
 
 
 def test_resumed_training_equals_an_unbroken_run(data, tiny, tmp_path, monkeypatch):
-    train_module = importlib.import_module("competency.models.train")
-
     def fresh():
         return cp.make_model("rvae", data, tiny.model_config("rvae"), seed=0)
 
@@ -285,18 +282,11 @@ def test_resumed_training_equals_an_unbroken_run(data, tiny, tmp_path, monkeypat
     unbroken = fresh()
     full = cp.train(unbroken, data, config, epochs=4, seed=0, progress=False)
     state = tmp_path / "state"
-    save, saves = train_module._save_state, []
-
-    def save_then_die(path, payload):  # killed right after the second epoch's state
-        save(path, payload)
-        saves.append(path)
-        if len(saves) == 2:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(train_module, "_save_state", save_then_die)
-    with pytest.raises(KeyboardInterrupt):
-        cp.train(fresh(), data, config, epochs=4, seed=0, progress=False, state_path=state)
-    monkeypatch.setattr(train_module, "_save_state", save)
+    train_killed_after(  # killed right after the second epoch's state
+        monkeypatch,
+        2,
+        lambda: cp.train(fresh(), data, config, epochs=4, seed=0, progress=False, state_path=state),
+    )
     resumed = fresh()
     again = cp.train(
         resumed, data, config, epochs=4, seed=0, progress=False, state_path=state, resume=True
