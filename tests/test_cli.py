@@ -77,7 +77,7 @@ def test_an_ensemble_trains_and_assesses_with_its_spread_and_self_confidence(wor
 def test_validate_prints_the_table_and_writes_the_plot(workdir):
     r = run("validate", "rvae.pt", "--data", "data.npz", "--samples", "4", cwd=workdir)
     assert r.returncode == 0, r.stderr
-    assert "| held-out | " in r.stdout and "90% coverage" in r.stdout
+    assert "\n| data | 48 | " in r.stdout and "90% coverage" in r.stdout  # a row per file
     assert (workdir / "validation.png").read_bytes()[:4] == b"\x89PNG"
 
 

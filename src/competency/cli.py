@@ -253,14 +253,16 @@ def reproduce_cmd(
 def validate_cmd(
     model: Annotated[Path, typer.Argument(help="Checkpoint from `competency train`.")],
     data: Annotated[Path, typer.Option(help="Held-out random-action data (`collect`).")],
-    rollouts: Annotated[Path | None, typer.Option(help="Real runs of the agent, too.")] = None,
+    rollouts: Annotated[
+        Path | None, typer.Option(help="Real runs of the agent, too (.npz).")
+    ] = None,
     out: Annotated[Path, typer.Option(help="Plot to write.")] = Path("validation.png"),
     samples: Annotated[int, typer.Option(help="Samples per episode.")] = 20,
     seed: opt.Seed = 0,
 ) -> None:
     """Open-loop k-step errors, interval coverage and MMD of a model on held-out data."""
     m = load_model(model)
-    sets = [("held-out", data), *([("agent", rollouts)] if rollouts else [])]
+    sets = [(data.stem, data), *([(rollouts.stem, rollouts)] if rollouts else [])]
     runs = [validation.validate(m, load_trajectories(f, env_id=m.info.env_id), n, samples, seed)
             for n, f in sets]  # fmt: skip
     for line in validation.validation_lines(runs):
