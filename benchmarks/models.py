@@ -71,6 +71,7 @@ from competency.evaluate import (
     real_successes,
 )
 from competency.models import ENSEMBLE_NAME
+from competency.report import paired_label
 
 INSTANCE_OFFSET = 1_000_000
 """Instance ``i`` is the reset seed ``INSTANCE_OFFSET + i`` (as `ground_truth` with seed 0)."""
@@ -818,7 +819,7 @@ def markdown(result: dict[str, Any]) -> str:
             "paired bootstrap 95% interval (`paired_interval`); below 0: the RVAE is better.",
             "",
         ]
-        header = ["row", "seed", *[f"{a.upper()} - {b.upper()}" for a, b in diffs]]
+        header = ["row", "seed", *[paired_label(a, b) for a, b in diffs]]
         body = [
             [r["name"], str(run["seed"])] + [_interval(run["paired"][f"{a}-{b}"]) for a, b in diffs]
             for r in result["rows"]
