@@ -156,6 +156,9 @@ def test_the_variance_splits_into_aleatoric_and_epistemic_shares(data, task):
     np.testing.assert_allclose(u.epistemic, [0.0625])
     np.testing.assert_allclose(u.total, [0.25])  # p (1 - p)
     np.testing.assert_allclose(u.epistemic_share, [0.25])
+    # each member's p from 4 samples: its variance p (1 - p) / 3 = 0.0625, times w (1 - w)
+    np.testing.assert_allclose(u.sampling, [2 * 0.25 * 0.0625])
+    np.testing.assert_allclose(u.beyond_sampling, [0.0625 - 0.03125])
     text = str(cp.statements(fc, crit)[0])
     assert "50% confidence" in text and "the 2 models disagree: 25-75%" in text
     single = cp.Forecast(obs, fc.actions, "x", {})
@@ -254,7 +257,10 @@ def test_reports_give_an_ensembles_epistemic_share(data, tiny, tmp_path):
     from competency.report import results
     from competency.stages import Stages
 
-    np.testing.assert_allclose(epistemic_share(np.array([[0.75, 0.25], [0.5, 0.5]])), 0.0625 / 0.5)
+    members = np.array([[0.75, 0.25], [0.5, 0.5]])  # 1000 forecasts each: little noise
+    noise = 0.5 * 0.1875 / 999 + 0.5 * 0.25 / 999  # (1 - 1/E) p (1 - p) / (n - 1), summed
+    np.testing.assert_allclose(epistemic_share(members, 2000), (0.0625 - noise) / 0.5)
+    assert epistemic_share(members, 8) == 0.0  # 4 forecasts each: all of it sampling noise
     setup = prepare("cartpole-stochastic", tiny, Stages(tmp_path), kinds=("mlp", "mlp-x2"))
     ev = run_variant(setup, Stages(tmp_path)).evaluation
     assert ev.scores["mlp"].epistemic_share is None

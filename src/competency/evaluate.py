@@ -85,8 +85,8 @@ class ModelScore:
     n_samples: int = 0
     """Forecasts per instance behind ``probabilities``."""
     epistemic_share: float | None = None
-    """An ensemble's: the members' disagreement as a share of the forecasts' variance,
-    summed over instances (`epistemic_share`; None: one model)."""
+    """An ensemble's: the members' disagreement beyond their sampling noise, as a share of
+    the forecasts' variance, summed over instances (`epistemic_share`; None: one model)."""
 
 
 @dataclass
@@ -230,19 +230,24 @@ def score_probabilities(
         seconds,
         brier_decomposition(f, o),
         n_samples,
-        None if members is None else epistemic_share(members),
+        None if members is None else epistemic_share(members, n_samples),
     )
     return score
 
 
-def epistemic_share(members: np.ndarray) -> float:
+def epistemic_share(members: np.ndarray, n_samples: int) -> float:
     """The between-member variance of the members' probabilities ``[B, E]`` (each member
-    weighted equally) as a share of the total variance of the outcome, summed over the
-    instances (`competency.outcomes.Uncertainty`)."""
+    weighted equally, each from ``n_samples / E`` forecasts) beyond what drawing those
+    forecasts alone spreads them by, as a share of the total variance of the outcome,
+    summed over the instances (`competency.outcomes.Uncertainty.beyond_sampling`)."""
+    E = members.shape[1]
+    n = max(n_samples / E, 2.0)
     p = members.mean(1)
-    epistemic = ((members - p[:, None]) ** 2).mean(1).sum()
+    between = ((members - p[:, None]) ** 2).mean(1)
+    sampling = (1 - 1 / E) * (members * (1 - members) / (n - 1)).mean(1)
     total = (p * (1 - p)).sum()
-    return float(epistemic / total) if total > 0 else 0.0
+    # summed before clipping: clipped per instance, the noise would only ever add
+    return float(max((between - sampling).sum(), 0.0) / total) if total > 0 else 0.0
 
 
 def outcome_samples(

@@ -165,7 +165,8 @@ class Uncertainty:
     the models do not know), with ``w_m`` the share of the instance's samples member m
     forecast. A single model has one member and no epistemic share. Each member's
     probability is estimated from its own N/E samples, so their spread holds that sampling
-    noise too (about ``p (1 - p) E / N``): with few samples the epistemic share reads high.
+    noise too (`sampling`, in expectation ``sum_m w_m (1 - w_m) p_m (1 - p_m) / n_m``):
+    `beyond_sampling` is the epistemic variance less it.
     """
 
     probability: np.ndarray
@@ -174,6 +175,14 @@ class Uncertainty:
     """``[B, E]`` each member's probability from its own samples."""
     aleatoric: np.ndarray
     epistemic: np.ndarray
+    sampling: np.ndarray
+    """``[B]`` the between-member variance that drawing n_m forecasts per member gives on
+    its own, estimated without bias from the members' probabilities."""
+
+    @property
+    def beyond_sampling(self) -> np.ndarray:
+        """``[B]`` the epistemic variance beyond the sampling noise (0 where below it)."""
+        return np.maximum(self.epistemic - self.sampling, 0.0)
 
     @property
     def total(self) -> np.ndarray:
@@ -200,7 +209,13 @@ def uncertainty(fc: Forecast, criterion: Criterion | CriterionFn) -> Uncertainty
     )
     w = counts / counts.sum(1, keepdims=True)
     p = (w * p_m).sum(1)
-    return Uncertainty(p, p_m, (w * p_m * (1 - p_m)).sum(1), (w * (p_m - p[:, None]) ** 2).sum(1))
+    own = w * p_m * (1 - p_m)  # [B, E]
+    # the variance of member m's estimate, p_m (1 - p_m) / n_m, unbiased with n_m - 1
+    var = np.divide(
+        own / np.maximum(w, 1e-12), counts - 1, out=np.zeros(own.shape), where=counts > 1
+    )
+    sampling = (w * (1 - w) * var).sum(1)
+    return Uncertainty(p, p_m, own.sum(1), (w * (p_m - p[:, None]) ** 2).sum(1), sampling)
 
 
 @dataclass(frozen=True)

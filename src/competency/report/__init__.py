@@ -395,7 +395,8 @@ def epistemic_text(ev: Evaluation) -> str:
         return ""
     return (
         "Epistemic share of the forecast variance (the ensemble members' disagreement about "
-        "p, as a share of p(1 - p), over the instances): " + ", ".join(shares) + "."
+        "p beyond what drawing each member's forecasts spreads it by, as a share of "
+        "p(1 - p), over the instances): " + ", ".join(shares) + "."
     )
 
 

@@ -265,7 +265,8 @@ def write_paper_report(
             _markdown_table(tables.paired_brier),
             "### Expected calibration error (10 bins)",
             "An ensemble's cell also gives its epistemic share: the members' disagreement "
-            "about p as a share of the forecasts' variance p(1 - p), over the instances.",
+            "about p beyond their sampling noise, as a share of the forecasts' variance "
+            "p(1 - p), over the instances.",
             _markdown_table(tables.ece),
             "### Brier decomposition: reliability / resolution / uncertainty",
             _markdown_table(tables.decomposition),
