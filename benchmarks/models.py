@@ -673,6 +673,8 @@ def quick_variants(folder: Path) -> tuple[list[dict[str, Any]], str]:
             kind: np.load(truth_path.parent / f"forecast-{kind}.npy", allow_pickle=False)
             for kind in kinds
         }
+        # an ensemble's holds [B, 1 + E]: the pooled probability, then each member's
+        probabilities = {k: f if f.ndim == 1 else f[:, 0] for k, f in probabilities.items()}
         model_scores = {kind: scores(f, o, k, R) for kind, f in probabilities.items()}
         found.append(
             {
