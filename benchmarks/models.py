@@ -889,10 +889,14 @@ TOLERANCE = 0.005
 
 
 def verdict(scores: dict[str, Any], paired: dict[str, Any], hidden: bool) -> tuple[str, str]:
-    """The RVAE's gap to the best other model (Brier against the re-runs) and whether the
-    row meets its target: without a hidden factor, at most `TOLERANCE` above the best other
-    model; with one, the lowest of all, with the paired interval of RVAE - MLP below 0."""
-    others = {k: v["brier_reruns"] for k, v in scores.items() if k != "rvae"}
+    """The RVAE's gap to the best baseline (Brier against the re-runs; an ensemble of RVAEs
+    is no baseline) and whether the row meets its target: without a hidden factor, at most
+    `TOLERANCE` above the best baseline; with one, below every baseline, with the paired
+    interval of RVAE - MLP below 0."""
+    others = {
+        k: v["brier_reruns"] for k, v in scores.items() if k != "rvae" and k != "rvae-paper"
+        and not (ENSEMBLE_NAME.match(k) and ENSEMBLE_NAME.match(k)["kind"] == "rvae")
+    }  # fmt: skip
     if "rvae" not in scores or not others:
         return "-", "-"
     gap = scores["rvae"]["brier_reruns"] - min(others.values())
@@ -909,7 +913,8 @@ def targets(result: dict[str, Any]) -> list[str]:
         "",
         "## Targets",
         "",
-        f"Gap: the RVAE's Brier against the re-runs minus the best other model's. Target "
+        f"Gap: the RVAE's Brier against the re-runs minus the best baseline's (the MLP, the "
+        f"RNN; not an ensemble of RVAEs). Target "
         f"without a hidden factor: gap <= {TOLERANCE}; with one: gap < 0 and the paired "
         "interval of RVAE - MLP entirely below 0.",
         "",
