@@ -37,7 +37,7 @@ from competency.metrics import (
     uncertain_fraction,
 )
 from competency.models.base import WorldModel
-from competency.outcomes import met, probability, values
+from competency.outcomes import met, probability, values, variance_split
 from competency.policies.base import Policy
 from competency.rollout import MAX_ROWS, oracle_seeds, real_successes, rollout
 from competency.tasks import Task
@@ -241,10 +241,8 @@ def epistemic_share(members: np.ndarray, n_samples: int) -> float:
     forecasts alone spreads them by, as a share of the total variance of the outcome,
     summed over the instances (`competency.outcomes.Uncertainty.beyond_sampling`)."""
     E = members.shape[1]
-    n = max(n_samples / E, 2.0)
-    p = members.mean(1)
-    between = ((members - p[:, None]) ** 2).mean(1)
-    sampling = (1 - 1 / E) * (members * (1 - members) / (n - 1)).mean(1)
+    n = np.full(members.shape, max(n_samples / E, 2.0))
+    p, _, between, sampling = variance_split(members, n)
     total = (p * (1 - p)).sum()
     # summed before clipping: clipped per instance, the noise would only ever add
     return float(max((between - sampling).sum(), 0.0) / total) if total > 0 else 0.0

@@ -36,7 +36,7 @@ from competency.presets import Preset
 from competency.seeds import planner_seed
 from competency.stages import Stages, describe, digest, file_digest
 from competency.tasks import PLANNING_AGENTS, Task, get_task
-from competency.trust import has_support, trust
+from competency.trust import warning_for
 from competency.types import Params
 
 
@@ -397,7 +397,7 @@ def instance_statements(
                 params=params,
             )
             said = statements(fc, task.success)[0]
-            warning = trust(model, fc, task.dt).warning(0) if has_support(model) else ""
+            warning = warning_for(model, fc, task.dt)
             by_model[name] = replace(said, text=f"{said.text}; {warning}") if warning else said
         k = int(ev.true_successes[i])
         real = statement(k, ev.n_real, task.success.description, runs="real runs")

@@ -207,15 +207,23 @@ def uncertainty(fc: Forecast, criterion: Criterion | CriterionFn) -> Uncertainty
     p_m = np.divide(
         (hit[..., None] * onehot).sum(1), counts, out=np.zeros(counts.shape), where=counts > 0
     )
+    p, aleatoric, epistemic, sampling = variance_split(p_m, counts)
+    return Uncertainty(p, p_m, aleatoric, epistemic, sampling)
+
+
+def variance_split(
+    p_m: np.ndarray, counts: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """From each member's probability ``p_m [B, E]`` and how many forecasts it rests on
+    ``counts [B, E]``: the pooled probability, the aleatoric and epistemic variances, and
+    the between-member variance the sampling alone gives (all ``[B]``, `Uncertainty`)."""
     w = counts / counts.sum(1, keepdims=True)
     p = (w * p_m).sum(1)
-    own = w * p_m * (1 - p_m)  # [B, E]
+    own = p_m * (1 - p_m)  # [B, E]
     # the variance of member m's estimate, p_m (1 - p_m) / n_m, unbiased with n_m - 1
-    var = np.divide(
-        own / np.maximum(w, 1e-12), counts - 1, out=np.zeros(own.shape), where=counts > 1
-    )
+    var = np.divide(own, counts - 1, out=np.zeros(own.shape), where=counts > 1)
     sampling = (w * (1 - w) * var).sum(1)
-    return Uncertainty(p, p_m, own.sum(1), (w * (p_m - p[:, None]) ** 2).sum(1), sampling)
+    return p, (w * own).sum(1), (w * (p_m - p[:, None]) ** 2).sum(1), sampling
 
 
 @dataclass(frozen=True)

@@ -63,11 +63,8 @@ def attach_support(model: torch.nn.Module, data: Trajectories, seed: int = 0) ->
     if len(kept) <= NEIGHBOURS or held < 1:
         return  # too little data to say where it ends
     radius = torch.quantile(_knn(points[order[:held]], kept, NEIGHBOURS), QUANTILE)
-    for name, value in (("support", kept), ("support_radius", radius)):
-        if name in model._buffers:
-            model._buffers[name] = value
-        else:
-            model.register_buffer(name, value)
+    model.register_buffer("support", kept)  # replaces one kept by an earlier training
+    model.register_buffer("support_radius", radius)
 
 
 def make_room_for_support(model: torch.nn.Module, tensors: dict[str, Tensor]) -> None:
@@ -80,11 +77,21 @@ def make_room_for_support(model: torch.nn.Module, tensors: dict[str, Tensor]) ->
             owner.register_buffer(name, torch.empty_like(value))
 
 
+def _owner(model: torch.nn.Module) -> torch.nn.Module:
+    """The model that holds the support: an ensemble's first member (all hold the same)."""
+    members = getattr(model, "members", None)
+    return members[0] if members is not None else model
+
+
 def has_support(model: torch.nn.Module) -> bool:
     """Whether ``model`` keeps its training data's support (checkpoints before 0.4 do not)."""
-    members = getattr(model, "members", None)
-    target = members[0] if members is not None else model
-    return "support" in target._buffers
+    return "support" in _owner(model)._buffers
+
+
+def warning_for(model: torch.nn.Module, fc: Forecast, dt: float, b: int = 0) -> str:
+    """`Trust.warning` of instance ``b`` of ``fc``, or ``""`` where ``model`` keeps no
+    support to check against."""
+    return trust(model, fc, dt).warning(b) if has_support(model) else ""
 
 
 @dataclass(frozen=True)
@@ -114,8 +121,7 @@ class Trust:
 def trust(model: torch.nn.Module, fc: Forecast, dt: float) -> Trust:
     """`Trust` of the forecasts ``fc`` of ``model`` (a model trained by this version's
     `train`, which keeps its data's support; ``dt`` seconds a step)."""
-    members = getattr(model, "members", None)
-    owner = members[0] if members is not None else model
+    owner = _owner(model)
     if not has_support(model):
         raise InputError(
             f"the {fc.model} model keeps no sample of its training data (trained before "

@@ -39,7 +39,7 @@ from competency.outcomes import (  # noqa: E402
     values,
 )
 from competency.tasks import Task  # noqa: E402
-from competency.trust import has_support, trust  # noqa: E402
+from competency.trust import warning_for  # noqa: E402
 from competency.types import Forecast  # noqa: E402
 
 MODEL_NAMES = {
@@ -348,9 +348,8 @@ def assessment_lines(
     ensemble's spread), a low-trust warning where the forecasts leave the model's training
     data, each outcome's spread and the self-confidence against each standard."""
     lines = [str(statements(fc, task.success)[0])]
-    if has_support(model):
-        warning = trust(model, fc, task.dt).warning(0)
-        lines += [warning] if warning else []
+    warning = warning_for(model, fc, task.dt)
+    lines += [warning] if warning else []
     for outcome in task.outcomes:
         lines.append(f"{outcome.description}: {spread(values(outcome, fc)[0], outcome.unit)}")
     for std in standards:
