@@ -26,17 +26,20 @@ def test_a_killed_run_resumes_without_redoing_finished_stages(tmp_path, small, m
     real_truth = experiment.save_truth
     calls = {"n": 0}
 
-    def killed_in_the_second_truth(ev, path):
-        calls["n"] += 1
+    def killed_in_the_pushers_second_truth_chunk(ev, path):
+        calls["n"] += "pusher-stochastic" in str(path)
         if calls["n"] == 2:
             raise KeyboardInterrupt  # as if the process were killed mid-stage
         real_truth(ev, path)
 
-    monkeypatch.setattr(experiment, "save_truth", killed_in_the_second_truth)
+    monkeypatch.setattr(experiment, "save_truth", killed_in_the_pushers_second_truth_chunk)
     with pytest.raises(KeyboardInterrupt):
         rp.reproduce(small, out, variants=VARIANTS, log=lambda line: None)
     first = {p.relative_to(out): p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
-    assert not (out / "pusher-stochastic" / "truth.npz").exists()  # the stage in progress
+    chunks = out / "pusher-stochastic" / "chunks"
+    assert (chunks / "truth-000000-000003.npz").exists()  # the chunk that finished
+    assert not (chunks / "truth-000003-000004.npz").exists()  # the chunk in progress
+    assert not (out / "pusher-stochastic" / "truth.npz").exists()  # ... and their merge
     assert not list(out.rglob(".*.npz"))  # ... left no torn temporary file
     monkeypatch.setattr(experiment, "save_truth", real_truth)
 
@@ -48,6 +51,7 @@ def test_a_killed_run_resumes_without_redoing_finished_stages(tmp_path, small, m
     skipped = [line for line in log if "skipped" in line]
     assert len(skipped) == len([p for p in first if str(p).endswith(".stage.json")])
     assert any("pusher-stochastic/truth.npz:" in line for line in log)
+    assert "  pusher-stochastic/chunks/truth-000000-000003.npz ..." not in log
     text = path.read_text()
     assert "| cartpole-stochastic |" in text and "| pusher-stochastic |" in text
     assert text.count("| variant | RVAE - MLP | RVAE - RNN |") == 2 * 2  # re-runs, scored run
@@ -64,7 +68,12 @@ def test_a_killed_run_resumes_without_redoing_finished_stages(tmp_path, small, m
     log.clear()
     rp.reproduce(replace(small, n_samples=3), out, variants=VARIANTS[:1], log=log.append)
     redone = [line.split()[0] for line in log if line.endswith(" ...")]
-    assert redone == [f"cartpole-stochastic/forecast-{k}.npy" for k in ("rvae", "rnn", "mlp")]
+    order = ("rvae", "rnn", "mlp")
+    chunks = [
+        f"chunks/forecast-{k}-{a}.npy" for k in order for a in ("000000-000003", "000003-000004")
+    ]
+    merges = [f"forecast-{k}.npy" for k in order]
+    assert redone == [f"cartpole-stochastic/{name}" for name in chunks + merges]
 
 
 def test_the_tables_hold_every_model_and_the_oracle(tmp_path, small):
@@ -133,7 +142,11 @@ def test_a_changed_resolved_config_remakes_exactly_the_stages_that_depend_on_it(
     def ran(t, p=preset):
         stages = Stages(tmp_path, log=lambda line: None)
         experiment.run_variant(experiment.prepare(t, p, stages), stages)
-        return set(stages.ran)
+        merged = {name for name in stages.ran if "/chunks/" not in name}
+        for name in set(stages.ran) - merged:  # a chunk ran only where its artefact did
+            stem = name.split("/chunks/")[1].rsplit("-", 2)[0]  # "truth", "forecast-rvae"
+            assert any(m.startswith(f"{v}{stem}.") for m in merged), name
+        return merged
 
     v = "cartpole-stochastic/"
     models = {f"{v}{k}.pt" for k in (*KINDS, "planner")}

@@ -237,15 +237,28 @@ def reproduce_cmd(
     ensemble: opt.Ensemble = None,
     seed: opt.Seed = 0,
     device: opt.Device = "cpu",
+    backend: Annotated[
+        str, typer.Option(help="Where stages run: local (this process) or ray (a cluster).")
+    ] = "local",
+    ray_address: Annotated[
+        str | None,
+        typer.Option(help="Ray cluster to join (default: RAY_ADDRESS, else a local Ray)."),
+    ] = None,
+    threads: Annotated[
+        int | None,
+        typer.Option(help="Torch threads (per Ray task: its CPUs); default: torch's, Ray's 1."),
+    ] = None,
 ) -> None:
     """The paper's experiments on all five variants: data, the three models and the planner,
     ground truth with the agent in the loop, forecasts, tables, figures, an HTML report.
-    Stages are cached under OUT: a rerun (after a kill, say) skips what is finished."""
+    Stages are cached under OUT: a rerun (after a kill, say) skips what is finished. Runs
+    with the same --threads give the same artefacts on either backend."""
     inputs.seed_everything(seed)
     p, dev = get_preset(preset), inputs.device(device)
     tasks = [*(variant or ([] if task else VARIANTS)), *(inputs.task("", t) for t in task or [])]
     command = f"competency {' '.join(sys.argv[1:])}"
-    path = reproduce(p, out, seed, dev, tasks, command, _say, inputs.kinds(ensemble))
+    runner = inputs.backend(backend, ray_address, threads)
+    path = reproduce(p, out, seed, dev, tasks, command, _say, inputs.kinds(ensemble), runner)
     _say(f"report -> {path} and {path.with_suffix('.html')}")
 
 

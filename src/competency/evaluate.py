@@ -149,16 +149,20 @@ def ground_truth(
     seed: int = 0,
     device: str | torch.device = "cpu",
     progress: bool = False,
+    start: int = 0,
 ) -> Evaluation:
     """Draw the instances and their real outcomes: one scored rollout each, R for p
-    (``progress``: bars with ETA)."""
+    (``progress``: bars with ETA); ``start``: the instances ``start`` to ``start +
+    n_instances - 1`` of ``seed`` (one chunk of them: `competency.experiment`)."""
     if n_instances < 1:
         raise InputError(f"n_instances must be >= 1, got {n_instances}")
     if n_real < 2:
         raise InputError(f"n_real must be >= 2 (the oracle needs two rollouts), got {n_real}")
     env = task.make_env()
     t0 = time.perf_counter()
-    seeds = streams.instance_seeds(seed, n_instances)
+    if start < 0:
+        raise InputError(f"start must be >= 0, got {start}")
+    seeds = streams.instance_seeds(seed, start + n_instances)[start:]
     real = rollout(env, policy, seeds, task.horizon, device=device, progress=progress)
     o = met(task.success, real)
     s0 = real.obs[:, 0]

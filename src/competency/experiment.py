@@ -15,26 +15,28 @@ from __future__ import annotations
 
 import json
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 
+from competency import seeds as streams
 from competency._io import atomic_write
 from competency.data import collect, load_trajectories, save_trajectories
 from competency.data.store import param_arrays, read_params
 from competency.errors import FileFormatError
 from competency.evaluate import Evaluation, ground_truth, outcome_samples, score_probabilities
 from competency.forecast import forecast
+from competency.metrics import oracle_brier
 from competency.models import COMPARED, WorldModel, load_model, make_model, train
 from competency.outcomes import Statement, probability, statement, statements, uncertainty
 from competency.policies import Policy
 from competency.presets import Preset
-from competency.seeds import planner_seed
-from competency.stages import Stages, describe, digest, file_digest
+from competency.stages import Job, Stages, describe, digest, file_digest
 from competency.tasks import PLANNING_AGENTS, Task, get_task
 from competency.trust import warning_for
 from competency.types import Params
@@ -126,16 +128,11 @@ def prepare(
                 "seed": seed,
             }
             env, n, T = task.make_env(), preset.n_episodes, preset.collect_horizon
-            made.append(
-                stages.run(
-                    f"{task.name}/data.npz",
-                    config,
-                    lambda path: save_trajectories(collect(env, n, T, seed, task.name), path),
-                )
-            )
+            write = partial(_collect, env, n, T, seed, task.name)
+            made.extend(stages.run_all([(f"{task.name}/data.npz", config, write)]))
         return made[0]
 
-    def training(name: str, kind: str, model_seed: int, config: Any) -> tuple[Path, str]:
+    def training(name: str, kind: str, model_seed: int, config: Any) -> Job:
         data_path, data_key = data()
         key = {
             "stage": "train",
@@ -146,33 +143,22 @@ def prepare(
             "seed": model_seed,
             "device": device.type,  # another device trains other weights
         }
+        make = partial(
+            _train, task.env_id, data_path, kind, config, preset, model_seed, device, digest(key)
+        )
+        return f"{task.name}/{name}.pt", key, make
 
-        def make(path: Path) -> None:
-            trajectories = load_trajectories(data_path, env_id=task.env_id)
-            model = make_model(kind, trajectories, config, seed=model_seed)
-            # a killed training resumes only if it trained exactly this stage
-            state = path.with_name(f"{path.name}.{digest(key)}.train-state")
-            for stale in path.parent.glob(f"{path.name}.*.train-state"):
-                if stale != state:
-                    stale.unlink()
-            train(
-                model,
-                trajectories,
-                preset.train,
-                seed=model_seed,
-                device=device,
-                state_path=state,
-                resume=state.exists(),
-            )
-            model.save(path)
-            state.unlink(missing_ok=True)
-
-        return stages.run(f"{task.name}/{name}.pt", key, make)
-
+    jobs: dict[str, Job] = {}
+    if checkpoints is None:
+        for kind in kinds:
+            jobs[kind] = training(kind, kind, seed, preset.model_config(kind))
+    if plans and planner is None:
+        jobs[" planner"] = training("planner", "rnn", streams.planner_seed(seed), preset.planner)
+    trained = dict(zip(jobs, stages.run_all(list(jobs.values())), strict=True))
     models, model_keys = {}, {}
     if checkpoints is None:
         for kind in kinds:
-            path, model_keys[kind] = training(kind, kind, seed, preset.model_config(kind))
+            path, model_keys[kind] = trained[kind]
             models[kind] = load_model(path, device=device, env_id=task.env_id)
     else:
         for path in checkpoints:
@@ -187,7 +173,7 @@ def prepare(
             file_digest(planner),
         )
     elif plans:
-        path, plan_key = training("planner", "rnn", planner_seed(seed), preset.planner)
+        path, plan_key = trained[" planner"]
         plan = load_model(path, device=device, env_id=task.env_id)
     policy = task.build_agent(preset, plan, agent)
     key = digest(
@@ -202,6 +188,156 @@ def prepare(
         }
     )
     return Setup(task, agent, policy, models, model_keys, key, preset, seed, device, plan)
+
+
+def _collect(env: Any, n: int, horizon: int, seed: int, name: str, path: Path) -> None:
+    save_trajectories(collect(env, n, horizon, seed, name), path)
+
+
+def _train(
+    env_id: str,
+    data_path: Path,
+    kind: str,
+    config: Any,
+    preset: Preset,
+    seed: int,
+    device: torch.device,
+    key: str,
+    path: Path,
+) -> None:
+    """Train one model of a training stage (``key``: its key's digest) and save it."""
+    trajectories = load_trajectories(data_path, env_id=env_id)
+    model = make_model(kind, trajectories, config, seed=seed)
+    # a killed training resumes only if it trained exactly this stage
+    state = path.with_name(f"{path.name}.{key}.train-state")
+    for stale in path.parent.glob(f"{path.name}.*.train-state"):
+        if stale != state:
+            stale.unlink()
+    train(
+        model,
+        trajectories,
+        preset.train,
+        seed=seed,
+        device=device,
+        state_path=state,
+        resume=state.exists(),
+        progress=True,
+    )
+    model.save(path)
+    state.unlink(missing_ok=True)
+
+
+def _chunks(n: int, size: int) -> list[tuple[int, int]]:
+    """``[start, stop)`` of each chunk of ``size`` of ``n`` instances (the last shorter)."""
+    return [(i, min(n, i + size)) for i in range(0, n, max(1, size))]
+
+
+def _truth_chunk(
+    task: Task,
+    policy: Policy,
+    start: int,
+    stop: int,
+    n_real: int,
+    seed: int,
+    device: torch.device,
+    progress: bool,
+    path: Path,
+) -> None:
+    ev = ground_truth(task, policy, stop - start, n_real, seed, device, progress, start)
+    save_truth(ev, path)
+
+
+def _merge_truth(parts: list[Path], path: Path) -> None:
+    """One ground truth of the chunks' (in order), its oracle over all of them."""
+    evs = [load_truth(p) for p in parts]
+    first = evs[0]
+    k = np.concatenate([e.true_successes for e in evs])
+    params = {name: np.concatenate([e.params[name] for e in evs]) for name in first.params}
+    ev = replace(
+        first,
+        instance_seeds=np.concatenate([e.instance_seeds for e in evs]),
+        s0=np.concatenate([e.s0 for e in evs]),
+        outcomes=np.concatenate([e.outcomes for e in evs]),
+        true_successes=k,
+        oracle=oracle_brier(k, first.n_real),
+        params=params,
+    )
+    save_truth(ev, path)
+
+
+def _forecast_chunk(
+    model: WorldModel,
+    policy: Policy,
+    task: Task,
+    s0: np.ndarray,
+    params: Params,
+    n_samples: int,
+    seed: int,
+    device: torch.device,
+    progress: bool,
+    path: Path,
+) -> None:
+    """Each instance's forecast probability (an ensemble's ``[B, 1 + E]``: pooled, then
+    each member's)."""
+    fc = forecast(
+        model,
+        policy,
+        s0,
+        task.horizon,
+        n_samples,
+        seed,
+        device=device,
+        params=params,
+        progress=progress,
+    )
+    f = probability(fc, task.success)
+    if fc.members is not None:
+        f = np.concatenate([f[:, None], uncertainty(fc, task.success).members], 1)
+    atomic_write(path, lambda tmp: np.save(tmp, f, allow_pickle=False))
+
+
+def _concatenate(parts: list[Path], path: Path) -> None:
+    f = np.concatenate([np.load(p, allow_pickle=False) for p in parts])
+    atomic_write(path, lambda tmp: np.save(tmp, f, allow_pickle=False))
+
+
+class Chunked(NamedTuple):
+    """An artefact made of chunks of instances (`chunked_stages`)."""
+
+    name: str
+    config: dict[str, Any]
+    make_chunk: Callable[[int, int, Path], None]
+    """Writes the chunk ``[start, stop)`` to a path."""
+    merge: Callable[[list[Path], Path], None]
+    """Writes the artefact from its chunks' paths, in order."""
+
+
+def chunked_stages(
+    stages: Stages, artefacts: list[Chunked], n: int, size: int
+) -> list[tuple[Path, str]]:
+    """Each artefact made of chunks of ``size`` of ``n`` instances: every chunk a stage of
+    its own under ``<variant>/chunks/`` (all of them run by the backend side by side),
+    then merged into the artefact, whose seconds are its chunks' and its own."""
+    jobs: dict[str, list[Job]] = {}
+    for art in artefacts:
+        folder, file = art.name.rsplit("/", 1)
+        stem, suffix = file.rsplit(".", 1)
+        jobs[art.name] = [
+            (
+                f"{folder}/chunks/{stem}-{a:06d}-{b:06d}.{suffix}",
+                {**art.config, "instances": [a, b]},
+                partial(art.make_chunk, a, b),
+            )
+            for a, b in _chunks(n, size)
+        ]
+    done = iter(stages.run_all([job for art in artefacts for job in jobs[art.name]]))
+    out = []
+    for art in artefacts:
+        parts = [next(done) for _ in jobs[art.name]]
+        config = {"stage": "merge", "of": art.config.get("stage"), "chunks": [k for _, k in parts]}
+        out.append(stages.run(art.name, config, partial(art.merge, [p for p, _ in parts])))
+        stages.seconds[art.name] += sum(stages.seconds[name] for name, _, _ in jobs[art.name])
+    return out
 
 
 def save_truth(ev: Evaluation, path: Path) -> None:
@@ -272,7 +408,7 @@ def outcome_stage(
             arrays.update({f"{names[name]}/{k}": v for k, v in values.items()})
         atomic_write(path, lambda tmp: _savez(tmp, arrays))
 
-    path, _ = stages.run(f"{task.name}/outcomes-{instance}.npz", config, make)
+    [(path, _)] = stages.run_all([(f"{task.name}/outcomes-{instance}.npz", config, make)])
     with np.load(path, allow_pickle=False) as z:
         real = {o.name: z[f"real/{o.name}"] for o in task.outcomes}
         fcs = {n: {o.name: z[f"{m}/{o.name}"] for o in task.outcomes} for n, m in names.items()}
@@ -291,57 +427,47 @@ def run_variant(setup: Setup, stages: Stages, outcomes: bool | None = None) -> V
     ``stages`` (the store `prepare` used)."""
     preset, seed, device = setup.preset, setup.seed, setup.device
     task = setup.task
-    truth_path, truth_key = stages.run(
+    progress = stages.backend is None  # a worker's bars would go nowhere
+    policy = setup.policy  # what a chunk's task takes along: not every model of the setup
+    truth = Chunked(
         f"{task.name}/truth.npz",
         {
             "stage": "truth",
             "run": setup.key,
             "success": describe(task.success),
-            "instances": preset.n_instances,
             "real": preset.n_real,
             "seed": seed,
             "device": device.type,
         },
-        lambda path: save_truth(
-            ground_truth(
-                task, setup.policy, preset.n_instances, preset.n_real, seed, device, progress=True
-            ),
-            path,
+        lambda a, b, path: _truth_chunk(
+            task, policy, a, b, preset.n_real, seed, device, progress, path
         ),
+        _merge_truth,
     )
-    truth = ev = load_truth(truth_path)
-    for name, model in setup.models.items():
+    [(truth_path, truth_key)] = chunked_stages(stages, [truth], preset.n_instances, preset.chunk)
+    ev = load_truth(truth_path)
+    s0, params, first = ev.s0, ev.params, ev.instance_seeds
 
-        def make(out: Path, model: WorldModel = model) -> None:
-            fc = forecast(
-                model,
-                setup.policy,
-                truth.s0,
-                task.horizon,
-                preset.n_samples,
-                seed,
-                device=device,
-                params=truth.params,
-                progress=True,
-            )
-            f = probability(fc, task.success)
-            if fc.members is not None:  # an ensemble's: [B, 1 + E], pooled then each member's
-                f = np.concatenate([f[:, None], uncertainty(fc, task.success).members], 1)
-            atomic_write(out, lambda tmp: np.save(tmp, f, allow_pickle=False))
-
-        stage = f"{task.name}/forecast-{_file_name(name)}.npy"
-        score_path, _ = stages.run(
-            stage,
-            {
-                "stage": "forecast",
-                "truth": truth_key,
-                "model": setup.model_keys[name],
-                "samples": preset.n_samples,
-                "seed": seed,
-                "device": device.type,
-            },
-            make,
+    def chunk_of(model: WorldModel, a: int, b: int, path: Path) -> None:
+        rows = {k: v[a:b] for k, v in params.items()}
+        chunk = streams.chunk_seed(seed, int(first[a]))
+        _forecast_chunk(
+            model, policy, task, s0[a:b], rows, preset.n_samples, chunk, device, progress, path
         )
+
+    names = {name: f"{task.name}/forecast-{_file_name(name)}.npy" for name in setup.models}
+    config = {"stage": "forecast", "truth": truth_key, "samples": preset.n_samples, "seed": seed}
+    forecasts = [
+        Chunked(
+            names[name],
+            {**config, "model": setup.model_keys[name], "device": device.type},
+            partial(chunk_of, model),
+            _concatenate,
+        )
+        for name, model in setup.models.items()
+    ]
+    done = chunked_stages(stages, forecasts, len(s0), preset.chunk)
+    for (name, stage), (score_path, _) in zip(names.items(), done, strict=True):
         f = np.load(score_path, allow_pickle=False)
         f, members = (f, None) if f.ndim == 1 else (f[:, 0], f[:, 1:])
         seconds = stages.seconds[stage]
@@ -349,7 +475,11 @@ def run_variant(setup: Setup, stages: Stages, outcomes: bool | None = None) -> V
             score_probabilities(ev, f, name, preset.n_samples, seconds, seed, members)
         )
     prefix = task.name + "/"
-    seconds = {k.removeprefix(prefix): v for k, v in stages.seconds.items() if k.startswith(prefix)}
+    seconds = {
+        k.removeprefix(prefix): v
+        for k, v in stages.seconds.items()
+        if k.startswith(prefix) and "/chunks/" not in k
+    }
     ev = replace(ev, seconds=seconds)
     result = VariantResult(ev, setup)
     if outcomes if outcomes is not None else len(task.outcomes) > 1:

@@ -15,6 +15,7 @@ from competency.errors import InputError, unknown
 from competency.models import COMPARED
 from competency.models.base import WorldModel
 from competency.presets import Preset
+from competency.stages import Backend
 from competency.tasks import Task, get_task
 from competency.types import Params
 
@@ -151,3 +152,25 @@ def kinds(ensemble: int | None) -> tuple[str, ...]:
     if ensemble < 1:
         raise InputError(f"--ensemble needs at least one member, got {ensemble}")
     return (*COMPARED, *(f"{k}-x{ensemble}" for k in COMPARED))
+
+
+BACKENDS = ("local", "ray")
+"""Where `competency reproduce` runs its stages."""
+
+
+def backend(name: str, address: str | None, threads: int | None) -> Backend | None:
+    """The stage backend of ``--backend`` (None: local), after setting torch's threads
+    (``--threads``) for the stages run here."""
+    if name not in BACKENDS:
+        raise unknown("backend", name, BACKENDS)
+    if threads is not None and threads < 1:
+        raise InputError(f"--threads must be >= 1, got {threads}")
+    if name == "local":
+        if address is not None:
+            raise InputError("--ray-address needs --backend ray")
+        if threads is not None:
+            torch.set_num_threads(threads)
+        return None
+    from competency.distributed import RayBackend  # Ray is an optional extra
+
+    return RayBackend(address, threads or 1)

@@ -48,6 +48,11 @@ class Preset:
     """Forecasts per instance (N)."""
     n_real: int = 100
     """Real rollouts per instance for the true probability and the oracle (R)."""
+    chunk: int = 20
+    """Instances per chunk of the ground-truth and forecast stages: the unit any worker runs
+    (`competency reproduce --backend ray`) and a rerun redoes. Part of the experiment, not
+    of the backend: each chunk has its own random streams (`competency.seeds.chunk_seed`)
+    and its own batch, so that every backend and worker count gives the same numbers."""
     agent: str | None = None
     """The agent assessed (None: the task's default, the LQR on CartPole)."""
     mpc: MPCConfig = field(default_factory=MPCConfig)
@@ -114,6 +119,7 @@ PRESETS: dict[str, Preset] = {
             n_instances=6,
             n_samples=8,
             n_real=6,
+            chunk=3,
             mpc=MPCConfig(horizon=4, candidates=16),
         ),
         replace(  # quick's data and models, fewer instances, a planner 3x cheaper per step

@@ -23,6 +23,8 @@ MEMBERS = 0xE45E
 """Salt of the seeds of an ensemble's members after the first (`member_seed`)."""
 BOOTSTRAP = 0xB007
 """Salt of an ensemble member's resample of the training episodes (`bootstrap_rng`)."""
+FORECAST = 0xF0CA
+"""Salt of a model's sampling in the forecasts of one chunk of instances (`chunk_seed`)."""
 INSTANCE_BLOCK = 1_000_000
 """Instances of seed ``s`` are the reset seeds ``INSTANCE_BLOCK * (s + 1) + i``: apart from
 small ids and from each other seed's first million."""
@@ -53,6 +55,12 @@ def rerun_seeds(instances: np.ndarray | Sequence[int], n_real: int) -> np.ndarra
 def rollout_stream(seeds: np.ndarray) -> int:
     """The seed of an agent's own sampling in the real episodes of reset seeds ``[K]``."""
     return int(np.random.SeedSequence([*seeds.tolist(), ROLLOUT_AGENT]).generate_state(1)[0])
+
+
+def chunk_seed(seed: int, first_instance: int) -> int:
+    """The seed of a model's sampling in the forecasts of the chunk of instances whose first
+    reset seed is ``first_instance``: fixed by the instances, whichever worker runs them."""
+    return int(np.random.SeedSequence([seed, FORECAST, first_instance]).generate_state(1)[0])
 
 
 def planner_seed(seed: int) -> int:

@@ -5,6 +5,11 @@ everything it depends on, so that a rerun skips what is in place and remakes wha
 A key hashes the stage's fully resolved config (the planner's sigma as the task fills it in,
 the reward's weights, the horizons), its inputs' keys, the device, the package version and
 a hash of the package's source files: editing the code never reuses a stale artefact.
+
+`Stages.run_all` runs independent stages (the models' trainings, the chunks of a ground
+truth or of a forecast) in turn in this process, or side by side on a backend that runs
+them elsewhere (`competency.distributed.RayBackend`): either way each stage writes its own
+artefact and sidecar, so a killed run of either kind redoes only what had not finished.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -78,6 +83,22 @@ def describe(obj: Any) -> Any:
     return type(obj).__qualname__
 
 
+Job = tuple[str, dict[str, Any], Callable[[Path], None]]
+"""One stage to run: its artefact's name, its config and the function that writes it."""
+
+
+class Backend(Protocol):
+    """Where `Stages.run_all` runs the stages that are not finished yet."""
+
+    parallel: bool
+    """Whether it runs stages side by side (`competency.reproduce` then runs the variants
+    side by side, too)."""
+
+    def run_all(self, stages: Stages, jobs: list[Job]) -> list[float]:
+        """Run every job (none is finished) under ``stages.root``; their seconds."""
+        ...
+
+
 @dataclass
 class Stages:
     """Cached stages under ``root``: an artefact is remade only when its key changes."""
@@ -87,6 +108,42 @@ class Stages:
     ran: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
+    backend: Backend | None = None
+    """Where `run_all` runs its stages (None: in turn, in this process)."""
+
+    @staticmethod
+    def key(config: dict[str, Any]) -> str:
+        """The key of a stage of ``config`` (with the package's version and source)."""
+        return digest({**config, "package_version": __version__, "source": source_hash()})
+
+    def finished(self, name: str, key: str) -> bool:
+        """Whether ``root/name`` is in place with ``key`` (then counted as skipped)."""
+        path = self.root / name
+        sidecar = path.with_name(path.name + ".stage.json")
+        if not (path.exists() and sidecar.exists()):
+            return False
+        try:
+            record = json.loads(sidecar.read_text())
+        except (OSError, ValueError):
+            return False
+        if record.get("key") != key:
+            return False
+        self.skipped.append(name)
+        self.seconds[name] = float(record.get("seconds", 0.0))
+        self.log(f"  {name}: done already ({self.seconds[name]:.0f} s), skipped")
+        return True
+
+    def run_all(self, jobs: list[Job]) -> list[tuple[Path, str]]:
+        """The artefacts and keys of ``jobs``, each run as `run` does: in turn here, or
+        side by side on the backend (then each stage is logged when it finishes)."""
+        if self.backend is None:
+            return [self.run(*job) for job in jobs]
+        keys = [self.key(config) for _, config, _ in jobs]
+        todo = [job for job, key in zip(jobs, keys, strict=True) if not self.finished(job[0], key)]
+        for (name, _, _), took in zip(todo, self.backend.run_all(self, todo), strict=True):
+            self.ran.append(name)
+            self.seconds[name] = took
+        return [(self.root / name, key) for (name, _, _), key in zip(jobs, keys, strict=True)]
 
     def run(
         self, name: str, config: dict[str, Any], make: Callable[[Path], None]
@@ -94,18 +151,10 @@ class Stages:
         """The artefact ``root/name`` and its key; ``make(path)`` writes it (atomically)
         unless a finished stage with the same key is already there."""
         path = self.root / name
+        key = self.key(config)
+        if self.finished(name, key):
+            return path, key
         sidecar = path.with_name(path.name + ".stage.json")
-        key = digest({**config, "package_version": __version__, "source": source_hash()})
-        if path.exists() and sidecar.exists():
-            try:
-                record = json.loads(sidecar.read_text())
-            except (OSError, ValueError):
-                record = {}
-            if record.get("key") == key:
-                self.skipped.append(name)
-                self.seconds[name] = float(record.get("seconds", 0.0))
-                self.log(f"  {name}: done already ({self.seconds[name]:.0f} s), skipped")
-                return path, key
         self.log(f"  {name} ...")
         t0 = time.perf_counter()
         make(path)

@@ -1,0 +1,141 @@
+"""`competency reproduce --backend ray`: the artefacts of a local Ray of 2 CPUs are the local
+backend's bit for bit, and a killed run redoes only the chunks that had not finished."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from competency import reproduce as rp
+from competency.presets import get_preset
+
+ray = pytest.importorskip("ray")
+from competency.distributed import RayBackend  # noqa: E402
+
+VARIANTS = ("cartpole-stochastic", "pusher-stochastic")
+
+
+@pytest.fixture(scope="module")
+def backend():
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    yield RayBackend(threads=1)
+    ray.shutdown()
+
+
+def arrays(folder: Path) -> dict[str, list[np.ndarray] | bytes]:
+    """Every artefact under ``folder``: a checkpoint's bytes, an array file's arrays."""
+    out: dict[str, list[np.ndarray] | bytes] = {}
+    for path in sorted(folder.rglob("*")):
+        rel = str(path.relative_to(folder))
+        if path.suffix == ".npy":
+            out[rel] = [np.load(path)]
+        elif path.suffix == ".npz":
+            with np.load(path) as z:
+                out[rel] = [z[k] for k in sorted(z.files)]
+        elif path.suffix == ".pt":
+            out[rel] = path.read_bytes()
+    return out
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "competency.cli", *args], capture_output=True, text=True, timeout=600
+    )
+
+
+def test_ray_gives_the_local_backends_artefacts_bit_for_bit(tmp_path):
+    out, variants = tmp_path / "ray", [a for v in VARIANTS for a in ("--variant", v)]
+    common = ["reproduce", "--preset", "tiny", *variants, "--threads", "1"]
+    result = cli(*common, "--out", str(tmp_path / "local"))
+    assert result.returncode == 0, result.stderr
+    result = cli(*common, "--backend", "ray", "--out", str(out))  # a local Ray of 2 CPUs
+    assert result.returncode == 0, result.stderr
+    assert "(ray)" in result.stdout and "report ->" in result.stdout
+    local, distributed = arrays(tmp_path / "local"), arrays(out)
+    chunks = [k for k in local if "/chunks/" in k]
+    assert len(chunks) == 2 * 4 * 2  # 6 instances in chunks of 3: truth and three forecasts
+    assert sorted(local) == sorted(distributed)
+    for name, value in local.items():
+        other = distributed[name]
+        if isinstance(value, bytes):
+            assert value == other, name
+        else:
+            assert all(np.array_equal(a, b) for a, b in zip(value, other, strict=True)), name
+    # the same figures in both reports
+    table = [line for line in (out / "report.md").read_text().splitlines() if "| pusher" in line]
+    assert table and all(line in (tmp_path / "local" / "report.md").read_text() for line in table)
+
+
+KILLED_RUN = """
+import sys
+from dataclasses import replace
+from competency import reproduce as rp
+from competency.distributed import RayBackend
+from competency.presets import get_preset
+preset = replace(get_preset("tiny"), n_instances=24, chunk=1)
+rp.reproduce(preset, sys.argv[1], variants=("cartpole-stochastic",),
+             backend=RayBackend(threads=1, num_cpus=2))
+"""
+
+
+def test_a_killed_ray_run_redoes_only_the_unfinished_chunks(tmp_path, backend):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(KILLED_RUN), str(out)],
+        start_new_session=True,  # the driver and the local Ray it starts: one group to kill
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    chunks = out / "cartpole-stochastic" / "chunks"
+    deadline = time.monotonic() + 240
+    while not list(chunks.glob("forecast-rvae-*.npy.stage.json")):
+        assert proc.poll() is None and time.monotonic() < deadline, "no forecast chunk finished"
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+    def finished_stages() -> dict[Path, int]:
+        return {
+            p.relative_to(out): p.stat().st_mtime_ns
+            for p in out.rglob("*")
+            if p.is_file() and p.with_name(p.name + ".stage.json").exists()
+        }
+
+    finished, quiet = finished_stages(), time.monotonic()
+    while time.monotonic() - quiet < 3:  # workers the kill orphaned finish their task and go
+        time.sleep(0.2)
+        if (now := finished_stages()) != finished:
+            finished, quiet = now, time.monotonic()
+    assert any("chunks/forecast-" in str(p) for p in finished)
+    assert not (out / "cartpole-stochastic" / "forecast-mlp.npy").exists()  # not merged yet
+
+    log: list[str] = []
+    preset = replace(get_preset("tiny"), n_instances=24, chunk=1)
+    rp.reproduce(preset, out, variants=("cartpole-stochastic",), log=log.append, backend=backend)
+    for rel, mtime in finished.items():  # every finished stage untouched ...
+        assert (out / rel).stat().st_mtime_ns == mtime, rel
+    skipped = {line.split()[0].rstrip(":") for line in log if line.endswith("skipped")}
+    assert skipped == {str(rel) for rel in finished}  # ... and skipped
+    redone = {line.split()[0] for line in log if line.endswith("(ray)") and "..." in line}
+    assert redone and not redone & skipped  # the rest ran once, on Ray
+    assert all(len(np.load(out / "cartpole-stochastic" / f"forecast-{k}.npy")) == 24
+               for k in ("rvae", "rnn", "mlp"))  # fmt: skip
+
+
+def test_a_bad_ray_address_is_one_line(tmp_path):
+    args = ["reproduce", "--preset", "tiny", "--out", str(tmp_path / "r")]
+    result = cli(*args, "--backend", "ray", "--ray-address", "127.0.0.1:1")
+    assert result.returncode == 1
+    assert result.stderr.strip().splitlines() == [
+        "error: cannot start or reach Ray at 127.0.0.1:1: Connection refused (is the cluster up?)"
+    ]
+    result = cli(*args, "--ray-address", "127.0.0.1:1")
+    assert result.returncode == 1 and "--ray-address needs --backend ray" in result.stderr
+    assert not (tmp_path / "r").exists()  # nothing written
