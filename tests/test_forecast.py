@@ -136,3 +136,36 @@ def test_a_model_driven_off_its_data_stays_finite_and_the_planner_still_acts(tra
     assert np.all((fc.obs[:, :, 1:] >= low - 1e-4) & (fc.obs[:, :, 1:] <= high + 1e-4))
     assert np.any(np.isclose(fc.obs, high) | np.isclose(fc.obs, low))  # it did run away
     assert np.all(np.abs(fc.actions) <= 1.0)
+
+
+@pytest.mark.parametrize("kind", ["rvae", "rnn"])
+def test_criteria_evaluated_during_the_forecast_match_those_on_its_trajectories(
+    kind, trained, task, data
+):
+    s0, agent = data.obs[:3, 0], task.make_agent()
+    full = cp.forecast(trained[kind], agent, s0, 30, 7, seed=3, chunk_size=5)
+    items = [task.success, *task.outcomes]
+    lean = cp.forecast(
+        trained[kind], agent, s0, 30, 7, seed=3, chunk_size=5, evaluate=items, keep=2
+    )
+    assert lean.obs.shape == (3, 2, 31, 4) and lean.n_samples == 7 and not lean.complete
+    np.testing.assert_array_equal(lean.obs, full.obs[:, :2])  # the first samples, as they were
+    np.testing.assert_array_equal(cp.met(task.success, lean), cp.met(task.success, full))
+    np.testing.assert_array_equal(
+        cp.probability(lean, task.success), cp.probability(full, task.success)
+    )
+    for outcome in task.outcomes:
+        np.testing.assert_array_equal(cp.values(outcome, lean), cp.values(outcome, full))
+    assert str(cp.statements(lean, task.success)[0]) == str(cp.statements(full, task.success)[0])
+
+
+def test_a_lean_forecast_names_what_it_did_not_evaluate(trained, task, data):
+    s0, agent = data.obs[:2, 0], task.make_agent()
+    lean = cp.forecast(trained["mlp"], agent, s0, 10, 4, evaluate=[task.success], keep=1)
+    other = task.outcomes[0]
+    with pytest.raises(cp.InputError, match=f"did not evaluate '{other.name}'.*evaluate="):
+        cp.values(other, lean)
+    with pytest.raises(cp.InputError, match=r"keep must lie in \[1, n_samples = 4\], got 5"):
+        cp.forecast(trained["mlp"], agent, s0, 10, 4, keep=5)
+    with pytest.raises(cp.InputError, match="evaluate takes Criterion and Outcome objects"):
+        cp.forecast(trained["mlp"], agent, s0, 10, 4, evaluate=[lambda o, a: o[..., 0] > 0])

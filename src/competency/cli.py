@@ -15,7 +15,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from competency import _cli_options as opt
-from competency import inputs, outcomes, report
+from competency import inputs, outcomes, report, trust
 from competency import validate as validation
 from competency.data import collect as collect_data
 from competency.data import load_trajectories, save_trajectories
@@ -143,8 +143,9 @@ def assess(
     with store(stages, _say) as cache:
         setup = prepare(the_task, p, cache, seed, dev, given=Given(agent, [], planner))
     fc = forecast(
-        m, setup.policy, s0[None], the_task.horizon, samples, seed, device=dev, params=params
-    )
+        m, setup.policy, s0[None], the_task.horizon, samples, seed, device=dev, params=params,
+        evaluate=[the_task.success, *the_task.outcomes], keep=min(samples, trust.SAMPLES),
+    )  # fmt: skip
     where = f"{the_task.name} from {state_text(s0, params)}"
     _say(f"{report.model_name(fc.model)} forecasts of {where} with agent {setup.agent}:")
     for line in report.assessment_lines(m, fc, the_task, standards):

@@ -9,7 +9,7 @@ network is not used (its decoder samples ``z_t`` from the prior).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -24,6 +24,7 @@ from competency.models.base import (
     map_state_s,
 )
 from competency.models.ensemble import member_of_rows
+from competency.outcomes import Criterion, Outcome
 from competency.policies.base import Policy, check_actions, reset_policy
 from competency.types import Forecast, Params, check_params
 
@@ -109,6 +110,8 @@ def forecast(
     chunk_size: int | None = None,
     params: Params | None = None,
     progress: bool = False,
+    evaluate: Sequence[Criterion | Outcome] = (),
+    keep: int | None = None,
 ) -> Forecast:
     """Forecast ``n_samples`` trajectories from each starting state (Algorithm 1).
 
@@ -126,6 +129,12 @@ def forecast(
         params: the instances' task parameters, name -> ``[B, P]`` (the Pusher's target),
             given to ``policy.reset`` and kept in the `Forecast` for its criteria.
         progress: show a progress bar with ETA.
+        evaluate: criteria and outcomes to evaluate on every trajectory as soon as its
+            chunk of rows is forecast (`Forecast.results`, read by `competency.met`,
+            `competency.probability` and `competency.values`).
+        keep: keep the trajectories of only the first ``keep`` samples of each instance
+            (default: all N). With ``evaluate``, memory then grows as B x N, not as
+            B x N x T: two million samples of CartPole need megabytes, not gigabytes.
 
     Returns:
         `Forecast` with obs ``[B, N, T+1, S]``, actions ``[B, N, T, A]`` (numpy), params and,
@@ -153,20 +162,42 @@ def forecast(
     rows = x0.to(device).repeat_interleave(N, 0)  # [B*N, S], instance-major
     generator = torch.Generator(device=device).manual_seed(seed)
     task = {k: torch.as_tensor(v, device=device).repeat_interleave(N, 0) for k, v in params.items()}
-    obs = np.empty((B * N, horizon + 1, S), np.float32)
-    actions = np.empty((B * N, horizon, model.action_dim), np.float32)
+    if keep is not None and not 1 <= keep <= n_samples:
+        raise InputError(f"keep must lie in [1, n_samples = {n_samples}], got {keep}")
+    kept = N if keep is None else min(keep, N)  # of each instance's rows
+    obs = np.empty((B, kept, horizon + 1, S), np.float32)
+    actions = np.empty((B, kept, horizon, model.action_dim), np.float32)
+    results = {item: np.empty(B * N, _result_dtype(item)) for item in evaluate}
     n_chunks = -(-B * N // chunk_size)
     with progress_bar(f"forecast {model.kind}", n_chunks * horizon, progress) as advance:
         for i in range(0, B * N, chunk_size):
             chunk = {k: v[i : i + chunk_size] for k, v in task.items()}
             rows_i = rows[i : i + chunk_size]
             o, a = forecast_rows(model, policy, rows_i, horizon, generator, chunk, advance)
-            obs[i : i + chunk_size] = o.cpu().numpy()
-            actions[i : i + chunk_size] = a.cpu().numpy()
-    obs = obs.reshape(B, N, horizon + 1, S)
-    actions = actions.reshape(B, N, horizon, model.action_dim)
+            o, a = o.cpu().numpy(), a.cpu().numpy()
+            if kept == N:  # every row kept: a plain copy
+                obs.reshape(B * N, *o.shape[1:])[i : i + len(o)] = o
+                actions.reshape(B * N, *a.shape[1:])[i : i + len(a)] = a
+            else:
+                row = np.arange(i, i + len(o))
+                mine = row % N < kept
+                obs[row[mine] // N, row[mine] % N] = o[mine]
+                actions[row[mine] // N, row[mine] % N] = a[mine]
+            rows_params = {k: v.cpu().numpy() for k, v in chunk.items()}
+            for item, out in results.items():
+                out[i : i + len(o)] = item(o, a, rows_params)
     if N != n_samples:  # deterministic model and policy: every sample is the same trajectory
-        obs = np.broadcast_to(obs, (B, n_samples, *obs.shape[2:]))
-        actions = np.broadcast_to(actions, (B, n_samples, *actions.shape[2:]))
+        obs = np.broadcast_to(obs, (B, keep or n_samples, *obs.shape[2:]))
+        actions = np.broadcast_to(actions, (B, keep or n_samples, *actions.shape[2:]))
+    results = {k: np.broadcast_to(v.reshape(B, N), (B, n_samples)) for k, v in results.items()}
     members = member_of_rows(B * n_samples, E).reshape(B, n_samples) if E > 1 else None
-    return Forecast(obs, actions, getattr(model, "name", model.kind), params, members)
+    name = getattr(model, "name", model.kind)
+    return Forecast(obs, actions, name, params, members, results, n_samples)
+
+
+def _result_dtype(item: Criterion | Outcome) -> type:
+    if isinstance(item, Outcome):
+        return np.float64
+    if isinstance(item, Criterion):
+        return np.bool_
+    raise InputError(f"evaluate takes Criterion and Outcome objects, got {type(item).__name__}")

@@ -133,14 +133,37 @@ def evaluate_criterion(
     return values
 
 
+def _evaluated(item: Criterion | CriterionFn | Outcome, runs: Trajectories | Forecast):
+    """What a forecast evaluated of ``item`` while it ran, or None where it keeps every
+    trajectory to evaluate it on; an error where it keeps neither."""
+    if not isinstance(runs, Forecast):
+        return None
+    if item in runs.results:
+        return runs.results[item]
+    if runs.complete:
+        return None
+    name = getattr(item, "name", getattr(item, "__name__", "this criterion"))
+    raise InputError(
+        f"the forecast kept the trajectories of {runs.obs.shape[1]} of its {runs.n_samples} "
+        f"samples and did not evaluate {name!r}: pass it in forecast(evaluate=[...])"
+    )
+
+
 def met(criterion: Criterion | CriterionFn, runs: Trajectories | Forecast) -> np.ndarray:
     """Whether each trajectory of ``runs`` meets ``criterion``: ``[E]`` for real
-    `Trajectories`, ``[B, N]`` for a `Forecast`; the runs' task parameters go with them."""
+    `Trajectories`, ``[B, N]`` for a `Forecast` (as evaluated during the forecast where it
+    was asked to); the runs' task parameters go with them."""
+    done = _evaluated(criterion, runs)
+    if done is not None:
+        return done
     return evaluate_criterion(criterion, runs.obs, runs.actions, params=runs.params)
 
 
 def values(outcome: Outcome, runs: Trajectories | Forecast) -> np.ndarray:
     """``outcome`` of each trajectory of ``runs`` (``[E]`` or ``[B, N]``)."""
+    done = _evaluated(outcome, runs)
+    if done is not None:
+        return done
     return outcome(runs.obs, runs.actions, runs.params)
 
 

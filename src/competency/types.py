@@ -169,6 +169,11 @@ class Forecast(_Dims):
         model: the world model's kind (``"rvae"``, ``"rnn"``, ``"mlp"``).
         params: the instances' task parameters, name -> ``[B, P]``.
         members: ``[B, N]`` the ensemble member behind each sample (None: one model).
+        results: criterion or outcome -> ``[B, N]``, each evaluated on every trajectory
+            while it was forecast (``forecast(evaluate=...)``); `competency.met` and
+            `competency.values` read them, so they need no trajectories.
+        samples: ``N`` where the forecast kept the trajectories of only the first
+            ``obs.shape[1]`` samples of each instance (``forecast(keep=...)``).
     """
 
     obs: np.ndarray
@@ -176,6 +181,8 @@ class Forecast(_Dims):
     model: str = ""
     params: Params = field(default_factory=dict)
     members: np.ndarray | None = None
+    results: dict[Any, np.ndarray] = field(default_factory=dict)
+    samples: int | None = None
 
     @property
     def n_instances(self) -> int:
@@ -183,4 +190,9 @@ class Forecast(_Dims):
 
     @property
     def n_samples(self) -> int:
-        return self.obs.shape[1]
+        return self.samples if self.samples is not None else self.obs.shape[1]
+
+    @property
+    def complete(self) -> bool:
+        """Whether every sample's trajectory is kept (not only its `results`)."""
+        return self.obs.shape[1] == self.n_samples
