@@ -8,12 +8,18 @@ policy included) for:
   * with ``--ensemble E``: an ensemble of E such models at the same rows (each row one
     member's, the members stepped as one batched op), against the single model.
 The last line is JSON with the ratios. Run: ``python benchmarks/forecast.py``.
+
+``--memory N`` instead measures the peak memory of what `competency assess` does with N
+samples of one CartPole instance over the whole horizon: the criteria and outcomes
+evaluated chunk by chunk, 20 trajectories kept (`forecast(evaluate=..., keep=...)`), beside
+what keeping every trajectory would take.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import resource
 import time
 
 import torch
@@ -44,6 +50,7 @@ def main() -> None:
     ap.add_argument("--ensemble", type=int, default=0, help="also time an ensemble of E")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    ap.add_argument("--memory", type=int, default=0, help="peak memory of N samples instead")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -53,6 +60,8 @@ def main() -> None:
     data = cp.collect(task.make_env(), 64, 20, seed=0)  # sizes and normalisation only
     model = cp.make_model(args.model, data, preset.model_config(args.model)).to(device).eval()
     agent = task.make_agent()
+    if args.memory:
+        return memory(model, agent, task, data, args.memory, device)
     B, N, T = args.instances, args.samples, args.horizon
     s0 = torch.as_tensor(data.obs[:B, 0] if B <= 64 else data.obs[:, 0].repeat(B // 64 + 1, 0)[:B])
 
@@ -133,6 +142,33 @@ def main() -> None:
             }
         )
     )
+
+
+def memory(model, agent, task, data, n: int, device: torch.device) -> None:
+    """Peak RSS of `assess`'s forecast of ``n`` samples of one instance."""
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10
+    t0 = time.perf_counter()
+    fc = cp.forecast(
+        model, agent, data.obs[:1, 0], task.horizon, n, seed=0, device=device,
+        evaluate=[task.success, *task.outcomes], keep=min(n, 20),
+    )  # fmt: skip
+    p = float(cp.probability(fc, task.success)[0])
+    seconds = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10
+    full = n * ((task.horizon + 1) * model.state_dim + task.horizon * model.action_dim) * 4
+    print(
+        f"{args_line(model, device)}: {n:,} samples x {task.horizon} steps in {seconds:.0f} s, "
+        f"peak RSS {peak:.0f} MiB ({before:.0f} MiB before the forecast); every trajectory "
+        f"kept would be {full / 2**30:.1f} GiB"
+    )
+    print(json.dumps({"model": model.kind, "samples": n, "horizon": task.horizon, "p": p,
+                      "seconds": round(seconds, 1), "peak_rss_mib": round(peak),
+                      "rss_before_mib": round(before),
+                      "all_trajectories_gib": round(full / 2**30, 1)}))  # fmt: skip
+
+
+def args_line(model, device: torch.device) -> str:
+    return f"{model.kind} on {device}, {torch.get_num_threads()} threads"
 
 
 if __name__ == "__main__":
