@@ -25,6 +25,7 @@ import time
 import torch
 
 import competency as cp
+from _flops import flop_rate, step_flops
 from competency.forecast import forecast_rows
 from competency.presets import get_preset
 
@@ -122,6 +123,13 @@ def main() -> None:
     print(f"  batched forecast : {r_batched:12,.0f} model-steps/s")
     print(f"  per-sample loop  : {r_loop:12,.0f} model-steps/s")
     print(f"  raw GRUCell      : {r_gru:12,.0f} cell-steps/s")
+    peak = flop_rate(device)
+    flops = step_flops(model, s0.to(device), model.action_dim)
+    gru_flops = 6 * hidden * cell.input_size + 6 * hidden * hidden
+    print(
+        f"  FLOP rate {peak / 1e9:.0f} GFLOP/s: the forecast's model step ({flops:.0f} FLOPs) "
+        f"at {r_batched * flops / peak:.2f} of it, the GRUCell at {r_gru * gru_flops / peak:.2f}"
+    )
     if extra:
         print(
             f"  ensemble of {args.ensemble:<4} : {extra['ensemble_steps_per_s']:12,.0f} "
@@ -138,6 +146,9 @@ def main() -> None:
                 "gru_steps_per_s": round(r_gru),
                 "batched_vs_loop": round(r_batched / r_loop, 1),
                 "vs_gru_roofline": round(r_batched / r_gru, 2),
+                "gflops": round(peak / 1e9),
+                "vs_flop_rate": round(r_batched * flops / peak, 2),
+                "gru_vs_flop_rate": round(r_gru * gru_flops / peak, 2),
                 **extra,
             }
         )

@@ -2,7 +2,9 @@
 seconds per action for K = 1, 100 and 3,200 planning problems, with peak memory.
 
 One planner action for K problems rolls K x M candidates H steps through the planning
-model (a deterministic RNN). The last line is JSON. Run: ``python benchmarks/planner.py``.
+model (a deterministic RNN). Its rate is also given as a share of the machine's FLOP rate
+(a large fp32 matmul), counting the planning model's matmuls (the GRU and its head) per
+model step. The last line is JSON. Run: ``python benchmarks/planner.py``.
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ import time
 import torch
 
 import competency as cp
-from competency.policies.mpc import MPCConfig, MPCPolicy
+from _flops import flop_rate, step_flops
+from competency.policies.mpc import CPU_ROWS, GPU_ROWS, MPCConfig, MPCPolicy
 from competency.presets import get_preset
 
 
@@ -30,12 +33,18 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=MPCConfig.horizon, help="H")
     ap.add_argument("--problems", type=int, nargs="+", default=[1, 100, 3200], help="K values")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    ap.add_argument("--max-rows", type=int, default=0, help="MPCConfig.max_rows (0: default)")
     args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     task = cp.get_task("cartpole-stochastic")
     data = cp.collect(task.make_env(), 64, 20, seed=0)  # sizes and normalisation only
-    model = cp.make_model("rnn", data, get_preset(args.preset).rnn).to(device).eval()
-    config = MPCConfig(horizon=args.horizon, candidates=args.candidates)
+    model = cp.make_model("rnn", data, get_preset(args.preset).planner).to(device).eval()
+    config = MPCConfig(
+        horizon=args.horizon, candidates=args.candidates, max_rows=args.max_rows or None
+    )
     agent = MPCPolicy(model, task.reward, config)
     H, M = config.horizon, config.candidates
 
@@ -67,7 +76,7 @@ def main() -> None:
             f"K = {K:5d}: {sec:8.3f} s per action, {K * M * H / sec:12,.0f} model-steps/s, "
             f"peak {'GPU' if device.type == 'cuda' else 'RSS'} {mem:.2f} GiB"
         )
-    max_rows = config.max_rows or (2**20 if device.type == "cuda" else 16384)
+    max_rows = config.max_rows or (GPU_ROWS if device.type == "cuda" else CPU_ROWS)
     rows = min(max_rows, max(args.problems) * M)
     cell = torch.nn.GRUCell(model.state_dim + model.action_dim, model.config.hidden).to(device)
     x = torch.randn(rows, model.state_dim + model.action_dim, device=device)
@@ -83,7 +92,16 @@ def main() -> None:
             sync()
             gru = max(gru, rows * H / (time.perf_counter() - t0))
     best_k = max(args.problems)
+    peak = flop_rate(device)
+    flops = step_flops(model, torch.as_tensor(data.obs[:, 0]).to(device), model.action_dim)
+    gru_flops = 6 * cell.hidden_size * (cell.input_size + cell.hidden_size)
+    best = results[best_k]["model_steps_per_s"]
     print(f"raw GRUCell at {rows} rows: {gru:12,.0f} cell-steps/s")
+    print(
+        f"FLOP rate {peak / 1e9:.0f} GFLOP/s ({torch.get_num_threads()} threads); the planner "
+        f"at K = {best_k}: {best * flops / 1e9:.1f} GFLOP/s ({flops:.0f} FLOPs a model "
+        f"step), {best * flops / peak:.2f} of it"
+    )
     print(
         json.dumps(
             {
@@ -95,6 +113,9 @@ def main() -> None:
                 },
                 "peak_gib": round(max(v["peak_gib"] for v in results.values()), 2),
                 "vs_gru_roofline": round(results[best_k]["model_steps_per_s"] / gru, 2),
+                "gflops": round(peak / 1e9),
+                "vs_flop_rate": round(best * flops / peak, 2),
+                "gru_vs_flop_rate": round(gru * gru_flops / peak, 2),
             }
         )
     )

@@ -20,8 +20,10 @@ device; nothing goes to numpy inside the loop.
 
 from __future__ import annotations
 
+import functools
 import zlib
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -36,9 +38,20 @@ from competency.types import check_params, missing_params
 DEFAULT_SIGMA = 0.9
 """PDDM's sampling std, where neither the config nor the task sets one."""
 
-CPU_ROWS, GPU_ROWS = 16384, 2**20
-"""Candidate sequences scored together at most (``max_rows`` unset): a CPU is fastest at a
-few thousand rows, a GPU wants far more."""
+CPU_ROWS, GPU_ROWS = 2048, 2**20
+"""Candidate sequences scored together at most (``max_rows`` unset). On a CPU a chunk is
+rolled out on one core while its hidden states sit in that core's L2 cache, the chunks
+side by side on torch's threads: that runs the planning GRU at about twice the share of
+the FLOP rate of one chunk of 16,384 rows split across the cores (`benchmarks/planner.py`;
+README, "Scale"). A GPU wants far more rows."""
+
+
+@functools.cache
+def _pool(threads: int) -> ThreadPoolExecutor:
+    """The threads that roll out a CPU planner's chunks side by side (torch releases the
+    GIL in its ops)."""
+    return ThreadPoolExecutor(threads, thread_name_prefix="competency-mpc")
+
 
 Reward = Callable[..., Tensor]
 """``reward(states[k, M, H, S], actions[k, M, H, A], **params) -> [k, M, H]`` per-step
@@ -160,36 +173,50 @@ class MPCPolicy:
         state = map_state_s(carry.model_state, obs)
         # warm start: shift the previous mean one step, repeat its last action
         mean = torch.cat([carry.mean[:, 1:], carry.mean[:, -1:]], 1)  # [K, H, A]
-        max_rows = c.max_rows or (GPU_ROWS if obs.device.type == "cuda" else CPU_ROWS)
-        per_chunk = max(1, max_rows // c.candidates)
+        cuda = obs.device.type == "cuda"
+        per_chunk = max(1, (c.max_rows or (GPU_ROWS if cuda else CPU_ROWS)) // c.candidates)
+        chunks = [(i, min(K, i + per_chunk)) for i in range(0, K, per_chunk)]
+        sigma = DEFAULT_SIGMA if c.sigma is None else c.sigma
         new_mean = torch.empty_like(mean)
-        for i in range(0, K, per_chunk):
-            j = min(K, i + per_chunk)
+
+        @torch.inference_mode()  # a pool thread's mode is its own
+        def refine(chunk: tuple[int, int, Tensor]) -> None:
+            i, j, eps = chunk
             new_mean[i:j] = self._refine(
                 mean[i:j],
                 carry.prev[i:j],
-                map_state(lambda x, i=i, j=j: x[i:j], state),
-                carry.generator,
+                map_state(lambda x: x[i:j], state),
+                eps,
                 {name: v[i:j] for name, v in carry.params.items()},
             )
+
+        threads = 1 if cuda else torch.get_num_threads()
+        pool = _pool(threads) if threads > 1 and len(chunks) > 1 else None
+        wave = 8 * threads  # chunks whose noise is drawn at once
+        # each chunk on one core and one thread, as it would run on one thread alone
+        torch.set_num_threads(1) if pool else None
+        try:
+            for w in range(0, len(chunks), wave):
+                todo = []
+                for i, j in chunks[w : w + wave]:  # the noise drawn in order, here
+                    shape = (j - i, c.candidates, *mean.shape[1:])
+                    eps = torch.randn(shape, generator=carry.generator, device=obs.device)
+                    todo.append((i, j, sigma * eps))
+                list(pool.map(refine, todo) if pool else map(refine, todo))
+        finally:
+            torch.set_num_threads(threads) if pool else None
         a = new_mean[:, 0]
         next_state, _ = self.model.step(state, a, None)  # follow the real history
         return carry._replace(mean=new_mean, prev=a, model_state=next_state), a
 
     def _refine(
-        self,
-        mean: Tensor,
-        prev: Tensor,
-        state: Any,
-        generator: torch.Generator,
-        params: dict[str, Tensor],
+        self, mean: Tensor, prev: Tensor, state: Any, eps: Tensor, params: dict[str, Tensor]
     ) -> Tensor:
-        """One PDDM refinement for k problems: ``mean [k, H, A]`` -> new mean."""
+        """One PDDM refinement for k problems: ``mean [k, H, A]`` -> new mean, from the
+        candidates' sampling noise ``eps [k, M, H, A]``."""
         c = self.config
         k, H, A = mean.shape
         M = c.candidates
-        sigma = DEFAULT_SIGMA if c.sigma is None else c.sigma
-        eps = sigma * torch.randn(k, M, H, A, generator=generator, device=mean.device)
         cand = torch.empty_like(eps)
         last = prev[:, None].expand(k, M, A)
         for t in range(H):  # the action filter of PDDM's code
