@@ -118,7 +118,3 @@ class RayBackend:
                 raise
             stages.log(f"  {names[ref]}: {seconds[ref]:.0f} s (ray)")
         return [seconds[ref] for ref in refs]
-
-    def shutdown(self) -> None:
-        """Leave the cluster (stops a local Ray this backend started)."""
-        self.ray.shutdown()

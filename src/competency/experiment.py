@@ -148,12 +148,12 @@ def prepare(
         )
         return f"{task.name}/{name}.pt", key, make
 
-    jobs: dict[str, Job] = {}
+    jobs: dict[str, Job] = {}  # by artefact: <kind>.pt, planner.pt
     if checkpoints is None:
         for kind in kinds:
             jobs[kind] = training(kind, kind, seed, preset.model_config(kind))
     if plans and planner is None:
-        jobs[" planner"] = training("planner", "rnn", streams.planner_seed(seed), preset.planner)
+        jobs["planner"] = training("planner", "rnn", streams.planner_seed(seed), preset.planner)
     trained = dict(zip(jobs, stages.run_all(list(jobs.values())), strict=True))
     models, model_keys = {}, {}
     if checkpoints is None:
@@ -173,7 +173,7 @@ def prepare(
             file_digest(planner),
         )
     elif plans:
-        path, plan_key = trained[" planner"]
+        path, plan_key = trained["planner"]
         plan = load_model(path, device=device, env_id=task.env_id)
     policy = task.build_agent(preset, plan, agent)
     key = digest(
