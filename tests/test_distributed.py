@@ -138,4 +138,7 @@ def test_a_bad_ray_address_is_one_line(tmp_path):
     ]
     result = cli(*args, "--ray-address", "127.0.0.1:1")
     assert result.returncode == 1 and "--ray-address needs --backend ray" in result.stderr
+    result = cli(*args, "--backend", "dask")
+    assert result.returncode == 1
+    assert "unknown backend 'dask'; choose one of: local, ray" in result.stderr
     assert not (tmp_path / "r").exists()  # nothing written
