@@ -41,7 +41,7 @@ DEFAULT_SIGMA = 0.9
 CPU_ROWS, GPU_ROWS = 2048, 2**20
 """Candidate sequences scored together at most (``max_rows`` unset). On a CPU a chunk is
 rolled out on one core while its hidden states sit in that core's L2 cache, the chunks
-side by side on torch's threads: that runs the planning GRU at about twice the share of
+side by side on torch's threads: that runs the planner at about 1.6 times the share of
 the FLOP rate of one chunk of 16,384 rows split across the cores (`benchmarks/planner.py`;
 README, "Scale"). A GPU wants far more rows."""
 
@@ -75,7 +75,7 @@ class MPCConfig:
     """Filter coefficient in (0, 1] [0.6-0.9]; 1 disables the smoothing."""
     max_rows: int | None = None
     """Model rows rolled out at once (problems x candidates are chunked to this); None:
-    16,384 on a CPU (a GRU step is fastest there at a few thousand rows), 2^20 on a GPU."""
+    2,048 on a CPU (`CPU_ROWS`: each chunk on one core), 2^20 on a GPU."""
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
