@@ -108,3 +108,25 @@ def test_a_task_without_a_reward_refuses_the_mpc_agent_in_one_line(trained):
     task = replace(cp.get_task("cartpole-stochastic"), reward=None)
     with pytest.raises(cp.InputError, match="plans with the task's reward"):
         task.make_agent("mpc", trained["rnn"])
+
+
+def test_the_plan_does_not_depend_on_the_thread_count(trained, task, data):
+    """The CPU planner's chunks run side by side on a pool, each on one thread: one
+    thread or two, the same actions bit for bit."""
+    obs = torch.as_tensor(data.obs[:, 0])[:40]
+    config = MPCConfig(candidates=16, horizon=4, max_rows=64)  # 10 chunks of 4 problems
+    before, plans = torch.get_num_threads(), []
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            policy = MPCPolicy(trained["rnn"], task.reward, config)
+            carry = policy.reset(obs, generator=torch.Generator().manual_seed(3))
+            actions = []
+            for _ in range(3):
+                carry, a = policy.act(carry, obs)
+                actions.append(a)
+            plans.append(torch.stack(actions))
+            assert torch.get_num_threads() == threads  # the pool gives the threads back
+    finally:
+        torch.set_num_threads(before)
+    assert torch.equal(plans[0], plans[1])
