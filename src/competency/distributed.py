@@ -7,8 +7,8 @@ the same number of torch threads, on the same chunk of instances with the same r
 streams, so the artefacts are the same bit for bit: floating-point sums depend on the
 thread count and on the batch, never on which machine runs them. Each task writes its own
 artefact and sidecar atomically into the store, which every worker must reach at the same
-path (a local Ray, or a cluster's shared filesystem); a run killed midway restarts and
-redoes only the stages whose artefacts are missing.
+path (a local Ray, or a cluster's shared filesystem; a relative store is made absolute
+here); a run killed midway restarts and redoes only the stages whose artefacts are missing.
 
 Ray is an optional dependency (``pip install 'competency[ray]'``), imported only here.
 """
@@ -98,7 +98,7 @@ class RayBackend:
         """Submit every job at once, then log each as it finishes; their seconds."""
         ray = self.ray
         refs = [
-            self.task.remote(str(stages.root), name, config, make, self.threads)
+            self.task.remote(str(stages.root.resolve()), name, config, make, self.threads)
             for name, config, make in jobs
         ]
         names = {ref: name for ref, (name, _, _) in zip(refs, jobs, strict=True)}
