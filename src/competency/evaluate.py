@@ -158,10 +158,10 @@ def ground_truth(
         raise InputError(f"n_instances must be >= 1, got {n_instances}")
     if n_real < 2:
         raise InputError(f"n_real must be >= 2 (the oracle needs two rollouts), got {n_real}")
-    env = task.make_env()
-    t0 = time.perf_counter()
     if start < 0:
         raise InputError(f"start must be >= 0, got {start}")
+    env = task.make_env()
+    t0 = time.perf_counter()
     seeds = streams.instance_seeds(seed, start + n_instances)[start:]
     real = rollout(env, policy, seeds, task.horizon, device=device, progress=progress)
     o = met(task.success, real)

@@ -293,11 +293,14 @@ def _forecast_chunk(
     f = probability(fc, task.success)
     if fc.members is not None:
         f = np.concatenate([f[:, None], uncertainty(fc, task.success).members], 1)
-    atomic_write(path, lambda tmp: np.save(tmp, f, allow_pickle=False))
+    _save_array(f, path)
 
 
 def _concatenate(parts: list[Path], path: Path) -> None:
-    f = np.concatenate([np.load(p, allow_pickle=False) for p in parts])
+    _save_array(np.concatenate([np.load(p, allow_pickle=False) for p in parts]), path)
+
+
+def _save_array(f: np.ndarray, path: Path) -> None:
     atomic_write(path, lambda tmp: np.save(tmp, f, allow_pickle=False))
 
 

@@ -183,9 +183,10 @@ def forecast(
                 mine = row % N < kept
                 obs[row[mine] // N, row[mine] % N] = o[mine]
                 actions[row[mine] // N, row[mine] % N] = a[mine]
-            rows_params = {k: v.cpu().numpy() for k, v in chunk.items()}
-            for item, out in results.items():
-                out[i : i + len(o)] = item(o, a, rows_params)
+            if results:  # the chunk's task parameters go to the host only to be used
+                rows_params = {k: v.cpu().numpy() for k, v in chunk.items()}
+                for item, out in results.items():
+                    out[i : i + len(o)] = item(o, a, rows_params)
     if N != n_samples:  # deterministic model and policy: every sample is the same trajectory
         obs = np.broadcast_to(obs, (B, keep or n_samples, *obs.shape[2:]))
         actions = np.broadcast_to(actions, (B, keep or n_samples, *actions.shape[2:]))

@@ -193,8 +193,8 @@ class MPCPolicy:
         threads = 1 if cuda else torch.get_num_threads()
         pool = _pool(threads) if threads > 1 and len(chunks) > 1 else None
         wave = 8 * threads  # chunks whose noise is drawn at once
-        # each chunk on one core and one thread, as it would run on one thread alone
-        torch.set_num_threads(1) if pool else None
+        if pool is not None:  # each chunk on one core and one thread, as on one thread alone
+            torch.set_num_threads(1)
         try:
             for w in range(0, len(chunks), wave):
                 todo = []
@@ -204,7 +204,8 @@ class MPCPolicy:
                     todo.append((i, j, sigma * eps))
                 list(pool.map(refine, todo) if pool else map(refine, todo))
         finally:
-            torch.set_num_threads(threads) if pool else None
+            if pool is not None:
+                torch.set_num_threads(threads)
         a = new_mean[:, 0]
         next_state, _ = self.model.step(state, a, None)  # follow the real history
         return carry._replace(mean=new_mean, prev=a, model_state=next_state), a
