@@ -11,7 +11,9 @@ than ``--miss`` from the re-runs' frequency. Per model of ``--models`` (an ensem
 ``<kind>-x<E>``) it prints the AUROC of `competency.trust.trust`'s score (how far the
 forecasts leave the data) for picking out the misses, per set and on both together, and
 for an ensemble also that of the members' disagreement (the epistemic std of p) and of the
-two ranks' mean. The last line is JSON. Run: ``python benchmarks/trust.py`` (about 20
+two ranks' mean, and how many instances the low-trust warning flags (the forecast leaves
+the data, or the members disagree beyond `competency.trust.DISAGREE`) and how many of
+those miss. The last line is JSON. Run: ``python benchmarks/trust.py`` (about 20
 minutes on 2 cores at the default sizes; ``--episodes 200 --epochs 2 --instances 20`` for a
 smoke run).
 """
@@ -98,10 +100,12 @@ def main() -> None:
         for key, (s0, p_true) in sets.items():
             fc = cp.forecast(model, agent, s0, task.horizon, args.samples, seed=0)
             u = cp.uncertainty(fc, task.success)
+            t = trust(model, fc, task.dt, task.success)
             scores[key] = {
                 "miss": np.abs(u.probability - p_true) > args.miss,
-                "trust": trust(model, fc, task.dt).score,
+                "trust": t.score,
                 "disagreement": np.sqrt(u.epistemic),
+                "low": t.low,
             }
         both = {k: np.concatenate([scores["in"][k], scores["out"][k]]) for k in scores["in"]}
         scores["both"] = both
@@ -110,12 +114,15 @@ def main() -> None:
         for key, s in scores.items():
             s["combined"] = rankdata(s["trust"]) + rankdata(s["disagreement"])
             row[key] = {"misses": int(s["miss"].sum()), "n": len(s["miss"])}
+            # the warning as a user sees it: how many it flags, and how many misses among them
+            row[key].update(low=int(s["low"].sum()), low_misses=int((s["low"] & s["miss"]).sum()))
             row[key].update({k: auroc(s[k], s["miss"]) for k in kinds})
         result["models"][name] = row
         print(f"{name} ({time.perf_counter() - t1:.0f} s): AUROC for |p - p_true| > {args.miss}")
         for key, r in row.items():
             cells = "  ".join(f"{k} {'-' if r[k] is None else format(r[k], '.3f')}" for k in kinds)
-            print(f"  {key:>4}: {r['misses']:>3} misses of {r['n']:>3}  {cells}")
+            flags = f"low trust on {r['low']} ({r['low_misses']} of them misses)"
+            print(f"  {key:>4}: {r['misses']:>3} misses of {r['n']:>3}  {cells}  {flags}")
     line = json.dumps(result)
     print(line)
     if args.json:

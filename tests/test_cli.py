@@ -94,11 +94,16 @@ def test_evaluate_scores_given_checkpoints_and_writes_a_report(workdir):
         "mlp.pt",
         "--out",
         "report",
+        "--standard",
+        "time_upright>=3",
         cwd=workdir,
     )
     assert r.returncode == 0, r.stderr
     for name in ("Recurrent VAE", "Deterministic RNN", "Probabilistic MLP", "Oracle"):
         assert name in r.stdout
+    said = "(FaMSeC outcome assessment, -1 to 1) that time_upright >= 3 s"
+    assert r.stdout.count(said) == 6  # each model's statement about each of two instances
+    assert said in (workdir / "report" / "report.md").read_text()
     results = json.loads((workdir / "report" / "results.json").read_text())
     assert set(results["models"]) == {"rvae", "rnn", "mlp"}
     assert 0 <= results["oracle"] <= 0.25
@@ -255,6 +260,7 @@ def test_histogram_and_assess_on_the_pusher(tmp_path):
     assert png.read_bytes()[:4] == b"\x89PNG" and png.stat().st_size > 20_000
     for name in ("time for the ball to reach the target", "the ball's top speed"):
         assert name in r.stdout
+    assert "self-confidence (FaMSeC, -1 to 1) that time_to_target <= 7.5 s: real runs " in r.stdout
     assert "target (" in r.stdout  # the instance's task parameter is shown
     r = run("collect", "--variant", "pusher-stochastic", "--preset", "tiny", cwd=tmp_path)
     assert r.returncode == 0, r.stderr

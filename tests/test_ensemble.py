@@ -13,6 +13,7 @@ from safetensors.torch import load_file, save_file
 import competency as cp
 from competency.models import Ensemble
 from competency.seeds import member_seed
+from competency.types import Forecast
 from conftest import train_killed_after
 
 
@@ -240,6 +241,32 @@ def test_trust_sees_a_forecast_leave_the_training_data(ensembles, data, task, tm
     assert t_out.leaves_at.tolist() == [0.0] * 6  # off the data from the first step
     assert t_out.warning(0) == "low trust: the forecast leaves the training data at t = 0.0 s"
     assert t_in.warning(0) == ""
+
+
+def test_trust_sees_an_ensembles_members_disagree_beyond_their_sampling(data, tiny):
+    """Instance 0: member 0's 50 forecasts all succeed, member 1's all fail (std 0.5 of p);
+    instance 1: both succeed half the time (no spread beyond sampling). A model that keeps
+    no support is still checked for disagreement, and says so in one warning."""
+    from competency.trust import DISAGREE, trust, warning_for
+
+    model = cp.make_model("mlp", data, tiny.mlp)  # untrained: no support kept
+    N, T = 100, 3
+    members = np.tile(np.arange(N) % 2, (2, 1))  # TS-inf rows: member r mod E
+    final = np.zeros((2, N))
+    final[0] = members[0] == 0
+    final[1] = np.arange(N) % 4 < 2  # half of each member's samples
+    obs = np.zeros((2, N, T + 1, 4), np.float32)
+    obs[:, :, -1, 0] = final
+    fc = Forecast(obs, np.zeros((2, N, T, 1), np.float32), "mlp-x2", members=members)
+    ends_right = cp.Criterion("ends right", lambda o, a: o[..., -1, 0] > 0.5, "ends right")
+    t = trust(model, fc, 0.02, ends_right)
+    assert t.disagreement[0] == pytest.approx(np.sqrt(0.25 - 0.0), abs=1e-9)
+    assert t.disagreement[1] < DISAGREE
+    assert t.low.tolist() == [True, False]
+    assert t.warning(0) == "low trust: the 2 models disagree (std 0.50 of p beyond sampling)"
+    assert warning_for(model, fc, 0.02, 1, ends_right) == ""
+    single = Forecast(obs, fc.actions, "mlp")
+    assert warning_for(model, single, 0.02, 0, ends_right) == ""  # nothing to check
 
 
 def test_trust_of_a_model_without_its_datas_support_is_a_one_line_error(data, tiny, task):

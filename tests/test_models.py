@@ -90,6 +90,25 @@ def test_bad_rvae_sizes_are_one_line():
         cp.models.RVAEConfig(split="thirds")
     with pytest.raises(cp.InputError, match="rvae nll_beta must lie in \\[0, 1\\], got 1.5"):
         cp.models.RVAEConfig(nll_beta=1.5)
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(cp.InputError, match="rvae residual_clip must be >= 0 and finite"):
+            cp.models.RVAEConfig(residual_clip=bad)
+
+
+def test_the_inference_gru_reads_residuals_clipped_at_residual_clip(data, tiny):
+    """One step the base did not see coming (a change of 1000 data stds) reaches the GRU as
+    ``residual_clip`` stds, and its square as ``residual_clip^2``."""
+    m = cp.make_model("rvae", data, replace(tiny.rvae, residual_clip=2.0))
+    batch = Batch(
+        torch.as_tensor(data.obs[:2]), torch.as_tensor(data.actions[:2]), torch.ones(2, 20)
+    )
+    x, xd, _ = m._inputs(batch)
+    xd[0, 5, x.shape[-1]] = 1000.0  # dim 0 of step 5's change
+    feats, _ = m._features(x, xd)
+    S = m.info.state_dim
+    r = feats[..., xd.shape[-1] : xd.shape[-1] + S]
+    assert r.abs().max() <= 2.0 and r[0, 5, 0] == 2.0
+    assert feats[0, 5, xd.shape[-1] + S] == 4.0  # r^2
 
 
 def test_beta_nll_weights_are_detached_powers_of_the_std_with_mean_one_over_real_steps():
@@ -119,6 +138,39 @@ def test_the_rvae_trains_on_beta_nll_and_validates_on_the_plain_elbo(data, tiny)
 
     assert loss(plain, False) == pytest.approx(loss(weighted, False), abs=1e-6)
     assert abs(loss(plain, True) - loss(weighted, True)) > 1e-3
+
+
+def test_the_gaussian_kl_from_a_learned_prior_matches_the_closed_form():
+    from competency.models._nn import gaussian_kl
+
+    mu, log_std = torch.tensor([[0.5, -1.0]]), torch.tensor([[0.0, np.log(2.0)]])
+    p_mu, p_log_std = torch.tensor([[0.0, 1.0]]), torch.tensor([[np.log(0.5), 0.0]])
+    # per dim: log(sp / sq) + (sq^2 + (mq - mp)^2) / (2 sp^2) - 1/2
+    by_hand = (np.log(0.5) + (1 + 0.25) / 0.5 - 0.5) + (np.log(0.5) + (4 + 4) / 2 - 0.5)
+    assert gaussian_kl(mu, log_std, (p_mu, p_log_std)).item() == pytest.approx(by_hand, rel=1e-6)
+    assert gaussian_kl(mu, log_std, (torch.zeros(1, 2), torch.zeros(1, 2))).item() == (
+        pytest.approx(gaussian_kl(mu, log_std).item(), rel=1e-6)
+    )
+    assert gaussian_kl(mu, log_std, (mu, log_std)).item() == pytest.approx(0.0, abs=1e-7)
+
+
+def test_the_learned_step_prior_starts_as_the_standard_normal_and_learns(data, tiny):
+    """Untrained, the learned prior draws exactly what ``N(0, I)`` draws; its KL term trains
+    it (the loss's gradient reaches it)."""
+    fixed = cp.make_model("rvae", data, replace(tiny.rvae, step_prior=False), seed=0)
+    learned = cp.make_model("rvae", data, replace(tiny.rvae, step_prior=True), seed=0)
+    learned.load_state_dict(fixed.state_dict(), strict=False)
+    s0, a = torch.as_tensor(data.obs[:5, 0]), torch.as_tensor(data.actions[:5, 0])
+    steps = []
+    for m in (fixed, learned):
+        g = torch.Generator().manual_seed(3)
+        steps.append(m.step(m.init_state(s0, g), a, g)[1])
+    torch.testing.assert_close(steps[0], steps[1], rtol=0, atol=0)
+    batch = Batch(
+        torch.as_tensor(data.obs[:8]), torch.as_tensor(data.actions[:8]), torch.ones(8, 20)
+    )
+    learned.loss(batch, 1.0, torch.Generator().manual_seed(0))[0].backward()
+    assert learned.step_prior[-1].weight.grad.abs().sum() > 0
 
 
 @pytest.mark.parametrize("split", ["halves", "interleaved"])

@@ -81,3 +81,19 @@ def test_an_unknown_kind_shows_by_name_and_a_missing_reference_gives_no_rows():
     ]
     del ev.scores["rvae"]
     assert [row[0] for row in table_cells(ev)][-1] == "Oracle (floor)"
+
+
+def test_self_confidence_lines_score_the_real_runs_and_each_model_against_the_standard():
+    from competency.experiment import OutcomeSamples
+    from competency.report import self_confidence_lines
+
+    task = cp.get_task("pusher-stochastic")  # standard: time_to_target <= 7.5 s
+    real = {"time_to_target": np.array([3.5, 5.5, np.inf, 9.5])}  # margins 4, 2, -7.5, -2
+    models = {"mlp": {"time_to_target": np.array([6.5, 8.5])}}  # margins 1, -1
+    fill = {o.name: np.zeros(4) for o in task.outcomes if o.name != "time_to_target"}
+    samples = OutcomeSamples(3, {**real, **fill}, {"mlp": {**models["mlp"], **fill}})
+    # (UPM - LPM) / (UPM + LPM): real (6 - 9.5) / 15.5; the MLP (1 - 1) / 2
+    assert self_confidence_lines(task, samples) == [
+        "  self-confidence (FaMSeC, -1 to 1) that time_to_target <= 7.5 s: real runs -0.23, "
+        "Probabilistic MLP +0.00"
+    ]

@@ -37,3 +37,9 @@ Ensemble = Annotated[
     int | None,
     typer.Option(help="Also score an ensemble of this many models of each kind (rvae-xE ...)."),
 ]
+Standards = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--standard", help='Self-confidence against a standard, e.g. "time_to_target<=8".'
+    ),
+]

@@ -125,10 +125,7 @@ def assess(
     planner: opt.Planner = None,
     preset: opt.PresetOpt = "quick",
     samples: Annotated[int, typer.Option(help="Forecasts (N).")] = 100,
-    standard: Annotated[
-        list[str] | None,
-        typer.Option(help='Self-confidence against a standard, e.g. "time_to_target<=8".'),
-    ] = None,
+    standard: opt.Standards = None,
     seed: opt.Seed = 0,
     device: opt.Device = "cpu",
     stages: opt.StagesOpt = None,
@@ -165,6 +162,7 @@ def evaluate(
     samples: Annotated[int | None, typer.Option(help="Forecasts per instance N.")] = None,
     real: Annotated[int | None, typer.Option(help="Real rollouts per instance R.")] = None,
     ensemble: opt.Ensemble = None,
+    standard: opt.Standards = None,
     seed: opt.Seed = 0,
     device: opt.Device = "cpu",
     stages: opt.StagesOpt = None,
@@ -172,6 +170,7 @@ def evaluate(
     """The Brier table of the three world models on one task variant."""
     inputs.seed_everything(seed)
     the_task, dev = inputs.task(variant, task), inputs.device(device)
+    standards = [outcomes.parse_standard(text, the_task.outcomes) for text in standard or []]
     p = inputs.sized(get_preset(preset), n_instances=instances, n_samples=samples, n_real=real)
     t0 = time.perf_counter()
     with store(stages, _say) as cache:
@@ -183,7 +182,8 @@ def evaluate(
     if report.epistemic_text(ev):
         _say(report.epistemic_text(ev))
     console.print(report.summary_line(ev, f"wall time {wall:.0f} s on {dev}"))
-    lines = report.statement_lines(instance_statements(result, 2, p.n_samples, seed))
+    said = instance_statements(result, 2, p.n_samples, seed, standards)
+    lines = report.statement_lines(said)
     for line in lines:
         _say(line)
     if out is not None:
@@ -221,7 +221,8 @@ def histogram(
         setup = prepare(the_task, p, cache, seed, dev, given=Given(agent, model, planner))
         drawn = outcome_stage(setup, cache, instance, real, samples)
     path = report.outcome_figure(the_task, drawn, out)
-    for line in report.median_lines(the_task, drawn):
+    said = report.median_lines(the_task, drawn) + report.self_confidence_lines(the_task, drawn)
+    for line in said:
         _say(line)
     s0, params = the_task.instances([instance])
     _say(f"outcomes of {state_text(s0[0], params)} in {time.perf_counter() - t0:.0f} s -> {path}")

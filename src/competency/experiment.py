@@ -33,7 +33,16 @@ from competency.evaluate import Evaluation, ground_truth, outcome_samples, score
 from competency.forecast import forecast
 from competency.metrics import oracle_brier
 from competency.models import COMPARED, WorldModel, load_model, make_model, train
-from competency.outcomes import Statement, probability, statement, statements, uncertainty
+from competency.outcomes import (
+    Standard,
+    Statement,
+    assessment_text,
+    probability,
+    statement,
+    statements,
+    uncertainty,
+    values,
+)
 from competency.policies import Policy
 from competency.presets import Preset
 from competency.stages import Job, Stages, describe, digest, file_digest
@@ -407,8 +416,8 @@ def outcome_stage(
             task, setup.policy, setup.models, instance, n_real, n_samples, seed, device
         )
         arrays = {f"real/{k}": v for k, v in real.items()}
-        for name, values in fcs.items():
-            arrays.update({f"{names[name]}/{k}": v for k, v in values.items()})
+        for name, drawn in fcs.items():
+            arrays.update({f"{names[name]}/{k}": v for k, v in drawn.items()})
         atomic_write(path, lambda tmp: _savez(tmp, arrays))
 
     [(path, _)] = stages.run_all([(f"{task.name}/outcomes-{instance}.npz", config, make)])
@@ -505,12 +514,17 @@ class InstanceStatements(NamedTuple):
 
 
 def instance_statements(
-    result: VariantResult, n: int, n_samples: int, seed: int = 0
+    result: VariantResult,
+    n: int,
+    n_samples: int,
+    seed: int = 0,
+    standards: Sequence[Standard] = (),
 ) -> list[InstanceStatements]:
     """Statements of every model about the ``n`` instances whose true probability is
     nearest a half (the interesting ones), each from its own ``n_samples`` forecasts, next
-    to the R real re-runs; a statement whose forecasts leave the model's training data says
-    so (`competency.trust`)."""
+    to the R real re-runs; a statement whose forecasts leave the model's training data, or
+    whose ensemble's members disagree, says so (`competency.trust`), and each gives its
+    self-confidence against each of ``standards``."""
     ev, setup = result.evaluation, result.setup
     task = setup.task
     which = [int(i) for i in np.argsort(np.abs(ev.true_p - 0.5), kind="stable")[:n]]
@@ -530,8 +544,10 @@ def instance_statements(
                 params=params,
             )
             said = statements(fc, task.success)[0]
-            warning = warning_for(model, fc, task.dt)
-            by_model[name] = replace(said, text=f"{said.text}; {warning}") if warning else said
+            warning = warning_for(model, fc, task.dt, criterion=task.success)
+            extra = [warning] if warning else []
+            extra += [assessment_text(values(std.outcome, fc)[0], std) for std in standards]
+            by_model[name] = replace(said, text="; ".join([said.text, *extra]))
         k = int(ev.true_successes[i])
         real = statement(k, ev.n_real, task.success.description, runs="real runs")
         out.append(InstanceStatements(i, s0, params, by_model, real, bool(ev.outcomes[i])))

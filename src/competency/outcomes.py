@@ -412,3 +412,10 @@ def outcome_assessment(samples: np.ndarray, standard: Standard) -> np.ndarray:
     return np.where(total > 0, (upm - lpm) / np.where(total > 0, total, 1.0), both_zero).astype(
         np.float64
     )
+
+
+def assessment_text(samples: np.ndarray, standard: Standard) -> str:
+    """``"self-confidence +0.42 (FaMSeC outcome assessment, -1 to 1) that time_to_target <=
+    8 s"`` of one instance's outcome ``samples [N]``."""
+    oa = float(outcome_assessment(samples, standard))
+    return f"self-confidence {oa:+.2f} (FaMSeC outcome assessment, -1 to 1) that {standard}"

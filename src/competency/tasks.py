@@ -52,6 +52,8 @@ class Task:
         planner_sigma: the planner's sampling std where its config leaves it open
             (PDDM's 0.9 suits CartPole; the Pusher's gear-200 arm needs gentler candidates).
         summary: one line for help texts.
+        standards: what the reports score the self-confidence of one instance's outcomes
+            against (`competency.outcomes.parse_standard`, FaMSeC's outcome assessment).
     """
 
     name: str
@@ -68,6 +70,7 @@ class Task:
     check_params: Callable[[Params], Params] | None = None
     planner_sigma: float = DEFAULT_SIGMA
     summary: str = ""
+    standards: tuple[str, ...] = ()
 
     def make_env(self) -> gym.Env:
         """A fresh env of this variant."""
@@ -220,6 +223,7 @@ def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -
         agents={"lqr": lambda task, planner, options: CartPoleLQR(p, options), "mpc": _mpc_agent},
         reward=UprightReward(p),
         summary=summary,
+        standards=(f"time_upright>={0.75 * seconds:g}",),
     )
 
 
@@ -305,6 +309,7 @@ def _pusher_task(
         },
         planner_sigma=0.3,  # gentler candidates for the gear-200 arm (README, "Agents")
         summary=summary,
+        standards=(f"time_to_target<={seconds / 2:g}",),
     )
 
 

@@ -1,5 +1,5 @@
 """When not to trust a forecast: how far the states and actions it visits lie from the
-data the world model was trained on.
+data the world model was trained on, and how far an ensemble's members disagree.
 
 `train` keeps a sample of the training transitions' normalised ``[s_t, a_t]`` in the
 model (`attach_support`, saved in its checkpoint) and the radius within which held-out
@@ -8,6 +8,12 @@ distances). A forecast step whose ``[s, a]`` lies farther than that radius from 
 is off the data: there the model extrapolates, and nothing it was shown says how well.
 `trust` scores each instance by how far its forecasts go beyond the radius and says when
 the forecast leaves the data.
+
+Off the data a forecast is not always wrong, and on it not always right; what does pick out
+the forecasts that miss the re-runs is the members' disagreement (README, "Trust"). Given
+a criterion and an ensemble's forecast, `trust` also measures how far the members' own
+probabilities of it spread beyond what their sampling alone gives, and a spread above
+`DISAGREE` is low trust too.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import torch
 from torch import Tensor
 
 from competency.errors import InputError
+from competency.outcomes import Criterion, CriterionFn, uncertainty
 from competency.types import Forecast, Trajectories
 
 SUPPORT_POINTS = 4096
@@ -27,6 +34,9 @@ NEIGHBOURS = 5
 """A point's distance to the data is to its k-th nearest support point."""
 QUANTILE = 0.99
 """The support's radius: this quantile of held-out training transitions' distances."""
+DISAGREE = 0.15
+"""An ensemble's members disagree where the std of their probabilities, beyond the part
+their sampling explains, exceeds this."""
 SAMPLES, CHECKS = 20, 25
 """`trust` checks the first SAMPLES forecasts of each instance at CHECKS evenly spaced
 steps: enough to see a forecast leave the data, at a small share of the forecast's cost."""
@@ -88,45 +98,94 @@ def has_support(model: torch.nn.Module) -> bool:
     return "support" in _owner(model)._buffers
 
 
-def warning_for(model: torch.nn.Module, fc: Forecast, dt: float, b: int = 0) -> str:
-    """`Trust.warning` of instance ``b`` of ``fc``, or ``""`` where ``model`` keeps no
-    support to check against."""
-    return trust(model, fc, dt).warning(b) if has_support(model) else ""
+def warning_for(
+    model: torch.nn.Module,
+    fc: Forecast,
+    dt: float,
+    b: int = 0,
+    criterion: Criterion | CriterionFn | None = None,
+) -> str:
+    """`Trust.warning` of instance ``b`` of ``fc``; ``""`` where there is nothing to check
+    (no support kept and no ensemble to disagree)."""
+    if not has_support(model) and (criterion is None or fc.members is None):
+        return ""
+    return trust(model, fc, dt, criterion).warning(b)
 
 
 @dataclass(frozen=True)
 class Trust:
-    """How far each instance's forecasts leave the training data (all ``[B]``)."""
+    """How far each instance's forecasts leave the training data, and how far an
+    ensemble's members disagree (all ``[B]``)."""
 
     score: np.ndarray
     """The mean over the checked forecasts of their largest distance from the data, in
-    support radii: below 1 the forecasts stay where the model was trained."""
+    support radii: below 1 the forecasts stay where the model was trained (nan: the model
+    keeps no support)."""
     leaves_at: np.ndarray
     """The time (s) by which half the checked forecasts have left the data (inf: never)."""
+    disagreement: np.ndarray | None = None
+    """The std of the members' probabilities of the criterion beyond their sampling noise
+    (`competency.outcomes.Uncertainty.beyond_sampling`); None without a criterion or an
+    ensemble."""
+    members: int = 1
+    """How many members the forecast's models had."""
+
+    @property
+    def disagree(self) -> np.ndarray:
+        """``[B]`` True where the members disagree by more than `DISAGREE`."""
+        if self.disagreement is None:
+            return np.zeros(len(self.score), bool)
+        return self.disagreement > DISAGREE
 
     @property
     def low(self) -> np.ndarray:
-        """``[B]`` True where half the forecasts leave the data."""
-        return np.isfinite(self.leaves_at)
+        """``[B]`` True where half the forecasts leave the data or the members disagree."""
+        return np.isfinite(self.leaves_at) | self.disagree
 
     def warning(self, b: int) -> str:
-        """``"low trust: the forecast leaves the training data at t = 1.2 s"`` for
-        instance ``b``, or ``""``."""
-        if not self.low[b]:
-            return ""
-        return f"low trust: the forecast leaves the training data at t = {self.leaves_at[b]:.1f} s"
+        """``"low trust: the forecast leaves the training data at t = 1.2 s"`` and/or ``"the
+        5 models disagree (std 0.21 of p beyond sampling)"`` for instance ``b``, or ``""``."""
+        reasons = []
+        if np.isfinite(self.leaves_at[b]):
+            at = self.leaves_at[b]
+            reasons.append(f"the forecast leaves the training data at t = {at:.1f} s")
+        if self.disagree[b]:
+            reasons.append(
+                f"the {self.members} models disagree (std {self.disagreement[b]:.2f} of p "
+                "beyond sampling)"
+            )
+        return "low trust: " + " and ".join(reasons) if reasons else ""
 
 
 @torch.no_grad()
-def trust(model: torch.nn.Module, fc: Forecast, dt: float) -> Trust:
-    """`Trust` of the forecasts ``fc`` of ``model`` (a model trained by this version's
-    `train`, which keeps its data's support; ``dt`` seconds a step)."""
-    owner = _owner(model)
+def trust(
+    model: torch.nn.Module,
+    fc: Forecast,
+    dt: float,
+    criterion: Criterion | CriterionFn | None = None,
+) -> Trust:
+    """`Trust` of the forecasts ``fc`` of ``model`` (``dt`` seconds a step): where they
+    leave the data of a model trained by this version's `train`, which keeps its data's
+    support, and, given a ``criterion`` and an ensemble's forecast, how far its members
+    disagree about it."""
+    B = fc.obs.shape[0]
+    disagreement, members = None, 1
+    if criterion is not None and fc.members is not None:
+        u = uncertainty(fc, criterion)
+        disagreement, members = np.sqrt(u.beyond_sampling), u.members.shape[1]
     if not has_support(model):
-        raise InputError(
-            f"the {fc.model} model keeps no sample of its training data (trained before "
-            "competency 0.4): retrain it to see where its forecasts leave the data"
-        )
+        if disagreement is None:
+            raise InputError(
+                f"the {fc.model} model keeps no sample of its training data (trained before "
+                "competency 0.4): retrain it to see where its forecasts leave the data"
+            )
+        return Trust(np.full(B, np.nan), np.full(B, np.inf), disagreement, members)
+    score, leaves_at = _distance(_owner(model), fc, dt)
+    return Trust(score, leaves_at, disagreement, members)
+
+
+def _distance(owner: torch.nn.Module, fc: Forecast, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """`Trust.score` and `Trust.leaves_at` of ``fc`` against ``owner``'s support."""
     B, N, T1, S = fc.obs.shape
     T = T1 - 1
     n = min(N, SAMPLES)
@@ -140,4 +199,4 @@ def trust(model: torch.nn.Module, fc: Forecast, dt: float) -> Trust:
     score = r.max(-1).mean(-1)
     left = np.maximum.accumulate(r > 1, axis=-1).mean(1) >= 0.5  # [B, C]
     first = np.where(left.any(-1), steps[np.argmax(left, -1)] * dt, np.inf)
-    return Trust(score, first)
+    return score, first

@@ -63,9 +63,15 @@ def reparameterise(mu: Tensor, log_std: Tensor, generator: torch.Generator | Non
     return mu + log_std.exp() * torch.randn(mu.shape, generator=generator, device=mu.device)
 
 
-def gaussian_kl(mu: Tensor, log_std: Tensor) -> Tensor:
-    """``[...]`` KL of ``N(mu, exp(log_std)^2)`` from ``N(0, I)``, summed over the last dim."""
-    return 0.5 * (mu**2 + (2 * log_std).exp() - 1 - 2 * log_std).sum(-1)
+def gaussian_kl(mu: Tensor, log_std: Tensor, prior: tuple[Tensor, Tensor] | None = None) -> Tensor:
+    """``[...]`` KL of ``N(mu, exp(log_std)^2)`` from ``N(0, I)``, or from the diagonal
+    Gaussian ``prior = (mean, log std)``, summed over the last dim."""
+    if prior is None:
+        return 0.5 * (mu**2 + (2 * log_std).exp() - 1 - 2 * log_std).sum(-1)
+    p_mu, p_log_std = prior
+    log_ratio = 2 * (log_std - p_log_std)  # log of the variances' ratio
+    shift = ((mu - p_mu) / p_log_std.exp()) ** 2
+    return 0.5 * (log_ratio.exp() + shift - 1 - log_ratio).sum(-1)
 
 
 def masked_mean(x: Tensor, mask: Tensor) -> Tensor:

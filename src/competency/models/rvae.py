@@ -6,7 +6,9 @@ Generative network (what forecasts run):
 
 - an **episode latent** ``c ~ N(0, I)``, drawn once per trajectory (in `init_state`) and
   held for all its steps;
-- a **step latent** ``z_t ~ N(0, I)``, drawn at every step;
+- a **step latent** ``z_t ~ p(z_t | s_t, a_t, c)``, drawn at every step from a learned
+  Gaussian prior (an MLP trained by the KL beside the posterior, the conditional VAE's
+  prior of Sohn et al., NeurIPS 2015);
 - ``p(s_{t+1} | s_t, a_t, c, z_t)``, a diagonal Gaussian over the normalised change of state
   whose mean and std are one MLP of ``[s_t, a_t, c, z_t]``, as wide and deep as the
   probabilistic MLP's (`MLPConfig`).
@@ -25,17 +27,18 @@ The base model is a Gaussian MLP of ``[s_t, a_t]`` like the probabilistic MLP, t
 the decoder on its own NLL; it serves inference only. Its standardised residual ``r_t`` is
 what a hidden factor leaves behind once the state and action are accounted for: a weak
 motor shows as ``r_t`` proportional to the action, a shaky one as a large ``r_t^2``. The GRU
-reads ``r_t``, ``r_t^2`` and ``r_t a_t^T``, so that an average over the part is enough to
-tell the factor; from the raw changes alone it would have to learn the dynamics first and
-then subtract them, and it did not (on Pendulum with a hidden motor strength its latent
-learned whether the pole hung or spun, which the state already says, and nothing of the
-strength). No gradient flows from the GRU into the base.
+reads ``r_t``, ``r_t^2`` and ``r_t a_t^T``, ``r_t`` clipped at ``RVAEConfig.residual_clip``
+stds, so that an average over the part is enough to tell the factor and a few steps the
+base did not see coming (a contact) cannot outweigh it; from the raw changes alone it would
+have to learn the dynamics first and then subtract them, and it did not (on Pendulum with
+a hidden motor strength its latent learned whether the pole hung or spun, which the state
+already says, and nothing of the strength). No gradient flows from the GRU into the base.
 
-Loss: the negative ELBO per real step, ``sum_t [NLL(s_{t+1}) + beta KL(q(z_t) || N(0, I))] +
-beta KL(q(c) || N(0, I))`` over the real steps of the batch (``beta = 1``: the ELBO itself,
-from the first step), plus the base model's NLL. In training, each NLL is beta-NLL weighted
-(`RVAEConfig.nll_beta`), so that the mean of every dim is fit, not only of the sharpest;
-validation scores the plain ELBO.
+Loss: the negative ELBO per real step, ``sum_t [NLL(s_{t+1}) + beta KL(q(z_t) || p(z_t |
+s_t, a_t, c))] + beta KL(q(c) || N(0, I))`` over the real steps of the batch (``beta = 1``:
+the ELBO itself, from the first step), plus the base model's NLL. In training, each NLL is
+beta-NLL weighted (`RVAEConfig.nll_beta`), so that the mean of every dim is fit, not only
+of the sharpest; validation scores the plain ELBO.
 
 Why this form and not the paper's (``"rvae-paper"``, `models/rvae_paper.py`), whose next
 state comes from a decoder GRU fed a fresh ``z_t`` at every step:
@@ -49,7 +52,12 @@ state comes from a decoder GRU fed a fresh ``z_t`` at every step:
 - Where there is no hidden factor, the KL makes the latents worthless to the model and it
   is the probabilistic MLP: a Markovian step does not drift with the forecast's length.
 - ``z_t`` carries noise that moves several state dims together within a step (CartPole's
-  force noise moves both velocities), which a diagonal Gaussian cannot correlate. Through
+  force noise moves both velocities), which a diagonal Gaussian cannot correlate. Its prior
+  is learned because its posterior also carries what the decoder does not see coming from
+  the state (a link of the Pusher's arm hitting the ball): drawn from ``N(0, I)`` at forecast
+  time, that set the ball moving where no arm was, and forecasts pushed it onto the target
+  far more often than the re-runs did (README, "The world models"); the learned prior gives
+  such a kick only where the state makes one likely. Through
   the MLP it can bend as the dynamics do; a linear form, ``mu + W z_t`` integrated out
   exactly, fit the data better and forecast worse (README, "The world models"). It has one
   dimension: at forecast time ``z_t`` comes from ``N(0, I)``, not from the posterior that saw
@@ -124,6 +132,16 @@ class RVAEConfig:
     sharply predicted dims drive the shared layers: on Reacher-v5 the mean of the fingertip's
     motion stayed so far off that forecasts of a controller that mostly reaches the target
     said it almost never does (README, "The world models")."""
+    step_prior: bool = True
+    """Draw ``z_t`` from a learned prior ``p(z_t | s_t, a_t, c)``, an MLP that the KL trains
+    beside the posterior and that starts as ``N(0, I)`` (False: ``N(0, I)``, competency
+    0.5)."""
+    residual_clip: float = 2.0
+    """The residuals the inference GRU reads are clipped to this many of the base's stds
+    (0: not clipped, competency 0.5). A hidden factor fixed through an episode shows in
+    every step's residual, a contact in a few large ones; unclipped, those few made ``c``
+    say "an episode with contacts", and forecasts drawn with such a ``c`` kicked the ball
+    wherever it lay."""
     residual: bool = True
     """The inference GRU also reads each step's residual against a Markovian base model
     trained beside the decoder, ``r = (s_{t+1} - s_t - mu(s_t, a_t)) / sigma(s_t, a_t)``
@@ -138,6 +156,10 @@ class RVAEConfig:
             raise InputError(
                 f"bad rvae sizes: hidden {self.hidden}, layers {self.layers}, encoder "
                 f"{self.encoder}, latents {self.episode_latent} and {self.step_latent}"
+            )
+        if not 0 <= self.residual_clip < float("inf"):
+            raise InputError(
+                f"rvae residual_clip must be >= 0 and finite, got {self.residual_clip}"
             )
         if not 0 <= self.nll_beta <= 1:
             raise InputError(f"rvae nll_beta must lie in [0, 1], got {self.nll_beta}")
@@ -159,8 +181,15 @@ class LatentState(NamedTuple):
 class RecurrentVAE(WorldModel):
     kind = "rvae"
     Config = RVAEConfig
-    # what checkpoints of earlier versions were trained with: 0.2 lacks all three, 0.3 nll_beta
-    saved_defaults = {"residual": False, "split": "halves", "nll_beta": 0.0}
+    # what checkpoints of earlier versions were trained with, where they lack the field: 0.2
+    # the first three, 0.3 nll_beta on, 0.5 the last two
+    saved_defaults = {
+        "residual": False,
+        "split": "halves",
+        "nll_beta": 0.0,
+        "step_prior": False,
+        "residual_clip": 0.0,
+    }
 
     def __init__(self, info: ModelInfo, config: RVAEConfig | None = None):
         super().__init__(info, config)
@@ -180,6 +209,10 @@ class RecurrentVAE(WorldModel):
         self.encoder = nn.GRU(enc_in, E, batch_first=True) if C else None
         self.episode_posterior = nn.Linear(E, 2 * C) if C else None
         self.step_posterior = mlp(2 * S + A + C, E, 2 * Z) if Z else None
+        self.step_prior = mlp(S + A + C, E, 2 * Z) if Z and config.step_prior else None
+        if self.step_prior is not None:  # it starts as N(0, I)
+            nn.init.zeros_(self.step_prior[-1].weight)
+            nn.init.zeros_(self.step_prior[-1].bias)
         # the episode prior: q(c | part) of training episodes' parts, (mean, log std) [M, 2, C];
         # N(0, I) in every row until `fit_prior`
         self.register_buffer("episode_prior", torch.zeros(PRIOR_ROWS, 2, C))
@@ -217,7 +250,10 @@ class RecurrentVAE(WorldModel):
     ) -> tuple[LatentState, Tensor]:
         K, Z = len(a), self.config.step_latent
         x = self.norm.inputs(state.s, a)  # [K, S+A]
-        if generator is None:
+        if self.step_prior is not None:
+            mu, log_std = self.step_prior(torch.cat([x, state.c], -1)).chunk(2, -1)
+            z = mu if generator is None else reparameterise(mu, log_std, generator)
+        elif generator is None:
             z = x.new_zeros(K, Z)
         else:
             z = torch.randn(K, Z, generator=generator, device=a.device)
@@ -254,6 +290,8 @@ class RecurrentVAE(WorldModel):
         d = xd[..., x.shape[-1] :]
         mean, std = gaussian_head(self.base(x), self.config.min_std)
         r = ((d - mean) / std).detach()  # [Bt, T, S]
+        if self.config.residual_clip > 0:
+            r = r.clamp(-self.config.residual_clip, self.config.residual_clip)
         a = x[..., -self.info.action_dim :]
         ra = (r[..., :, None] * a[..., None, :]).flatten(-2)  # [Bt, T, S*A]
         return torch.cat([xd, r, r * r, ra], -1), (mean, std)
@@ -311,7 +349,10 @@ class RecurrentVAE(WorldModel):
         z = x.new_zeros(Bt, T, 0)
         if self.step_posterior is not None:
             mu, log_std = self.step_posterior(torch.cat([xd, c], -1)).chunk(2, -1)
-            kl = kl + masked_mean(gaussian_kl(mu, log_std), batch.mask)
+            prior = None
+            if self.step_prior is not None:
+                prior = self.step_prior(torch.cat([x, c], -1)).chunk(2, -1)
+            kl = kl + masked_mean(gaussian_kl(mu, log_std, prior), batch.mask)
             z = reparameterise(mu, log_std, generator)  # [Bt, T, Z]
         mean, std = gaussian_head(self.decoder(torch.cat([x, c, z], -1)), self.config.min_std)
         d = xd[..., x.shape[-1] :]

@@ -32,7 +32,9 @@ from competency.models import ENSEMBLE_NAME, WorldModel  # noqa: E402
 from competency.outcomes import (  # noqa: E402
     Outcome,
     Standard,
+    assessment_text,
     outcome_assessment,
+    parse_standard,
     spread,
     state_text,
     statements,
@@ -348,13 +350,11 @@ def assessment_lines(
     ensemble's spread), a low-trust warning where the forecasts leave the model's training
     data, each outcome's spread and the self-confidence against each standard."""
     lines = [str(statements(fc, task.success)[0])]
-    warning = warning_for(model, fc, task.dt)
+    warning = warning_for(model, fc, task.dt, criterion=task.success)
     lines += [warning] if warning else []
     for outcome in task.outcomes:
         lines.append(f"{outcome.description}: {spread(values(outcome, fc)[0], outcome.unit)}")
-    for std in standards:
-        oa = outcome_assessment(values(std.outcome, fc), std)[0]
-        lines.append(f"self-confidence {oa:+.2f} (FaMSeC outcome assessment, -1 to 1) that {std}")
+    lines += [assessment_text(values(std.outcome, fc)[0], std) for std in standards]
     return lines
 
 
@@ -419,6 +419,25 @@ def median_lines(task: Task, samples: OutcomeSamples) -> list[str]:
             line += f", {model_name(kind)} {np.median(f[o.name]):.2f}"
         lines.append(line + f" {o.unit}")
     return lines
+
+
+def self_confidence_lines(task: Task, samples: OutcomeSamples) -> list[str]:
+    """Per standard of ``task`` (`Task.standards`), the self-confidence of the real runs'
+    outcomes and of each model's forecasts against it: how near the models' come to what
+    the real runs earn."""
+    lines = []
+    for text in task.standards:
+        std = parse_standard(text, task.outcomes)
+        real = _oa(samples.real[std.outcome.name], std)
+        line = f"  self-confidence (FaMSeC, -1 to 1) that {std}: real runs {real}"
+        for kind, f in samples.forecasts.items():
+            line += f", {model_name(kind)} {_oa(f[std.outcome.name], std)}"
+        lines.append(line)
+    return lines
+
+
+def _oa(x: np.ndarray, std: Standard) -> str:
+    return f"{float(outcome_assessment(x, std)):+.2f}"
 
 
 def write_report(

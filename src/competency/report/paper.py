@@ -36,6 +36,7 @@ from competency.report import (
     paired_label,
     rerun_scores,
     scored_errors,
+    self_confidence_lines,
     spread_plot,
     uncertain_text,
     write_results,
@@ -287,6 +288,8 @@ def write_paper_report(
             if r.outcomes is not None:
                 figure = outcome_figure(r.setup.task, r.outcomes, out / v / "outcomes.png")
                 md.append(f"![outcomes {v}]({v}/{figure.name})")
+                confidence = self_confidence_lines(r.setup.task, r.outcomes)
+                md += ["```\n" + "\n".join(confidence) + "\n```"] if confidence else []
             lines = _statements(ev, r.setup.task.success.description)
             md.append("```\n" + "\n".join(lines) + "\n```")
     text = "\n\n".join(md) + "\n"
