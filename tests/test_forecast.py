@@ -119,6 +119,37 @@ def test_nan_actions_later_in_the_forecast_are_caught(trained):
         cp.forecast(trained["mlp"], GoesBad(), np.zeros((2, 4)), 6, 2)
 
 
+def test_a_model_that_goes_nan_is_named_not_the_policy_it_feeds(trained):
+    """The model's step 2 makes NaN states, which the policy then turns into NaN actions:
+    the error names the model, which went bad first."""
+    model = trained["mlp"]
+    step = model.step
+
+    def bad_step(state, a, generator):
+        state, s = step(state, a, generator)
+        bad_step.t += 1
+        return (state, s * float("nan")) if bad_step.t >= 2 else (state, s)
+
+    bad_step.t = 0
+    model.step = bad_step
+    try:
+
+        class Follows:  # a bare Policy: no adapter checks its actions
+            def reset(self, s0, task=None):
+                return 0
+
+            def act(self, t, obs):
+                return t + 1, obs[:, :1]
+
+        with pytest.raises(cp.InputError, match="the mlp model's forecast became NaN or inf"):
+            cp.forecast(model, Follows(), np.zeros((2, 4)), 6, 2)
+        follows = cp.policies.from_callable(lambda o: np.asarray(o)[:, :1], name="follows")
+        with pytest.raises(cp.InputError, match="'follows' was given NaN or inf states"):
+            cp.forecast(model, follows, np.zeros((2, 4)), 6, 2)
+    finally:
+        del model.step
+
+
 def test_a_model_driven_off_its_data_stays_finite_and_the_planner_still_acts(trained, task, data):
     import copy
 

@@ -271,23 +271,23 @@ def test_checkpoint_of_another_format_version_is_refused(trained, tmp_path):
 
 
 def test_an_rvae_checkpoint_of_competency_0_2_loads_as_the_model_it_holds(data, tiny, tmp_path):
-    """0.2 wrote no ``residual``, ``split`` or ``nll_beta`` setting: its rvae read the raw
-    steps of the two halves of an episode, trained on the plain NLL, and loads so."""
+    """0.2 wrote no ``residual``, ``split``, ``nll_beta``, ``step_prior`` or ``residual_clip``
+    setting: its rvae read the raw steps of the two halves of an episode, trained on the
+    plain NLL, drew ``z_t`` from N(0, I), and loads so."""
     from safetensors import safe_open
     from safetensors.torch import save_file
 
-    old = cp.make_model(
-        "rvae", data, replace(tiny.rvae, residual=False, split="halves", nll_beta=0.0), seed=0
-    )
+    then = dict(residual=False, split="halves", nll_beta=0.0, step_prior=False, residual_clip=0.0)
+    old = cp.make_model("rvae", data, replace(tiny.rvae, **then), seed=0)
     path = old.save(tmp_path / "m.pt")
     with safe_open(str(path), framework="pt") as f:
         header = json.loads(f.metadata()["competency"])
         tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
-    for setting in ("residual", "split", "nll_beta"):
+    for setting in then:
         del header["config"][setting]
     save_file(tensors, str(tmp_path / "old.pt"), metadata={"competency": json.dumps(header)})
     loaded = cp.load_model(tmp_path / "old.pt")
-    assert loaded.config == old.config and loaded.base is None
+    assert loaded.config == old.config and loaded.base is None and loaded.step_prior is None
     s0 = torch.as_tensor(data.obs[:5, 0])
     a = torch.zeros(5, 1)
     want = old.step(old.init_state(s0), a, None)[1]

@@ -73,9 +73,13 @@ def forecast_rows(
         obs[:, t + 1], actions[:, t] = s, a
         if on_step is not None:
             on_step()
-    if not torch.isfinite(actions).all():
+    bad_s = ~torch.isfinite(obs[:, 1:]).flatten(2).all(-1).all(0)  # [T] after step t
+    bad_a = ~torch.isfinite(actions).flatten(2).all(-1).all(0)  # [T] at step t
+    # whichever went bad first is to blame: NaN states make NaN actions and the other way round
+    first_a = int(bad_a.int().argmax()) if bad_a.any() else horizon
+    if bad_a.any() and not bad_s[:first_a].any():
         raise InputError("the policy returned NaN or inf actions during the forecast")
-    if not torch.isfinite(obs).all():
+    if bad_s.any():
         raise InputError(
             f"the {model.kind} model's forecast became NaN or inf (is the model "
             "trained on this env?)"

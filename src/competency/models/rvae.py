@@ -169,6 +169,9 @@ class RVAEConfig:
 
 PRIOR_ROWS = 1024
 """Posteriors kept as the episode prior (`RecurrentVAE.fit_prior`)."""
+PRIOR_MEAN, PRIOR_LOG_STD = 4.0, (-7.0, 1.0)
+"""Bounds of the learned step prior: ``|mean| < 4`` (smoothly, ``4 tanh(mean / 4)``, which
+is the identity near 0) and log std in ``[-7, 1]``; ``N(0, I)`` lies well inside."""
 
 
 class LatentState(NamedTuple):
@@ -251,7 +254,7 @@ class RecurrentVAE(WorldModel):
         K, Z = len(a), self.config.step_latent
         x = self.norm.inputs(state.s, a)  # [K, S+A]
         if self.step_prior is not None:
-            mu, log_std = self.step_prior(torch.cat([x, state.c], -1)).chunk(2, -1)
+            mu, log_std = self._step_prior(x, state.c)
             z = mu if generator is None else reparameterise(mu, log_std, generator)
         elif generator is None:
             z = x.new_zeros(K, Z)
@@ -263,6 +266,14 @@ class RecurrentVAE(WorldModel):
             mean = mean + std * torch.randn(mean.shape, generator=generator, device=a.device)
         s_next = self.norm.next_state(state.s, mean)
         return LatentState(state.c, s_next), s_next
+
+    def _step_prior(self, x: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
+        """The learned prior's mean and log std of ``z_t``, bounded (`PRIOR_MEAN`,
+        `PRIOR_LOG_STD`): off the data its MLP extrapolates, and an unbounded std there
+        drew a ``z_t`` so large that the decoder's sums overflowed into NaN (Reacher-v5)."""
+        assert self.step_prior is not None
+        mu, log_std = self.step_prior(torch.cat([x, c], -1)).chunk(2, -1)
+        return PRIOR_MEAN * torch.tanh(mu / PRIOR_MEAN), log_std.clamp(*PRIOR_LOG_STD)
 
     def beta(self, anneal: float) -> float:
         c = self.config
@@ -351,7 +362,7 @@ class RecurrentVAE(WorldModel):
             mu, log_std = self.step_posterior(torch.cat([xd, c], -1)).chunk(2, -1)
             prior = None
             if self.step_prior is not None:
-                prior = self.step_prior(torch.cat([x, c], -1)).chunk(2, -1)
+                prior = self._step_prior(x, c)
             kl = kl + masked_mean(gaussian_kl(mu, log_std, prior), batch.mask)
             z = reparameterise(mu, log_std, generator)  # [Bt, T, Z]
         mean, std = gaussian_head(self.decoder(torch.cat([x, c, z], -1)), self.config.min_std)

@@ -57,6 +57,11 @@ def check_actions(a: Any, K: int, like: Tensor, source: str, finite: bool = True
     if t.ndim != 2 or t.shape[0] != K:
         raise InputError(f"{source} returned actions of shape {list(t.shape)}; expected [{K}, A]")
     if finite and not torch.isfinite(t).all():
+        if not torch.isfinite(like).all():  # its input went bad first: a forecast's states
+            raise InputError(
+                f"{source} was given NaN or inf states (a world model's forecast went bad) "
+                "and returned NaN or inf actions"
+            )
         raise InputError(f"{source} returned NaN or inf actions")
     return t.to(like.device, torch.float32)
 
