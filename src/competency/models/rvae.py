@@ -139,9 +139,8 @@ class RVAEConfig:
     residual_clip: float = 2.0
     """The residuals the inference GRU reads are clipped to this many of the base's stds
     (0: not clipped, competency 0.5). A hidden factor fixed through an episode shows in
-    every step's residual, a contact in a few large ones; unclipped, those few made ``c``
-    say "an episode with contacts", and forecasts drawn with such a ``c`` kicked the ball
-    wherever it lay."""
+    every step's residual, a contact in a few large ones, which unclipped can outweigh the
+    rest of the part (README, "The world models", for what it changed)."""
     residual: bool = True
     """The inference GRU also reads each step's residual against a Markovian base model
     trained beside the decoder, ``r = (s_{t+1} - s_t - mu(s_t, a_t)) / sigma(s_t, a_t)``
