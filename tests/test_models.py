@@ -155,8 +155,8 @@ def test_the_gaussian_kl_from_a_learned_prior_matches_the_closed_form():
 
 
 def test_the_learned_step_prior_starts_as_the_standard_normal_and_learns(data, tiny):
-    """Untrained, the learned prior draws exactly what ``N(0, I)`` draws; its KL term trains
-    it (the loss's gradient reaches it)."""
+    """Untrained, the learned prior draws exactly what ``N(0, I)`` draws; its fit trains it
+    and nothing else: every other weight gets the gradient it gets without the prior."""
     fixed = cp.make_model("rvae", data, replace(tiny.rvae, step_prior=False), seed=0)
     learned = cp.make_model("rvae", data, replace(tiny.rvae, step_prior=True), seed=0)
     learned.load_state_dict(fixed.state_dict(), strict=False)
@@ -169,8 +169,12 @@ def test_the_learned_step_prior_starts_as_the_standard_normal_and_learns(data, t
     batch = Batch(
         torch.as_tensor(data.obs[:8]), torch.as_tensor(data.actions[:8]), torch.ones(8, 20)
     )
-    learned.loss(batch, 1.0, torch.Generator().manual_seed(0))[0].backward()
+    for m in (fixed, learned):
+        m.loss(batch, 1.0, torch.Generator().manual_seed(0))[0].backward()
     assert learned.step_prior[-1].weight.grad.abs().sum() > 0
+    grads = dict(learned.named_parameters())
+    for name, p in fixed.named_parameters():
+        torch.testing.assert_close(grads[name].grad, p.grad, rtol=0, atol=0)
 
 
 @pytest.mark.parametrize("split", ["halves", "interleaved"])

@@ -7,8 +7,8 @@ Generative network (what forecasts run):
 - an **episode latent** ``c ~ N(0, I)``, drawn once per trajectory (in `init_state`) and
   held for all its steps;
 - a **step latent** ``z_t ~ p(z_t | s_t, a_t, c)``, drawn at every step from a learned
-  Gaussian prior (an MLP trained by the KL beside the posterior, the conditional VAE's
-  prior of Sohn et al., NeurIPS 2015);
+  Gaussian prior (the conditional VAE's prior of Sohn et al., NeurIPS 2015), an MLP fit to
+  the posteriors of the training steps;
 - ``p(s_{t+1} | s_t, a_t, c, z_t)``, a diagonal Gaussian over the normalised change of state
   whose mean and std are one MLP of ``[s_t, a_t, c, z_t]``, as wide and deep as the
   probabilistic MLP's (`MLPConfig`).
@@ -34,11 +34,12 @@ have to learn the dynamics first and then subtract them, and it did not (on Pend
 a hidden motor strength its latent learned whether the pole hung or spun, which the state
 already says, and nothing of the strength). No gradient flows from the GRU into the base.
 
-Loss: the negative ELBO per real step, ``sum_t [NLL(s_{t+1}) + beta KL(q(z_t) || p(z_t |
-s_t, a_t, c))] + beta KL(q(c) || N(0, I))`` over the real steps of the batch (``beta = 1``:
-the ELBO itself, from the first step), plus the base model's NLL. In training, each NLL is
-beta-NLL weighted (`RVAEConfig.nll_beta`), so that the mean of every dim is fit, not only
-of the sharpest; validation scores the plain ELBO.
+Loss: the negative ELBO per real step, ``sum_t [NLL(s_{t+1}) + beta KL(q(z_t) || N(0, I))] +
+beta KL(q(c) || N(0, I))`` over the real steps of the batch (``beta = 1``: the ELBO itself,
+from the first step), plus the base model's NLL, plus the step prior's fit ``KL(q(z_t) ||
+p(z_t | s_t, a_t, c))`` with ``q`` and ``c`` held fixed, which trains the prior only. In
+training, each NLL is beta-NLL weighted (`RVAEConfig.nll_beta`), so that the mean of every
+dim is fit, not only of the sharpest; validation scores the plain ELBO.
 
 Why this form and not the paper's (``"rvae-paper"``, `models/rvae_paper.py`), whose next
 state comes from a decoder GRU fed a fresh ``z_t`` at every step:
@@ -57,7 +58,10 @@ state comes from a decoder GRU fed a fresh ``z_t`` at every step:
   the state (a link of the Pusher's arm hitting the ball): drawn from ``N(0, I)`` at forecast
   time, that set the ball moving where no arm was, and forecasts pushed it onto the target
   far more often than the re-runs did (README, "The world models"); the learned prior gives
-  such a kick only where the state makes one likely. Through
+  such a kick only where the state makes one likely. It is fit to the posterior without
+  pulling on it, so the posterior is kept near ``N(0, I)`` as before: trained as one
+  ELBO with it, the pair drifted together, and on InvertedPendulum-v5's 5-step episodes one
+  training seed's validation loss swung until early stopping kept an undertrained model. Through
   the MLP it can bend as the dynamics do; a linear form, ``mu + W z_t`` integrated out
   exactly, fit the data better and forecast worse (README, "The world models"). It has one
   dimension: at forecast time ``z_t`` comes from ``N(0, I)``, not from the posterior that saw
@@ -133,9 +137,9 @@ class RVAEConfig:
     motion stayed so far off that forecasts of a controller that mostly reaches the target
     said it almost never does (README, "The world models")."""
     step_prior: bool = True
-    """Draw ``z_t`` from a learned prior ``p(z_t | s_t, a_t, c)``, an MLP that the KL trains
-    beside the posterior and that starts as ``N(0, I)`` (False: ``N(0, I)``, competency
-    0.5)."""
+    """Draw ``z_t`` from a learned prior ``p(z_t | s_t, a_t, c)``: an MLP that starts as
+    ``N(0, I)`` and is fit to the training steps' posteriors by ``KL(q || p)`` with ``q``
+    held fixed (False: from ``N(0, I)``, competency 0.5)."""
     residual_clip: float = 2.0
     """The residuals the inference GRU reads are clipped to this many of the base's stds
     (0: not clipped, competency 0.5). A hidden factor fixed through an episode shows in
@@ -357,13 +361,15 @@ class RecurrentVAE(WorldModel):
                 reparameterise(*first, generator)[:, None],
             )  # [Bt, T, C]
         z = x.new_zeros(Bt, T, 0)
+        prior_fit = x.new_zeros(())
         if self.step_posterior is not None:
             mu, log_std = self.step_posterior(torch.cat([xd, c], -1)).chunk(2, -1)
-            prior = None
-            if self.step_prior is not None:
-                prior = self._step_prior(x, c)
-            kl = kl + masked_mean(gaussian_kl(mu, log_std, prior), batch.mask)
+            kl = kl + masked_mean(gaussian_kl(mu, log_std), batch.mask)
             z = reparameterise(mu, log_std, generator)  # [Bt, T, Z]
+            if self.step_prior is not None:  # fit to the posterior, and only that
+                prior = self._step_prior(x, c.detach())
+                fit = gaussian_kl(mu.detach(), log_std.detach(), prior)
+                prior_fit = masked_mean(fit, batch.mask)
         mean, std = gaussian_head(self.decoder(torch.cat([x, c, z], -1)), self.config.min_std)
         d = xd[..., x.shape[-1] :]
         nll = self._nll(d, mean, std, batch.mask)
@@ -371,4 +377,4 @@ class RecurrentVAE(WorldModel):
         loss = nll + beta * kl
         if base is not None:  # the base learns on its own loss only
             loss = loss + self._nll(d, *base, batch.mask)
-        return loss, {"nll": nll.item(), "kl": kl.item(), "beta": beta}
+        return loss + prior_fit, {"nll": nll.item(), "kl": kl.item(), "beta": beta}
