@@ -348,7 +348,8 @@ def assessment_lines(
 ) -> list[str]:
     """What `competency assess` says of one instance's forecasts: the statement (with the
     ensemble's spread), a low-trust warning where the forecasts leave the model's training
-    data, each outcome's spread and the self-confidence against each standard."""
+    data or the ensemble's members disagree, each outcome's spread and the self-confidence
+    against each standard."""
     lines = [str(statements(fc, task.success)[0])]
     warning = warning_for(model, fc, task.dt, criterion=task.success)
     lines += [warning] if warning else []
