@@ -53,20 +53,21 @@ state comes from a decoder GRU fed a fresh ``z_t`` at every step:
 - Where there is no hidden factor, the KL makes the latents worthless to the model and it
   is the probabilistic MLP: a Markovian step does not drift with the forecast's length.
 - ``z_t`` carries noise that moves several state dims together within a step (CartPole's
-  force noise moves both velocities), which a diagonal Gaussian cannot correlate. Its prior
-  is learned because its posterior also carries what the decoder does not see coming from
-  the state (a link of the Pusher's arm hitting the ball): drawn from ``N(0, I)`` at forecast
-  time, that set the ball moving where no arm was, and forecasts pushed it onto the target
-  far more often than the re-runs did (README, "The world models"); the learned prior gives
-  such a kick only where the state makes one likely. It is fit to the posterior without
-  pulling on it, so the posterior is kept near ``N(0, I)`` as before: trained as one
-  ELBO with it, the pair drifted together, and on InvertedPendulum-v5's 5-step episodes one
-  training seed's validation loss swung until early stopping kept an undertrained model. Through
+  force noise moves both velocities), which a diagonal Gaussian cannot correlate. Through
   the MLP it can bend as the dynamics do; a linear form, ``mu + W z_t`` integrated out
   exactly, fit the data better and forecast worse (README, "The world models"). It has one
-  dimension: at forecast time ``z_t`` comes from ``N(0, I)``, not from the posterior that saw
+  dimension: at forecast time ``z_t`` comes from its prior, not from the posterior that saw
   the step's change, and the more dimensions the posterior has, the more it carries that
   the prior does not give back (``RVAEConfig.step_latent``).
+- ``z_t``'s prior is learned because its posterior also carries what the decoder does not
+  see coming from the state (a link of the Pusher's arm hitting the ball): drawn from
+  ``N(0, I)`` at forecast time, that set the ball moving where no arm was, and forecasts
+  pushed it onto the target far more often than the re-runs did (README, "The world
+  models"); the learned prior gives such a kick only where the state makes one likely. It
+  is fit to the posterior without pulling on it, so the posterior is kept near ``N(0, I)``
+  as before: trained as one ELBO with it, the pair drifted together, and on
+  InvertedPendulum-v5's 5-step episodes one training seed's validation loss swung until
+  early stopping kept an undertrained model.
 
 This is the residual structure of the authors' follow-up (arXiv 2302.08669: a probabilistic
 base that carries what it can, a latent for what it cannot), with the episode latent inferred
