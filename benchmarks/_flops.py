@@ -25,6 +25,12 @@ def flop_rate(device: torch.device, n: int = 2048, repeat: int = 20) -> float:
     return 2 * n**3 / best
 
 
+def gru_cell_flops(cell: torch.nn.GRUCell) -> int:
+    """FLOPs of one step of ``cell`` per row: its two matmuls, ``[in] x [in, 3h]`` and
+    ``[h] x [h, 3h]``, at 2 FLOPs a multiply-add (elementwise work not counted)."""
+    return 6 * cell.hidden_size * (cell.input_size + cell.hidden_size)
+
+
 def step_flops(model, s0: torch.Tensor, action_dim: int) -> float:
     """FLOPs of one `WorldModel.step` per row from ``s0 [K, S]``, as torch's FLOP counter
     counts them (its matmuls; elementwise work not counted)."""

@@ -25,7 +25,7 @@ import time
 import torch
 
 import competency as cp
-from _flops import flop_rate, step_flops
+from _flops import flop_rate, gru_cell_flops, step_flops
 from competency.forecast import forecast_rows
 from competency.presets import get_preset
 
@@ -125,7 +125,7 @@ def main() -> None:
     print(f"  raw GRUCell      : {r_gru:12,.0f} cell-steps/s")
     peak = flop_rate(device)
     flops = step_flops(model, s0.to(device), model.action_dim)
-    gru_flops = 6 * hidden * cell.input_size + 6 * hidden * hidden
+    gru_flops = gru_cell_flops(cell)
     print(
         f"  FLOP rate {peak / 1e9:.0f} GFLOP/s: the forecast's model step ({flops:.0f} FLOPs) "
         f"at {r_batched * flops / peak:.2f} of it, the GRUCell at {r_gru * gru_flops / peak:.2f}"

@@ -17,7 +17,7 @@ import time
 import torch
 
 import competency as cp
-from _flops import flop_rate, step_flops
+from _flops import flop_rate, gru_cell_flops, step_flops
 from competency.policies.mpc import CPU_ROWS, GPU_ROWS, MPCConfig, MPCPolicy
 from competency.presets import get_preset
 
@@ -94,7 +94,7 @@ def main() -> None:
     best_k = max(args.problems)
     peak = flop_rate(device)
     flops = step_flops(model, torch.as_tensor(data.obs[:, 0]).to(device), model.action_dim)
-    gru_flops = 6 * cell.hidden_size * (cell.input_size + cell.hidden_size)
+    gru_flops = gru_cell_flops(cell)
     best = results[best_k]["model_steps_per_s"]
     print(f"raw GRUCell at {rows} rows: {gru:12,.0f} cell-steps/s")
     print(
