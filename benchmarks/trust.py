@@ -8,7 +8,8 @@ drawn uniformly within ``--scale`` times the largest the data hold ("out", most 
 beyond anything in the data). Each instance's true probability
 comes from R real re-runs from its state; a forecast *misses* where its probability is more
 than ``--miss`` from the re-runs' frequency. Per model of ``--models`` (an ensemble is
-``<kind>-x<E>``) it prints the AUROC of `competency.trust.trust`'s score (how far the
+``<kind>-x<E>``) it prints the AUROC, with its bootstrap 95% interval, of
+`competency.trust.trust`'s score (how far the
 forecasts leave the data) for picking out the misses, per set and on both together, and
 for an ensemble also that of the members' disagreement (the epistemic std of p) and of the
 two ranks' mean, and how many instances the low-trust warning flags (the forecast leaves
@@ -39,6 +40,22 @@ from competency.trust import trust
 def auroc(score: np.ndarray, miss: np.ndarray) -> float | None:
     """AUROC of ``score`` for ``miss``; None where one class is empty."""
     return float(roc_auc_score(miss, score)) if 0 < miss.sum() < len(miss) else None
+
+
+def auroc_interval(score: np.ndarray, miss: np.ndarray, n: int = 1000) -> list[float] | None:
+    """Bootstrap 95% interval of `auroc` over the instances (resamples with one class empty
+    are skipped): on a few misses the AUROC alone says little."""
+    if auroc(score, miss) is None:
+        return None
+    rng = np.random.default_rng(0)
+    idx = rng.integers(len(miss), size=(n, len(miss)))
+    values = [a for i in idx if (a := auroc(score[i], miss[i])) is not None]
+    return [float(v) for v in np.quantile(values, [0.025, 0.975])]
+
+
+def _cell(value: float | None, ci: list[float] | None) -> str:
+    """An AUROC and its interval as printed: ``0.932 [0.90-0.96]``, ``-`` for none."""
+    return "-" if value is None or ci is None else f"{value:.3f} [{ci[0]:.2f}-{ci[1]:.2f}]"
 
 
 def main() -> None:
@@ -117,10 +134,11 @@ def main() -> None:
             # the warning as a user sees it: how many it flags, and how many misses among them
             row[key].update(low=int(s["low"].sum()), low_misses=int((s["low"] & s["miss"]).sum()))
             row[key].update({k: auroc(s[k], s["miss"]) for k in kinds})
+            row[key].update({f"{k}_ci": auroc_interval(s[k], s["miss"]) for k in kinds})
         result["models"][name] = row
         print(f"{name} ({time.perf_counter() - t1:.0f} s): AUROC for |p - p_true| > {args.miss}")
         for key, r in row.items():
-            cells = "  ".join(f"{k} {'-' if r[k] is None else format(r[k], '.3f')}" for k in kinds)
+            cells = "  ".join(f"{k} {_cell(r[k], r[k + '_ci'])}" for k in kinds)
             flags = f"low trust on {r['low']} ({r['low_misses']} of them misses)"
             print(f"  {key:>4}: {r['misses']:>3} misses of {r['n']:>3}  {cells}  {flags}")
     line = json.dumps(result)

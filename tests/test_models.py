@@ -57,6 +57,17 @@ def test_the_rvae_decoder_noise_follows_the_state():
     elsewhere: its std is a function of the step's state and action (models/rvae.py). Under
     beta-NLL, whose weight on a term falls with its std, the noiseless side's std shrinks
     towards 0 more slowly: after 30 epochs it is about a tenth of the noisy side's."""
+    m = _contact_model(still=False)
+    s0 = torch.tensor([[0.5, 0.0], [-0.5, 0.0]]).repeat(100, 1)
+    with torch.no_grad():
+        _, nxt = m.step(m.init_state(s0), torch.zeros(200, 1), torch.Generator().manual_seed(0))
+    noisy, quiet = nxt[:, 1].reshape(100, 2).std(0).tolist()
+    assert 0.15 < noisy < 0.6 and quiet < noisy / 5
+
+
+def _contact_data() -> cp.Trajectories:
+    """Dim 1 (a ball) moves by N(0, 0.3^2) while dim 0 (an arm, clipped to [-1, 1]) is
+    positive, and otherwise stays exactly where it is: on about half the steps."""
     rng = np.random.default_rng(0)
     E, T = 300, 10
     obs = np.zeros((E, T + 1, 2), np.float32)
@@ -67,15 +78,44 @@ def test_the_rvae_decoder_noise_follows_the_state():
         obs[:, t + 1, 0] = np.clip(x + 0.5 * actions[:, t, 0], -1, 1)  # crosses 0 often
         obs[:, t + 1, 1] = obs[:, t, 1] + np.where(x > 0, 0.3, 0.0) * rng.standard_normal(E)
     meta = {"env_id": "synthetic", "action_low": [-1.0], "action_high": [1.0]}
-    data = cp.Trajectories(obs, actions, np.full(E, T), meta)
+    return cp.Trajectories(obs, actions, np.full(E, T), meta)
+
+
+def _contact_model(still: bool) -> cp.models.RecurrentVAE:
+    data = _contact_data()
     config = cp.models.RVAEConfig(hidden=32, layers=2, episode_latent=2, step_latent=2)
-    m = cp.make_model("rvae", data, config, seed=0)
+    m = cp.make_model("rvae", data, replace(config, still=still), seed=0)
     cp.train(m, data, cp.models.TrainConfig(epochs=30, batch_size=16, patience=30), progress=False)
-    s0 = torch.tensor([[0.5, 0.0], [-0.5, 0.0]]).repeat(100, 1)
+    return m
+
+
+def test_the_data_name_the_dims_that_stand_still(data):
+    """`ModelInfo.still`: the dims whose change is nil on at least 5% of the real steps."""
+    from competency.models.base import ModelInfo
+
+    # the ball lies still on half the steps, the arm at its clip on 6%
+    assert ModelInfo.from_data(_contact_data()).still == (0, 1)
+    assert ModelInfo.from_data(data).still == ()  # CartPole never stands still
+
+
+def test_the_rvae_forecasts_a_still_dim_exactly_still_where_the_data_do():
+    """Where the ball lies still in the data it stays exactly put in the RVAE's forecasts,
+    and where it moves it moves as before; with ``still=False`` it never stays exactly put."""
+    m = _contact_model(still=True)
+    assert m.info.still == (0, 1) and m.decoder[-1].out_features == 2 * 2 + 2
+    s0 = torch.tensor([[0.5, 0.0], [-0.5, 0.0]]).repeat(200, 1)
     with torch.no_grad():
-        _, nxt = m.step(m.init_state(s0), torch.zeros(200, 1), torch.Generator().manual_seed(0))
-    noisy, quiet = nxt[:, 1].reshape(100, 2).std(0).tolist()
-    assert 0.15 < noisy < 0.6 and quiet < noisy / 5
+        _, nxt = m.step(m.init_state(s0), torch.zeros(400, 1), torch.Generator().manual_seed(0))
+        _, mode = m.step(m.init_state(s0[:2]), torch.zeros(2, 1), None)
+    put = (nxt[:, 1] == 0).reshape(200, 2).float().mean(0)
+    assert put[1] > 0.95 and put[0] < 0.1  # still where the arm is away, moving where not
+    assert 0.15 < nxt[0::2, 1].std() < 0.6
+    assert mode[1, 1] == 0 and mode[0, 1] != 0  # the deterministic mode takes the likelier
+    old = _contact_model(still=False)
+    assert old.decoder[-1].out_features == 2 * 2
+    with torch.no_grad():
+        _, nxt = old.step(old.init_state(s0), torch.zeros(400, 1), torch.Generator().manual_seed(0))
+    assert (nxt[:, 1] == 0).sum() == 0
 
 
 def test_an_unknown_decoder_std_form_of_the_paper_rvae_is_one_line():
@@ -275,13 +315,20 @@ def test_checkpoint_of_another_format_version_is_refused(trained, tmp_path):
 
 
 def test_an_rvae_checkpoint_of_competency_0_2_loads_as_the_model_it_holds(data, tiny, tmp_path):
-    """0.2 wrote no ``residual``, ``split``, ``nll_beta``, ``step_prior`` or ``residual_clip``
-    setting: its rvae read the raw steps of the two halves of an episode, trained on the
-    plain NLL, drew ``z_t`` from N(0, I), and loads so."""
+    """0.2 wrote no ``residual``, ``split``, ``nll_beta``, ``step_prior``, ``residual_clip``
+    or ``still`` setting: its rvae read the raw steps of the two halves of an episode,
+    trained on the plain NLL, drew ``z_t`` from N(0, I), and loads so."""
     from safetensors import safe_open
     from safetensors.torch import save_file
 
-    then = dict(residual=False, split="halves", nll_beta=0.0, step_prior=False, residual_clip=0.0)
+    then = dict(
+        residual=False,
+        split="halves",
+        nll_beta=0.0,
+        step_prior=False,
+        residual_clip=0.0,
+        still=False,
+    )
     old = cp.make_model("rvae", data, replace(tiny.rvae, **then), seed=0)
     path = old.save(tmp_path / "m.pt")
     with safe_open(str(path), framework="pt") as f:
@@ -296,6 +343,28 @@ def test_an_rvae_checkpoint_of_competency_0_2_loads_as_the_model_it_holds(data, 
     a = torch.zeros(5, 1)
     want = old.step(old.init_state(s0), a, None)[1]
     torch.testing.assert_close(loaded.step(loaded.init_state(s0), a, None)[1], want)
+
+
+def test_an_rvae_checkpoint_of_competency_0_6_loads_without_still_dims(tmp_path):
+    """0.6 recorded no still dims and had no still setting: on data with a still dim its
+    checkpoint loads as the Gaussian-only model it holds, and steps as it did."""
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    data = _contact_data()
+    config = cp.models.RVAEConfig(hidden=16, layers=2, episode_latent=2, step_latent=1)
+    old = cp.make_model("rvae", data, replace(config, still=False), seed=0)
+    path = old.save(tmp_path / "m.pt")
+    with safe_open(str(path), framework="pt") as f:
+        header = json.loads(f.metadata()["competency"])
+        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
+    del header["config"]["still"], header["info"]["still"]
+    save_file(tensors, str(tmp_path / "old.pt"), metadata={"competency": json.dumps(header)})
+    loaded = cp.load_model(tmp_path / "old.pt")
+    assert loaded.config.still is False and loaded.info.still == ()
+    s0 = torch.tensor([[0.5, 0.0], [-0.5, 0.0]])
+    want = old.step(old.init_state(s0), torch.zeros(2, 1), None)[1]
+    torch.testing.assert_close(loaded.step(loaded.init_state(s0), torch.zeros(2, 1), None)[1], want)
 
 
 def test_unknown_kind_and_setting_are_named(data):

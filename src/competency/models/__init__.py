@@ -160,6 +160,7 @@ def load_model(
                 **info_d,
                 "action_low": tuple(info_d["action_low"]),
                 "action_high": tuple(info_d["action_high"]),
+                "still": tuple(info_d.get("still", ())),
             }
         )
         config = cls.Config(**{**cls.saved_defaults, **header["config"]})

@@ -85,6 +85,19 @@ class Normaliser(nn.Module):
         return s + delta * self.d_std + self.d_mean
 
 
+STILL_TOL = 1e-5
+"""A state dim stands still in a step where it changes by at most this fraction of its
+changes' std over the training data (a ball at rest moves by float rounding only)."""
+STILL_SHARE = 0.05
+"""A state dim that stands still on at least this share of the training steps is one the
+data show at rest (`ModelInfo.still`)."""
+
+
+def still_steps(s: Tensor, s_next: Tensor, d_std: Tensor) -> Tensor:
+    """``[..., S]`` True where a dim stands still from ``s`` to ``s_next`` (`STILL_TOL`)."""
+    return (s_next - s).abs() <= STILL_TOL * d_std
+
+
 @dataclass(frozen=True)
 class ModelInfo:
     """What a model was trained on; recorded in its checkpoint and checked on use."""
@@ -95,11 +108,19 @@ class ModelInfo:
     action_low: tuple[float, ...]
     action_high: tuple[float, ...]
     variant: str | None = None
+    still: tuple[int, ...] = ()
+    """The state dims the training data show standing still on at least `STILL_SHARE` of
+    their steps (a ball at rest, a joint held at its limit; none before competency 0.7)."""
 
     @classmethod
     def from_data(cls, data: Trajectories) -> ModelInfo:
         m = data.meta
         A = data.action_dim
+        T = data.obs.shape[1] - 1
+        real = np.arange(T)[None, :] < data.lengths[:, None]  # [E, T]
+        d = (data.obs[:, 1:] - data.obs[:, :-1])[real]  # [steps, S]
+        still = np.abs(d) <= STILL_TOL * np.maximum(d.std(0), 1e-6) if len(d) else d > 0
+        share = still.mean(0) if len(d) else np.zeros(data.state_dim)
         return cls(
             env_id=str(m.get("env_id", "unknown")),
             state_dim=data.state_dim,
@@ -107,6 +128,7 @@ class ModelInfo:
             action_low=tuple(m.get("action_low", [-np.inf] * A)),
             action_high=tuple(m.get("action_high", [np.inf] * A)),
             variant=m.get("variant"),
+            still=tuple(int(i) for i in np.flatnonzero(share >= STILL_SHARE)),
         )
 
 

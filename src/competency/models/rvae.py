@@ -4,14 +4,17 @@ model cannot carry.
 
 Generative network (what forecasts run):
 
-- an **episode latent** ``c ~ N(0, I)``, drawn once per trajectory (in `init_state`) and
+- an **episode latent** ``c``, drawn once per trajectory (in `init_state`) from the
+  episode prior, the training episodes' own posteriors (`RecurrentVAE.fit_prior`), and
   held for all its steps;
 - a **step latent** ``z_t ~ p(z_t | s_t, a_t, c)``, drawn at every step from a learned
   Gaussian prior (the conditional VAE's prior of Sohn et al., NeurIPS 2015), an MLP fit to
   the posteriors of the training steps;
 - ``p(s_{t+1} | s_t, a_t, c, z_t)``, a diagonal Gaussian over the normalised change of state
   whose mean and std are one MLP of ``[s_t, a_t, c, z_t]``, as wide and deep as the
-  probabilistic MLP's (`MLPConfig`).
+  probabilistic MLP's (`MLPConfig`); for each dim the data show standing still
+  (`ModelInfo.still`), the same MLP also gives the probability that it does not change at
+  all, and a forecast draws whether it stays put before the Gaussian moves it.
 
 Inference network (training only): a GRU reads ``[s_t, a_t, s_{t+1} - s_t]`` and the step's
 residual against a Markovian base model (below) over one part of an episode (its even steps),
@@ -37,9 +40,11 @@ already says, and nothing of the strength). No gradient flows from the GRU into 
 Loss: the negative ELBO per real step, ``sum_t [NLL(s_{t+1}) + beta KL(q(z_t) || N(0, I))] +
 beta KL(q(c) || N(0, I))`` over the real steps of the batch (``beta = 1``: the ELBO itself,
 from the first step), plus the base model's NLL, plus the step prior's fit ``KL(q(z_t) ||
-p(z_t | s_t, a_t, c))`` with ``q`` and ``c`` held fixed, which trains the prior only. In
-training, each NLL is beta-NLL weighted (`RVAEConfig.nll_beta`), so that the mean of every
-dim is fit, not only of the sharpest; validation scores the plain ELBO.
+p(z_t | s_t, a_t, c))`` with ``q`` and ``c`` held fixed, which trains the prior only. A
+still dim's NLL is that of whether it stayed put (a Bernoulli) plus, where it moved, its
+Gaussian's. In training, each Gaussian NLL is beta-NLL weighted (`RVAEConfig.nll_beta`), so
+that the mean of every dim is fit, not only of the sharpest; validation scores the plain
+ELBO.
 
 Why this form and not the paper's (``"rvae-paper"``, `models/rvae_paper.py`), whose next
 state comes from a decoder GRU fed a fresh ``z_t`` at every step:
@@ -69,6 +74,11 @@ state comes from a decoder GRU fed a fresh ``z_t`` at every step:
   InvertedPendulum-v5's 5-step episodes one training seed's validation loss swung until
   early stopping kept an undertrained model.
 
+- A dim that stands exactly still most of the time and now and then moves a lot (a ball
+  at rest until the arm hits it) is a spike and a spread, which one Gaussian covers with a
+  spread everywhere: forecast balls crept where real ones lay still, drifted onto the
+  target and counted as pushed there. The probability of staying put is the spike.
+
 This is the residual structure of the authors' follow-up (arXiv 2302.08669: a probabilistic
 base that carries what it can, a latent for what it cannot), with the episode latent inferred
 by a recurrent network from the history.
@@ -81,6 +91,7 @@ from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from competency.errors import InputError
 from competency.models._nn import (
@@ -92,7 +103,7 @@ from competency.models._nn import (
     mlp,
     reparameterise,
 )
-from competency.models.base import Batch, ModelInfo, WorldModel
+from competency.models.base import Batch, ModelInfo, WorldModel, still_steps
 
 SPLITS = ("halves", "interleaved")
 """The ways `RVAEConfig.split` can split an episode."""
@@ -146,6 +157,14 @@ class RVAEConfig:
     (0: not clipped, competency 0.5). A hidden factor fixed through an episode shows in
     every step's residual, a contact in a few large ones, which unclipped can outweigh the
     rest of the part (README, "The world models", for what it changed)."""
+    still: bool = True
+    """The state dims the data show standing still (`ModelInfo.still`: a ball at rest, a
+    joint held at its limit) get, beside the Gaussian of their change, the probability that
+    they do not change at all; a forecast draws whether each stays put (False: the Gaussian
+    alone, competency 0.6). A Gaussian of a change that is exactly zero most of the time
+    and now and then large spreads over both: on the Pusher, forecast balls crept at 1-10
+    cm/s on most steps where real balls lay still, drifted onto the target, and were
+    counted there (README, "The world models")."""
     residual: bool = True
     """The inference GRU also reads each step's residual against a Markovian base model
     trained beside the decoder, ``r = (s_{t+1} - s_t - mu(s_t, a_t)) / sigma(s_t, a_t)``
@@ -196,6 +215,7 @@ class RecurrentVAE(WorldModel):
         "nll_beta": 0.0,
         "step_prior": False,
         "residual_clip": 0.0,
+        "still": False,
     }
 
     def __init__(self, info: ModelInfo, config: RVAEConfig | None = None):
@@ -208,7 +228,13 @@ class RecurrentVAE(WorldModel):
             config.step_latent,
             config.encoder,
         )
-        self.decoder = mlp(S + A + C + Z, config.hidden, 2 * S, config.layers)
+        still = list(info.still) if config.still else []
+        self.decoder = mlp(S + A + C + Z, config.hidden, 2 * S + len(still), config.layers)
+        # [n, S] one-hot rows picking the still dims out of a state (not saved: the info
+        # holds them)
+        pick = torch.zeros(len(still), S)
+        pick[torch.arange(len(still)), still] = 1.0
+        self.register_buffer("still_pick", pick, persistent=False)
         # the base serves only the inference of c: without an episode latent it is not made
         residual = config.residual and C > 0
         self.base = mlp(S + A, config.hidden, 2 * S, config.layers) if residual else None
@@ -264,12 +290,27 @@ class RecurrentVAE(WorldModel):
             z = x.new_zeros(K, Z)
         else:
             z = torch.randn(K, Z, generator=generator, device=a.device)
-        raw = self.decoder(torch.cat([x, state.c, z], -1))
-        mean, std = gaussian_head(raw, self.config.min_std)
+        mean, std, still = self._decode(torch.cat([x, state.c, z], -1))
         if generator is not None:
             mean = mean + std * torch.randn(mean.shape, generator=generator, device=a.device)
         s_next = self.norm.next_state(state.s, mean)
+        if still is not None:
+            p = torch.sigmoid(still)  # [K, n]
+            if generator is None:  # deterministic mode: the likelier
+                put = p > 0.5
+            else:
+                put = torch.rand(p.shape, generator=generator, device=a.device) < p
+            stay = (put.to(p.dtype) @ self.still_pick) > 0.5  # [K, S]
+            s_next = torch.where(stay, state.s, s_next)
         return LatentState(state.c, s_next), s_next
+
+    def _decode(self, inputs: Tensor) -> tuple[Tensor, Tensor, Tensor | None]:
+        """The decoder's mean and std of the normalised change ``[..., S]`` each, and the
+        logits that each still dim stays put ``[..., n]`` (None without still dims)."""
+        S = self.info.state_dim
+        raw = self.decoder(inputs)
+        mean, std = gaussian_head(raw[..., : 2 * S], self.config.min_std)
+        return mean, std, raw[..., 2 * S :] if len(self.still_pick) else None
 
     def _step_prior(self, x: Tensor, c: Tensor) -> tuple[Tensor, Tensor]:
         """The learned prior's mean and log std of ``z_t``, bounded (`PRIOR_MEAN`,
@@ -290,12 +331,28 @@ class RecurrentVAE(WorldModel):
         x = self.norm.inputs(s, batch.actions)
         return x, torch.cat([x, self.norm.delta(s, s_next)], -1), batch.mask.sum(1)
 
-    def _nll(self, d: Tensor, mean: Tensor, std: Tensor, mask: Tensor) -> Tensor:
-        """Mean NLL per real step of the changes ``d [Bt, T, S]``; beta-NLL weighted in
-        training (`RVAEConfig.nll_beta`), plain in eval mode (validation)."""
+    def _nll(
+        self, d: Tensor, mean: Tensor, std: Tensor, mask: Tensor, moved: Tensor | None = None
+    ) -> Tensor:
+        """Mean NLL per real step of the changes ``d [Bt, T, S]``, of the dims that moved
+        where ``moved [Bt, T, S]`` is given; beta-NLL weighted in training
+        (`RVAEConfig.nll_beta`), plain in eval mode (validation)."""
         beta = self.config.nll_beta
         weight = beta_nll_weight(std, beta, mask) if self.training and beta > 0 else None
+        if moved is not None:
+            weight = moved if weight is None else weight * moved
         return masked_mean(gaussian_nll(d, mean, std, weight), mask)
+
+    def _still_nll(self, batch: Batch, logits: Tensor) -> tuple[Tensor, Tensor]:
+        """The mean NLL per real step of whether each still dim stayed put, from its
+        ``logits [Bt, T, n]``, and ``[Bt, T, S]`` 1 where a dim moved (0: a still dim that
+        stayed put, whose change the Gaussian does not explain)."""
+        s, s_next = batch.obs[:, :-1], batch.obs[:, 1:]
+        pick = self.still_pick
+        idx = pick.argmax(-1)
+        stayed = still_steps(s[..., idx], s_next[..., idx], self.norm.d_std[idx]).to(s.dtype)
+        nll = F.binary_cross_entropy_with_logits(logits, stayed, reduction="none").sum(-1)
+        return masked_mean(nll, batch.mask), 1.0 - stayed @ pick
 
     def _features(self, x: Tensor, xd: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor] | None]:
         """The inference GRU's inputs ``[Bt, T, F]`` and the base model's mean and std
@@ -371,9 +428,13 @@ class RecurrentVAE(WorldModel):
                 prior = self._step_prior(x, c.detach())
                 fit = gaussian_kl(mu.detach(), log_std.detach(), prior)
                 prior_fit = masked_mean(fit, batch.mask)
-        mean, std = gaussian_head(self.decoder(torch.cat([x, c, z], -1)), self.config.min_std)
+        mean, std, still = self._decode(torch.cat([x, c, z], -1))
         d = xd[..., x.shape[-1] :]
-        nll = self._nll(d, mean, std, batch.mask)
+        if still is None:
+            nll = self._nll(d, mean, std, batch.mask)
+        else:
+            nll_still, moved = self._still_nll(batch, still)
+            nll = self._nll(d, mean, std, batch.mask, moved) + nll_still
         beta = self.beta(anneal)
         loss = nll + beta * kl
         if base is not None:  # the base learns on its own loss only
