@@ -345,6 +345,27 @@ def test_an_rvae_checkpoint_of_competency_0_2_loads_as_the_model_it_holds(data, 
     torch.testing.assert_close(loaded.step(loaded.init_state(s0), a, None)[1], want)
 
 
+def test_an_ensemble_with_still_dims_draws_them_per_member_and_reloads_the_same(tmp_path):
+    """The still draws run inside the ensemble's vmapped step, and a saved ensemble (whose
+    still dims are in its info, not its tensors) forecasts exactly as before it was saved."""
+    data = _contact_data()
+    config = cp.models.RVAEConfig(hidden=16, layers=2, episode_latent=2, step_latent=1)
+    m = cp.make_model("rvae-x2", data, config)
+    cp.train(m, data, cp.models.TrainConfig(epochs=1, batch_size=16), progress=False)
+    s0 = torch.tensor([[0.5, 0.0], [-0.5, 0.0]]).repeat(50, 1)
+
+    def one_step(model):
+        g = torch.Generator().manual_seed(0)
+        with torch.no_grad():
+            return model.step(model.init_state(s0, g), torch.zeros(100, 1), g)[1]
+
+    want = one_step(m)
+    assert 0 < (want[:, 1] == 0).sum() < 100  # some stay put, some move
+    loaded = cp.load_model(m.save(tmp_path / "e.pt"))
+    assert loaded.members[0].info.still == (0, 1)
+    torch.testing.assert_close(one_step(loaded), want, rtol=0, atol=0)
+
+
 def test_an_rvae_checkpoint_of_competency_0_6_loads_without_still_dims(tmp_path):
     """0.6 recorded no still dims and had no still setting: on data with a still dim its
     checkpoint loads as the Gaussian-only model it holds, and steps as it did."""
