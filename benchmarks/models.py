@@ -961,8 +961,16 @@ def merge(paths: Sequence[Path]) -> dict[str, Any]:
             raise SystemExit(f"--merge: row {row['name']} has another ground truth in two runs")
         else:  # another training seed of the same row
             same["runs"] += row["runs"]
+    versions = {r["machine"]["competency"] for r in runs}
+    machine = dict(first["machine"])
+    if len(versions) > 1:  # say which rows each version ran
+        machine["competency"] = ", ".join(
+            f"{r['machine']['competency']} ({', '.join(row['name'] for row in r['rows'])})"
+            for r in runs
+        )
     return {
         **first,
+        "machine": machine,
         "command": " ; ".join(r["command"] for r in runs),
         "rows": list(rows.values()),
         "seeds": sorted({seed for r in runs for seed in r["seeds"]}),
