@@ -73,7 +73,6 @@ state comes from a decoder GRU fed a fresh ``z_t`` at every step:
   as before: trained as one ELBO with it, the pair drifted together, and on
   InvertedPendulum-v5's 5-step episodes one training seed's validation loss swung until
   early stopping kept an undertrained model.
-
 - A dim that stands exactly still most of the time and now and then moves a lot (a ball
   at rest until the arm hits it) is a spike and a spread, which one Gaussian covers with a
   spread everywhere: forecast balls crept where real ones lay still, drifted onto the
