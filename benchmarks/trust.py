@@ -50,7 +50,7 @@ def auroc_interval(score: np.ndarray, miss: np.ndarray, n: int = 1000) -> list[f
     rng = np.random.default_rng(0)
     idx = rng.integers(len(miss), size=(n, len(miss)))
     values = [a for i in idx if (a := auroc(score[i], miss[i])) is not None]
-    return [float(v) for v in np.quantile(values, [0.025, 0.975])]
+    return [float(v) for v in np.quantile(values, [0.025, 0.975])] if values else None
 
 
 def _cell(value: float | None, ci: list[float] | None) -> str:
@@ -127,7 +127,7 @@ def main() -> None:
         both = {k: np.concatenate([scores["in"][k], scores["out"][k]]) for k in scores["in"]}
         scores["both"] = both
         kinds = ["trust"] + (["disagreement", "combined"] if fc.members is not None else [])
-        row: dict[str, dict[str, float | int | None]] = {}
+        row: dict[str, dict[str, float | int | list[float] | None]] = {}
         for key, s in scores.items():
             s["combined"] = rankdata(s["trust"]) + rankdata(s["disagreement"])
             row[key] = {"misses": int(s["miss"].sum()), "n": len(s["miss"])}

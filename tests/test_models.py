@@ -98,6 +98,61 @@ def test_the_data_name_the_dims_that_stand_still(data):
     assert ModelInfo.from_data(data).still == ()  # CartPole never stands still
 
 
+def test_the_still_share_counts_real_steps_only():
+    """An episode that ended early is padded with its last observation, which would look
+    still: the padding does not count."""
+    from competency.models.base import ModelInfo
+
+    rng = np.random.default_rng(0)
+    E, T = 40, 10
+    obs = rng.standard_normal((E, T + 1, 2)).astype(np.float32)
+    lengths = np.full(E, T)
+    lengths[:20] = 2  # half the episodes end after 2 steps, padded for the other 8
+    for e in range(20):
+        obs[e, 3:] = obs[e, 2]
+    meta = {"env_id": "synthetic", "action_low": [-1.0], "action_high": [1.0]}
+    data = cp.Trajectories(obs, np.zeros((E, T, 1), np.float32), lengths, meta)
+    assert ModelInfo.from_data(data).still == ()  # 160 padded steps of 400 are not still ones
+
+
+def test_still_dims_are_checked_and_a_bad_checkpoint_is_one_line(tmp_path):
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    from competency.models.base import ModelInfo
+
+    for bad in ((5,), (1, 1), (1, 0), (-1,)):
+        with pytest.raises(cp.InputError, match="still dims must be distinct state dims"):
+            ModelInfo("synthetic", 2, 1, (-1.0,), (1.0,), still=bad)
+    m = _contact_model(still=True)
+    with safe_open(str(m.save(tmp_path / "m.pt")), framework="pt") as f:
+        header = json.loads(f.metadata()["competency"])
+        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
+    header["info"]["still"] = [5]
+    save_file(tensors, str(tmp_path / "bad.pt"), metadata={"competency": json.dumps(header)})
+    with pytest.raises(cp.FileFormatError, match="bad.pt does not match a rvae model: still"):
+        cp.load_model(tmp_path / "bad.pt")
+
+
+def test_without_still_dims_the_still_setting_changes_nothing(data, tiny):
+    """On data where no dim stands still (CartPole) ``still=True`` is the 0.6 model bit for
+    bit: the same weights after training, the same loss and the same forecasts."""
+
+    def run(still):
+        m = cp.make_model("rvae", data, replace(tiny.rvae, still=still), seed=0)
+        cp.train(m, data, tiny.train, epochs=2, seed=0, progress=False)
+        batch = Batch(torch.as_tensor(data.obs), torch.as_tensor(data.actions), torch.ones(48, 20))
+        loss = m.loss(batch, 1.0, torch.Generator().manual_seed(0))[0]
+        g = torch.Generator().manual_seed(0)
+        st = m.init_state(torch.as_tensor(data.obs[:5, 0]), g)
+        for _ in range(5):
+            st, s = m.step(st, torch.zeros(5, 1), g)
+        return torch.cat([p.flatten() for p in m.parameters()]), loss, s
+
+    for new, old in zip(run(True), run(False), strict=True):
+        torch.testing.assert_close(new, old, rtol=0, atol=0)
+
+
 def test_the_rvae_forecasts_a_still_dim_exactly_still_where_the_data_do():
     """Where the ball lies still in the data it stays exactly put in the RVAE's forecasts,
     and where it moves it moves as before; with ``still=False`` it never stays exactly put."""

@@ -119,6 +119,13 @@ def test_merged_runs_make_one_table_with_every_rows_verdict(suite, run, tmp_path
     text = (tmp_path / "m.md").read_text()
     targets = text[text.index("## Targets") : text.index("## Paper variants")]
     assert targets.count("| pendulum-strength | 0 | yes |") == 2
+    assert f"competency {result['machine']['competency']}\n" in text  # one version: as is
+    other = tmp_path / "b.json"
+    other.write_text(json.dumps({**result, "machine": {**result["machine"], "competency": "9.9"}}))
+    suite.main(["--merge", f"{path},{other}", "--out", str(tmp_path / "v.md")])
+    rows = ", ".join(row["name"] for row in result["rows"])
+    version = result["machine"]["competency"]
+    assert f"competency {version} ({rows}), 9.9 ({rows})" in (tmp_path / "v.md").read_text()
     assert "| cartpole-stochastic | 0 | yes |" in targets
     gap, ok = suite.verdict(
         {"rvae": {"brier_reruns": 0.10}, "mlp": {"brier_reruns": 0.12}},

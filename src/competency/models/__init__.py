@@ -173,7 +173,7 @@ def load_model(
             model = cls(info, config)
         make_room_for_support(model, tensors)
         model.load_state_dict(tensors)
-    except (KeyError, TypeError, RuntimeError) as e:
+    except (KeyError, TypeError, RuntimeError, InputError) as e:
         raise FileFormatError(
             f"{path} does not match a {kind} model: {str(e).splitlines()[0]}"
         ) from None

@@ -6,7 +6,8 @@ A world model is steppable, so that Algorithm 1 can interleave it with the polic
 ``loss(batch, anneal, generator) -> (scalar, metrics)``. States in and out are in the env's
 own units; each model normalises inside and predicts the normalised change of state.
 ``step`` with ``generator=None`` is the model's deterministic mode (its mean prediction,
-the latent at the prior's mode), which is how a planner uses any model.
+the latent at the prior's mode; for the RVAE's still dims the likelier of staying put or
+moving, then the mean given that), which is how a planner uses any model.
 """
 
 from __future__ import annotations
@@ -111,6 +112,16 @@ class ModelInfo:
     still: tuple[int, ...] = ()
     """The state dims the training data show standing still on at least `STILL_SHARE` of
     their steps (a ball at rest, a joint held at its limit; none before competency 0.7)."""
+
+    def __post_init__(self) -> None:
+        still = list(self.still)
+        if still != sorted(set(still)) or any(
+            not isinstance(i, int) or not 0 <= i < self.state_dim for i in still
+        ):
+            raise InputError(
+                f"still dims must be distinct state dims in [0, {self.state_dim}) in order, "
+                f"got {still}"
+            )
 
     @classmethod
     def from_data(cls, data: Trajectories) -> ModelInfo:

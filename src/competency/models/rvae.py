@@ -207,7 +207,7 @@ class RecurrentVAE(WorldModel):
     kind = "rvae"
     Config = RVAEConfig
     # what checkpoints of earlier versions were trained with, where they lack the field: 0.2
-    # the first three, 0.3 nll_beta on, 0.5 the last two
+    # the first three, 0.3 nll_beta on, 0.5 step_prior and residual_clip, 0.6 still
     saved_defaults = {
         "residual": False,
         "split": "halves",
@@ -295,7 +295,7 @@ class RecurrentVAE(WorldModel):
         s_next = self.norm.next_state(state.s, mean)
         if still is not None:
             p = torch.sigmoid(still)  # [K, n]
-            if generator is None:  # deterministic mode: the likelier
+            if generator is None:  # deterministic mode: the likelier, then the mean
                 put = p > 0.5
             else:
                 put = torch.rand(p.shape, generator=generator, device=a.device) < p
@@ -339,6 +339,9 @@ class RecurrentVAE(WorldModel):
         beta = self.config.nll_beta
         weight = beta_nll_weight(std, beta, mask) if self.training and beta > 0 else None
         if moved is not None:
+            # the beta-NLL weights are scaled to mean 1 over every real entry, the still
+            # dims' stayed ones too, before those are masked: where dims stay put the
+            # Gaussian term weighs that much less in training (0.7's recipe as measured)
             weight = moved if weight is None else weight * moved
         return masked_mean(gaussian_nll(d, mean, std, weight), mask)
 
