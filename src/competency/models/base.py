@@ -52,6 +52,23 @@ class RecurrentState(NamedTuple):
     s: Tensor
 
 
+STD_FLOOR = 1e-6
+"""The smallest std a normalised dim gets (a dim constant in the data)."""
+
+
+def real_steps(data: Trajectories) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """States ``[steps, S]``, actions ``[steps, A]`` and changes of state ``[steps, S]`` of
+    the real (unpadded) steps of ``data``."""
+    T = data.obs.shape[1] - 1
+    mask = np.arange(T)[None, :] < data.lengths[:, None]  # [E, T]
+    return data.obs[:, :-1][mask], data.actions[mask], (data.obs[:, 1:] - data.obs[:, :-1])[mask]
+
+
+def floored_std(x: np.ndarray) -> np.ndarray:
+    """``[D]`` the std of ``x [steps, D]`` per dim, floored at `STD_FLOOR`."""
+    return np.maximum(x.std(0), STD_FLOOR)
+
+
 class Normaliser(nn.Module):
     """Per-dimension mean and std of states, actions and state changes, from training data."""
 
@@ -63,15 +80,10 @@ class Normaliser(nn.Module):
 
     def fit(self, data: Trajectories) -> None:
         """Statistics over the real (unpadded) steps of ``data``."""
-        E, T1, S = data.obs.shape
-        mask = np.arange(T1 - 1)[None, :] < data.lengths[:, None]  # [E, T]
-        s = data.obs[:, :-1][mask]
-        d = (data.obs[:, 1:] - data.obs[:, :-1])[mask]
-        a = data.actions[mask]
+        s, a, d = real_steps(data)
         for name, x in (("s", s), ("a", a), ("d", d)):
-            mean, std = x.mean(0), x.std(0)
-            getattr(self, f"{name}_mean").copy_(torch.as_tensor(mean))
-            getattr(self, f"{name}_std").copy_(torch.as_tensor(np.maximum(std, 1e-6)))
+            getattr(self, f"{name}_mean").copy_(torch.as_tensor(x.mean(0)))
+            getattr(self, f"{name}_std").copy_(torch.as_tensor(floored_std(x)))
 
     def inputs(self, s: Tensor, a: Tensor) -> Tensor:
         """``[..., S + A]`` normalised state and action."""
@@ -94,9 +106,10 @@ STILL_SHARE = 0.05
 data show at rest (`ModelInfo.still`)."""
 
 
-def still_steps(s: Tensor, s_next: Tensor, d_std: Tensor) -> Tensor:
-    """``[..., S]`` True where a dim stands still from ``s`` to ``s_next`` (`STILL_TOL`)."""
-    return (s_next - s).abs() <= STILL_TOL * d_std
+def stood_still(d: Any, d_std: Any) -> Any:
+    """``[..., S]`` True where a dim's change ``d`` is nil (`STILL_TOL` of the std of its
+    changes, ``d_std``); arrays or tensors alike."""
+    return abs(d) <= STILL_TOL * d_std
 
 
 @dataclass(frozen=True)
@@ -127,11 +140,8 @@ class ModelInfo:
     def from_data(cls, data: Trajectories) -> ModelInfo:
         m = data.meta
         A = data.action_dim
-        T = data.obs.shape[1] - 1
-        real = np.arange(T)[None, :] < data.lengths[:, None]  # [E, T]
-        d = (data.obs[:, 1:] - data.obs[:, :-1])[real]  # [steps, S]
-        still = np.abs(d) <= STILL_TOL * np.maximum(d.std(0), 1e-6) if len(d) else d > 0
-        share = still.mean(0) if len(d) else np.zeros(data.state_dim)
+        d = real_steps(data)[2]
+        share = stood_still(d, floored_std(d)).mean(0) if len(d) else np.zeros(data.state_dim)
         return cls(
             env_id=str(m.get("env_id", "unknown")),
             state_dim=data.state_dim,

@@ -102,7 +102,7 @@ from competency.models._nn import (
     mlp,
     reparameterise,
 )
-from competency.models.base import Batch, ModelInfo, WorldModel, still_steps
+from competency.models.base import Batch, ModelInfo, WorldModel, stood_still
 
 SPLITS = ("halves", "interleaved")
 """The ways `RVAEConfig.split` can split an episode."""
@@ -352,7 +352,7 @@ class RecurrentVAE(WorldModel):
         s, s_next = batch.obs[:, :-1], batch.obs[:, 1:]
         pick = self.still_pick
         idx = pick.argmax(-1)
-        stayed = still_steps(s[..., idx], s_next[..., idx], self.norm.d_std[idx]).to(s.dtype)
+        stayed = stood_still(s_next[..., idx] - s[..., idx], self.norm.d_std[idx]).to(s.dtype)
         nll = F.binary_cross_entropy_with_logits(logits, stayed, reduction="none").sum(-1)
         return masked_mean(nll, batch.mask), 1.0 - stayed @ pick
 
