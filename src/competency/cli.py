@@ -280,7 +280,7 @@ def validate_cmd(
     sets = [(data.stem, data), *([(rollouts.stem, rollouts)] if rollouts else [])]
     runs = [validation.validate(m, load_trajectories(f, env_id=m.info.env_id), n, samples, seed)
             for n, f in sets]  # fmt: skip
-    for line in validation.validation_lines(runs):
+    for line in validation.validation_lines(runs) + validation.skill_warnings(runs):
         _say(line)
     _say(f"plot -> {validation.validation_figure(runs, out)}")
 

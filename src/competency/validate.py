@@ -9,6 +9,13 @@ intervals (a calibrated model covers 50% and 90% of the real states), and the MM
 the forecast and the real trajectories (the follow-up paper's metric: a kernel two-sample
 distance, 0 where the two sets come from one distribution). Errors are in the training
 data's per-dim stds (the model's normaliser), averaged over dims.
+
+Each error also gets a skill score against persistence (the state staying where the
+episode started), as weather forecasts are scored against tomorrow being like today:
+``1 - MSE(model) / MSE(persistence)`` at step k, overall and per state dim. 1 is a perfect
+forecast, 0 or below a model that knows no more than that nothing moves. An average error
+can look fine while one part of the state has no skill at all (the Pusher's ball:
+README, "The task: Pusher on MuJoCo"); `skill_warnings` names those dims.
 """
 
 from __future__ import annotations
@@ -28,6 +35,10 @@ STEPS = (1, 10, 50)
 """The k of the k-step errors reported (those within the episodes' length)."""
 MMD_STEPS = 50
 """Steps of each trajectory the MMD compares (fewer in shorter episodes)."""
+SKILL_STEP = 10
+"""`skill_warnings` judges each dim at the furthest reported step up to this one: far out,
+open-loop replay of an agent's actions loses to persistence on whatever the agent holds
+steady in closed loop (a balanced pole), which says nothing of a closed-loop forecast."""
 
 
 class Replay:
@@ -61,6 +72,11 @@ class Validation:
     """Squared MMD (RBF kernel, median heuristic) of forecast vs real trajectories."""
     error_curve: np.ndarray
     """``[T]`` RMSE of the samples' mean at every step."""
+    skill: dict[int, float]
+    """k -> MSE skill score of the samples' mean against persistence at step k (1 perfect,
+    <= 0 no better than the state staying put)."""
+    dim_skill: dict[int, np.ndarray]
+    """k -> ``[S]`` the same per state dim (NaN for a dim that never moves by step k)."""
 
 
 def _mmd2(x: np.ndarray, y: np.ndarray) -> float:
@@ -106,9 +122,17 @@ def validate(
     real = data.obs[:, 1:] / std  # [E, T, S]
     samples = fc.obs[:, :, 1:] / std  # [E, N, T, S]
     real_step = np.arange(T)[None, :] < data.lengths[:, None]  # [E, T]
-    err2 = ((samples.mean(1) - real) ** 2).mean(-1)  # [E, T]
+    dim_err2 = (samples.mean(1) - real) ** 2  # [E, T, S]
+    stay_err2 = (data.obs[:, :1] / std - real) ** 2  # persistence: the state stays at s_0
     counts = real_step.sum(0)
-    curve = np.sqrt(np.where(counts > 0, (err2 * real_step).sum(0) / np.maximum(counts, 1), np.nan))
+
+    def per_step(x: np.ndarray) -> np.ndarray:  # [E, T, ...] -> [T, ...] over real steps
+        w = real_step.reshape(*real_step.shape, *(1,) * (x.ndim - 2))
+        return (x * w).sum(0) / np.maximum(counts, 1).reshape(-1, *(1,) * (x.ndim - 2))
+
+    mse, stay_mse = per_step(dim_err2.mean(-1)), per_step(stay_err2.mean(-1))  # [T]
+    dim_mse, dim_stay = per_step(dim_err2), per_step(stay_err2)  # [T, S]
+    curve = np.sqrt(np.where(counts > 0, mse, np.nan))
     coverage = {}
     for level in (0.5, 0.9):
         lo, hi = np.quantile(samples, [(1 - level) / 2, (1 + level) / 2], axis=1)
@@ -117,20 +141,51 @@ def validate(
     H = min(MMD_STEPS, int(data.lengths.min()))
     mmd = _mmd2(real[:, :H].reshape(E, -1), samples[:, 0, :H].reshape(E, -1))
     k_step = {k: float(curve[k - 1]) for k in STEPS if k <= T and counts[k - 1] > 0}
-    return Validation(name, E, k_step, coverage, mmd, curve)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        skill = {k: float(1 - mse[k - 1] / stay_mse[k - 1]) for k in k_step}
+        moved = dim_stay > 1e-12
+        ratio = np.where(moved, dim_mse / np.where(moved, dim_stay, 1.0), np.nan)
+    dim_skill = {k: 1 - ratio[k - 1] for k in k_step}
+    return Validation(name, E, k_step, coverage, mmd, curve, skill, dim_skill)
 
 
 def validation_lines(results: list[Validation]) -> list[str]:
     """A Markdown table of the validations."""
     ks = sorted({k for r in results for k in r.k_step})
     head = ["data", "episodes", *(f"{k}-step error" for k in ks)]
-    head += ["50% coverage", "90% coverage", "MMD^2"]
+    head += [
+        "50% coverage",
+        "90% coverage",
+        "MMD^2",
+        "skill vs persistence (" + "/".join(map(str, ks)) + " steps)",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
         cells = [r.name, str(r.episodes)]
         cells += [f"{r.k_step[k]:.3f}" if k in r.k_step else "-" for k in ks]
         cells += [f"{r.coverage[0.5]:.2f}", f"{r.coverage[0.9]:.2f}", f"{r.mmd:.4f}"]
+        cells.append(" / ".join(f"{r.skill[k]:.2f}" if k in r.skill else "-" for k in ks))
         lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def skill_warnings(results: list[Validation]) -> list[str]:
+    """One line per data set with state dims the model forecasts no better than
+    persistence (skill <= 0) at the furthest reported step up to `SKILL_STEP`: the part
+    of the state whose forecasts are not to be trusted, however small the average error."""
+    lines = []
+    for r in results:
+        steps = [k for k in r.dim_skill if k <= SKILL_STEP]
+        if not steps:
+            continue
+        k = max(steps)
+        dims = [i for i, x in enumerate(r.dim_skill[k]) if np.isfinite(x) and x <= 0]
+        if dims:
+            worst = ", ".join(f"{i} ({r.dim_skill[k][i]:+.2f})" for i in dims)
+            lines.append(
+                f"{r.name}: no skill at {k} steps in state dims {worst}: their forecasts are "
+                "no closer to what happened than the state staying put"
+            )
     return lines
 
 
