@@ -173,6 +173,18 @@ def test_the_rvae_forecasts_a_still_dim_exactly_still_where_the_data_do():
     assert (nxt[:, 1] == 0).sum() == 0
 
 
+def test_still_dims_stay_together_each_with_its_own_probability():
+    """`draw_stays`: one uniform per row, so each dim keeps its probability and a dim less
+    likely to stay never stays while a likelier one moves (drawn dim by dim: 9% of rows)."""
+    from competency.models.rvae import draw_stays
+
+    p = torch.tensor([[0.3, 0.7]]).repeat(20000, 1)
+    put = draw_stays(p, torch.Generator().manual_seed(0))
+    assert abs(put[:, 0].float().mean() - 0.3) < 0.02 and abs(put[:, 1].float().mean() - 0.7) < 0.02
+    assert not (put[:, 0] & ~put[:, 1]).any()
+    assert draw_stays(p[:1], None).tolist() == [[False, True]]  # the deterministic mode
+
+
 def test_an_unknown_decoder_std_form_of_the_paper_rvae_is_one_line():
     with pytest.raises(cp.UnknownNameError, match="unknown decoder std form 'hidden'"):
         cp.models.PaperRVAEConfig(std="hidden")

@@ -14,7 +14,8 @@ Generative network (what forecasts run):
   whose mean and std are one MLP of ``[s_t, a_t, c, z_t]``, as wide and deep as the
   probabilistic MLP's (`MLPConfig`); for each dim the data show standing still
   (`ModelInfo.still`), the same MLP also gives the probability that it does not change at
-  all, and a forecast draws whether it stays put before the Gaussian moves it.
+  all, and a forecast draws whether it stays put before the Gaussian moves it (one draw
+  for all of a row's still dims, `draw_stays`).
 
 Inference network (training only): a GRU reads ``[s_t, a_t, s_{t+1} - s_t]`` and the step's
 residual against a Markovian base model (below) over one part of an episode (its even steps),
@@ -76,7 +77,10 @@ state comes from a decoder GRU fed a fresh ``z_t`` at every step:
 - A dim that stands exactly still most of the time and now and then moves a lot (a ball
   at rest until the arm hits it) is a spike and a spread, which one Gaussian covers with a
   spread everywhere: forecast balls crept where real ones lay still, drifted onto the
-  target and counted as pushed there. The probability of staying put is the spike.
+  target and counted as pushed there. The probability of staying put is the spike. The
+  parts of a resting object rest together (a ball's position and velocity), so one
+  uniform per row decides for all its still dims: drawn dim by dim, a ball whose dims each
+  stay with probability 0.9 moves on 1 - 0.9^4 = 34% of the steps, not 10%.
 
 This is the residual structure of the authors' follow-up (arXiv 2302.08669: a probabilistic
 base that carries what it can, a latent for what it cannot), with the episode latent inferred
@@ -196,6 +200,20 @@ PRIOR_MEAN, PRIOR_LOG_STD = 4.0, (-7.0, 1.0)
 is the identity near 0) and log std in ``[-7, 1]``; ``N(0, I)`` lies well inside."""
 
 
+def draw_stays(p: Tensor, generator: torch.Generator | None) -> Tensor:
+    """``[K, n]`` which still dims stay put, from each one's probability ``p [K, n]``: one
+    uniform ``u`` per row, dim i stays where ``u < p_i`` (None: the deterministic mode,
+    where ``p_i > 0.5``).
+
+    Each dim keeps its own probability, and the draws are as dependent as they can be: a
+    dim stays whenever a dim less likely to stay does. In the data the Pusher's four ball
+    dims stay together whenever the ball rests; drawn independently, 0.7.0's forecast
+    balls moved without a touch (README, "What the Pusher's forecasts know")."""
+    if generator is None:
+        return p > 0.5
+    return torch.rand((*p.shape[:-1], 1), generator=generator, device=p.device) < p
+
+
 class LatentState(NamedTuple):
     """A forecast's state: the episode latent ``c [K, C]`` and the current state ``s [K, S]``."""
 
@@ -294,12 +312,8 @@ class RecurrentVAE(WorldModel):
             mean = mean + std * torch.randn(mean.shape, generator=generator, device=a.device)
         s_next = self.norm.next_state(state.s, mean)
         if still is not None:
-            p = torch.sigmoid(still)  # [K, n]
-            if generator is None:  # deterministic mode: the likelier, then the mean
-                put = p > 0.5
-            else:
-                put = torch.rand(p.shape, generator=generator, device=a.device) < p
-            stay = (put.to(p.dtype) @ self.still_pick) > 0.5  # [K, S]
+            put = draw_stays(torch.sigmoid(still), generator)  # [K, n]
+            stay = (put.to(still.dtype) @ self.still_pick) > 0.5  # [K, S]
             s_next = torch.where(stay, state.s, s_next)
         return LatentState(state.c, s_next), s_next
 
