@@ -92,3 +92,14 @@ def test_real_runs_of_the_agent_save_and_validate_as_the_rollouts_set(true_model
     loaded = cp.load_trajectories(path, env_id=true_model.info.env_id)
     v = validate(true_model, loaded, name="real", n_samples=2)
     assert v.episodes == 4 and v.k_step[10] < 1e-4
+
+
+def test_data_where_nothing_moves_have_no_skill_score_and_no_warning():
+    task = cp.get_task("cartpole-deterministic")
+    held = cp.collect(task.make_env(), 4, 10, seed=3)
+    still = cp.Trajectories(
+        np.repeat(held.obs[:, :1], 11, 1), held.actions, held.lengths, held.meta, held.params
+    )
+    v = validate(Frozen(), still, name="still", n_samples=2)
+    assert np.isnan(v.skill[1]) and np.isnan(v.dim_skill[10]).all()
+    assert skill_warnings([v]) == []

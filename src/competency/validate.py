@@ -15,11 +15,12 @@ episode started), as weather forecasts are scored against tomorrow being like to
 ``1 - MSE(model) / MSE(persistence)`` at step k, overall and per state dim. 1 is a perfect
 forecast, 0 or below a model that knows no more than that nothing moves. An average error
 can look fine while one part of the state has no skill at all (the Pusher's ball:
-README, "The task: Pusher on MuJoCo"); `skill_warnings` names those dims.
+README, "What the Pusher's forecasts know"); `skill_warnings` names those dims.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -141,10 +142,13 @@ def validate(
     H = min(MMD_STEPS, int(data.lengths.min()))
     mmd = _mmd2(real[:, :H].reshape(E, -1), samples[:, 0, :H].reshape(E, -1))
     k_step = {k: float(curve[k - 1]) for k in STEPS if k <= T and counts[k - 1] > 0}
-    with np.errstate(divide="ignore", invalid="ignore"):
-        skill = {k: float(1 - mse[k - 1] / stay_mse[k - 1]) for k in k_step}
-        moved = dim_stay > 1e-12
-        ratio = np.where(moved, dim_mse / np.where(moved, dim_stay, 1.0), np.nan)
+    # where nothing moved by step k persistence is exact and the score undefined: NaN
+    moved = dim_stay > 1e-12
+    ratio = np.where(moved, dim_mse / np.where(moved, dim_stay, 1.0), np.nan)  # [T, S]
+    skill = {
+        k: float(1 - mse[k - 1] / stay_mse[k - 1]) if stay_mse[k - 1] > 1e-12 else math.nan
+        for k in k_step
+    }
     dim_skill = {k: 1 - ratio[k - 1] for k in k_step}
     return Validation(name, E, k_step, coverage, mmd, curve, skill, dim_skill)
 
