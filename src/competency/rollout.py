@@ -11,13 +11,13 @@ import torch
 
 from competency import seeds as streams
 from competency._progress import progress_bar
-from competency.envs import EnvLike, as_env, env_config, env_id
+from competency.data.collect import provenance
+from competency.envs import EnvLike, as_env
 from competency.envs.run import run_batched
 from competency.errors import InputError
 from competency.outcomes import Criterion, CriterionFn, met
 from competency.policies.base import Policy, check_actions, reset_policy
 from competency.types import Params, Trajectories
-from competency.version import __version__
 
 MAX_ROWS = 20_000
 """Real episodes stepped together at most."""
@@ -74,12 +74,8 @@ def rollout(
     env = as_env(env)  # made once, for the episodes and their record
     with progress_bar("real rollouts", horizon, progress) as advance:
         data = run_batched(env, act, seeds, horizon, states, params, advance)
-    meta = {  # what `collect` records, so a saved rollout loads for `competency validate`
-        "env_id": env_id(env),
-        "env_config": env_config(env),
-        "policy": getattr(policy, "name", type(policy).__name__),
-        "package_version": __version__,
-    }
+    # recorded as `collect` records its data, so a saved rollout loads for `validate`
+    meta = provenance(env, getattr(policy, "name", type(policy).__name__))
     return Trajectories(data.obs, data.actions, data.lengths, meta, data.params)
 
 

@@ -123,16 +123,14 @@ def validate(
     real = data.obs[:, 1:] / std  # [E, T, S]
     samples = fc.obs[:, :, 1:] / std  # [E, N, T, S]
     real_step = np.arange(T)[None, :] < data.lengths[:, None]  # [E, T]
-    dim_err2 = (samples.mean(1) - real) ** 2  # [E, T, S]
-    stay_err2 = (data.obs[:, :1] / std - real) ** 2  # persistence: the state stays at s_0
     counts = real_step.sum(0)
 
-    def per_step(x: np.ndarray) -> np.ndarray:  # [E, T, ...] -> [T, ...] over real steps
-        w = real_step.reshape(*real_step.shape, *(1,) * (x.ndim - 2))
-        return (x * w).sum(0) / np.maximum(counts, 1).reshape(-1, *(1,) * (x.ndim - 2))
+    def per_step(x: np.ndarray) -> np.ndarray:  # [E, T, S] -> [T, S], over the real steps
+        return (x * real_step[..., None]).sum(0) / np.maximum(counts, 1)[:, None]
 
-    mse, stay_mse = per_step(dim_err2.mean(-1)), per_step(stay_err2.mean(-1))  # [T]
-    dim_mse, dim_stay = per_step(dim_err2), per_step(stay_err2)  # [T, S]
+    dim_mse = per_step((samples.mean(1) - real) ** 2)
+    dim_stay = per_step((data.obs[:, :1] / std - real) ** 2)  # persistence: s stays at s_0
+    mse, stay_mse = dim_mse.mean(-1), dim_stay.mean(-1)  # [T]
     curve = np.sqrt(np.where(counts > 0, mse, np.nan))
     coverage = {}
     for level in (0.5, 0.9):

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from typing import Any
+
+import gymnasium as gym
 import numpy as np
 
 from competency.envs import EnvLike, as_env, env_config, env_id
@@ -43,14 +46,20 @@ def collect(
         return rng.uniform(space.low, space.high, (len(obs), *space.shape))
 
     data = run_batched(env, random_actions, episode_seeds(seed, n_episodes), horizon)
-    meta = {
+    meta = {**provenance(env, "uniform-random"), "variant": variant, "seed": seed}
+    return Trajectories(data.obs, data.actions, data.lengths, meta, data.params)
+
+
+def provenance(env: gym.Env, policy: str) -> dict[str, Any]:
+    """What produced a set of episodes, for its metadata: the env's id and config (which
+    `load_trajectories` checks against a model's), the policy's name, the package version
+    and the action bounds (which `ModelInfo.from_data` reads)."""
+    space = env.action_space
+    return {
         "env_id": env_id(env),
-        "variant": variant,
         "env_config": env_config(env),
-        "seed": seed,
-        "policy": "uniform-random",
+        "policy": policy,
         "package_version": __version__,
         "action_low": space.low.tolist(),
         "action_high": space.high.tolist(),
     }
-    return Trajectories(data.obs, data.actions, data.lengths, meta, data.params)
