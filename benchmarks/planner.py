@@ -4,13 +4,16 @@ seconds per action for K = 1, 100 and 3,200 planning problems, with peak memory.
 One planner action for K problems rolls K x M candidates H steps through the planning
 model (a deterministic RNN). Its rate is also given as a share of the machine's FLOP rate
 (a large fp32 matmul), counting the planning model's matmuls (the GRU and its head) per
-model step. The last line is JSON. Run: ``python benchmarks/planner.py``.
+model step. On a CPU where the native kernel builds (`competency.native`), the largest K
+is also timed on torch's ops (``COMPETENCY_NATIVE=0``), for the kernel's gain. The last
+line is JSON. Run: ``python benchmarks/planner.py``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import time
 
@@ -18,6 +21,7 @@ import torch
 
 import competency as cp
 from _flops import flop_rate, gru_cell_flops, step_flops
+from competency import native
 from competency.policies.mpc import CPU_ROWS, GPU_ROWS, MPCConfig, MPCPolicy
 from competency.presets import get_preset
 
@@ -52,8 +56,7 @@ def main() -> None:
         if device.type == "cuda":
             torch.cuda.synchronize()
 
-    results = {}
-    for K in args.problems:
+    def seconds_per_action(K: int) -> float:
         obs = torch.as_tensor(data.obs[:, 0]).repeat(K // 64 + 1, 1)[:K].to(device)
         carry = agent.reset(obs)
         carry, _ = agent.act(carry, obs)  # warm up
@@ -65,7 +68,12 @@ def main() -> None:
         for _ in range(n):
             carry, _ = agent.act(carry, obs)
         sync()
-        sec = (time.perf_counter() - t0) / n
+        return (time.perf_counter() - t0) / n
+
+    kernel = native.kernel_name() if device.type == "cpu" else "torch"
+    results = {}
+    for K in args.problems:
+        sec = seconds_per_action(K)
         mem = torch.cuda.max_memory_allocated() / 2**30 if device.type == "cuda" else peak_rss_gib()
         results[K] = {
             "seconds_per_action": sec,
@@ -92,6 +100,12 @@ def main() -> None:
             sync()
             gru = max(gru, rows * H / (time.perf_counter() - t0))
     best_k = max(args.problems)
+    torch_ops = None
+    if kernel == "native":  # the same K on torch's ops, for the kernel's gain
+        os.environ[native.ENV] = "0"
+        native.kernels.cache_clear()
+        torch_ops = seconds_per_action(best_k)
+        print(f"K = {best_k:5d} on torch ops: {torch_ops:8.3f} s per action")
     peak = flop_rate(device)
     flops = step_flops(model, torch.as_tensor(data.obs[:, 0]).to(device), model.action_dim)
     gru_flops = gru_cell_flops(cell)
@@ -106,6 +120,7 @@ def main() -> None:
         json.dumps(
             {
                 "device": str(device),
+                "kernel": kernel,
                 "M": M,
                 "H": H,
                 "seconds_per_action": {
@@ -116,6 +131,9 @@ def main() -> None:
                 "gflops": round(peak / 1e9),
                 "vs_flop_rate": round(best * flops / peak, 2),
                 "gru_vs_flop_rate": round(gru * gru_flops / peak, 2),
+                "native_vs_torch_ops": round(torch_ops / results[best_k]["seconds_per_action"], 2)
+                if torch_ops
+                else None,
             }
         )
     )

@@ -24,6 +24,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 
+from competency import native
 from competency import seeds as streams
 from competency._io import atomic_write
 from competency.data import collect, load_trajectories, save_trajectories
@@ -194,6 +195,8 @@ def prepare(
             "config": describe(task.agent_config(agent, preset.mpc) if plans else None),
             "reward": describe(task.reward) if plans else None,
             "planner": plan_key,
+            # the native planner kernel and torch's ops differ in float rounding
+            "planner_kernel": native.kernel_name() if plans and device.type == "cpu" else None,
         }
     )
     return Setup(task, agent, policy, models, model_keys, key, preset, seed, device, plan)

@@ -49,9 +49,10 @@ def file_digest(path: Path) -> str:
 
 @functools.cache
 def source_hash() -> str:
-    """A short hash of every ``.py`` file of the package, read once per process."""
+    """A short hash of every source file (``.py``, ``.cpp``) of the package, read once per
+    process."""
     h = hashlib.sha256()
-    for path in sorted(PACKAGE.rglob("*.py")):
+    for path in sorted(p for p in PACKAGE.rglob("*") if p.suffix in (".py", ".cpp")):
         h.update(path.relative_to(PACKAGE).as_posix().encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:16]

@@ -199,6 +199,14 @@ class WorldModel(nn.Module):
         """
         raise NotImplementedError
 
+    def rollout(self, state: Any, actions: Tensor) -> Tensor:
+        """States ``[K, T, S]`` after each of the actions ``actions [K, T, A]`` from
+        ``state``, in the deterministic mode: what a planner scores its candidates by."""
+        states = actions.new_empty(*actions.shape[:2], self.state_dim)
+        for t in range(actions.shape[1]):
+            state, states[:, t] = self.step(state, actions[:, t], None)
+        return states
+
     def loss(
         self, batch: Batch, anneal: float = 1.0, generator: torch.Generator | None = None
     ) -> tuple[Tensor, dict[str, float]]:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from competency import native
 from competency.models._nn import gru_step, masked_mean, mlp
 from competency.models.base import Batch, ModelInfo, RecurrentState, WorldModel
 
@@ -52,6 +53,12 @@ class DeterministicRNN(WorldModel):
         h = gru_step(self.gru, self.norm.inputs(state.s, a), state.h)
         s_next = self.norm.next_state(state.s, self.out(h))
         return RecurrentState(h, s_next), s_next
+
+    def rollout(self, state: RecurrentState, actions: Tensor) -> Tensor:
+        """As `WorldModel.rollout`; on a CPU by the native kernel where it is built
+        (`competency.native`), which the planner spends nearly all its time in."""
+        states = native.rnn_rollout(self, state.h, state.s, actions)
+        return super().rollout(state, actions) if states is None else states
 
     def loss(
         self, batch: Batch, anneal: float = 1.0, generator: torch.Generator | None = None

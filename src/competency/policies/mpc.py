@@ -226,11 +226,7 @@ class MPCPolicy:
         low, high = action_bounds(self.model, mean.device)
         cand = torch.maximum(torch.minimum(cand, high), low)
         rows = map_state(lambda x: x.repeat_interleave(M, 0), state)
-        states = mean.new_empty(k * M, H, self.model.state_dim)
-        flat = cand.reshape(k * M, H, A)
-        for t in range(H):
-            rows, s = self.model.step(rows, flat[:, t], None)
-            states[:, t] = s
+        states = self.model.rollout(rows, cand.reshape(k * M, H, A))
         r = self.reward(
             states.reshape(k, M, H, -1),
             cand,
