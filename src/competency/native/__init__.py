@@ -4,7 +4,7 @@ One kernel today: the MPC planner's rollout of its deterministic RNN (`rnn_rollo
 ``rnn_rollout.cpp``), which runs a step's elementwise work in one pass per row instead of
 a dozen passes of eager torch over the whole chunk (README, "Scale", for what it gains).
 It is built with torch's own extension builder (``torch.utils.cpp_extension``: a C++
-compiler and ninja) under torch's extension cache (``TORCH_EXTENSIONS_DIR``, else
+compiler, and ninja, a dependency) under torch's extension cache (``TORCH_EXTENSIONS_DIR``, else
 ``~/.cache/torch_extensions``), in a folder named by a hash of the source, the flags,
 torch's and Python's versions and this CPU's model and instruction sets, so that a cache
 shared between unlike machines, or kept across a torch upgrade, never hands one another's
@@ -23,6 +23,7 @@ import functools
 import hashlib
 import os
 import platform
+import shutil
 import sys
 import warnings
 from pathlib import Path
@@ -51,6 +52,18 @@ def _cpu() -> str:
         return f"{platform.machine()} {platform.processor()}"
 
 
+def _ninja_on_path() -> None:
+    """Put the ``ninja`` package's binary (a dependency) on the PATH where no other is, as
+    torch's builder calls it by name: a virtual environment not activated has its
+    ``bin`` off the PATH."""
+    if shutil.which("ninja") is None:
+        try:
+            import ninja
+        except ImportError:
+            return
+        os.environ["PATH"] = os.pathsep.join([ninja.BIN_DIR, os.environ.get("PATH", "")])
+
+
 @functools.cache
 def kernels() -> ModuleType | None:
     """The compiled kernels, built on first call (about 30 s here) and cached on disk; None
@@ -64,6 +77,7 @@ def kernels() -> ModuleType | None:
     try:
         from torch.utils.cpp_extension import get_default_build_root, load
 
+        _ninja_on_path()
         root = Path(os.environ.get("TORCH_EXTENSIONS_DIR") or get_default_build_root())
         build = root / "competency" / name
         if not any(build.glob(f"{name}.*")):  # not yet built here
