@@ -200,22 +200,30 @@ def test_bad_rvae_sizes_are_one_line():
     for bad in (-1.0, float("nan"), float("inf")):
         with pytest.raises(cp.InputError, match="rvae residual_clip must be >= 0 and finite"):
             cp.models.RVAEConfig(residual_clip=bad)
+    with pytest.raises(cp.InputError, match="unknown rvae encoder_reads 'states'; known: resid"):
+        cp.models.RVAEConfig(encoder_reads="states")
 
 
-def test_the_inference_gru_reads_residuals_clipped_at_residual_clip(data, tiny):
+@pytest.mark.parametrize("reads", ["residuals", "all"])
+def test_the_inference_gru_reads_residuals_clipped_at_residual_clip(data, tiny, reads):
     """One step the base did not see coming (a change of 1000 data stds) reaches the GRU as
-    ``residual_clip`` stds, and its square as ``residual_clip^2``."""
-    m = cp.make_model("rvae", data, replace(tiny.rvae, residual_clip=2.0))
+    ``residual_clip`` stds, and its square as ``residual_clip^2``; with ``encoder_reads =
+    "residuals"`` the GRU reads those features alone, with ``"all"`` the step beside them."""
+    m = cp.make_model("rvae", data, replace(tiny.rvae, residual_clip=2.0, encoder_reads=reads))
     batch = Batch(
         torch.as_tensor(data.obs[:2]), torch.as_tensor(data.actions[:2]), torch.ones(2, 20)
     )
     x, xd, _ = m._inputs(batch)
     xd[0, 5, x.shape[-1]] = 1000.0  # dim 0 of step 5's change
     feats, _ = m._features(x, xd)
-    S = m.info.state_dim
-    r = feats[..., xd.shape[-1] : xd.shape[-1] + S]
+    S, A = m.info.state_dim, m.info.action_dim
+    start = xd.shape[-1] if reads == "all" else 0
+    assert feats.shape[-1] == start + S * (2 + A) == m.encoder.input_size
+    if reads == "all":
+        torch.testing.assert_close(feats[..., :start], xd)
+    r = feats[..., start : start + S]
     assert r.abs().max() <= 2.0 and r[0, 5, 0] == 2.0
-    assert feats[0, 5, xd.shape[-1] + S] == 4.0  # r^2
+    assert feats[0, 5, start + S] == 4.0  # r^2
 
 
 def test_beta_nll_weights_are_detached_powers_of_the_std_with_mean_one_over_real_steps():
@@ -453,6 +461,28 @@ def test_an_rvae_checkpoint_of_competency_0_6_loads_without_still_dims(tmp_path)
     s0 = torch.tensor([[0.5, 0.0], [-0.5, 0.0]])
     want = old.step(old.init_state(s0), torch.zeros(2, 1), None)[1]
     torch.testing.assert_close(loaded.step(loaded.init_state(s0), torch.zeros(2, 1), None)[1], want)
+
+
+def test_an_rvae_checkpoint_of_competency_0_7_loads_with_its_encoder_reading_all(tmp_path):
+    """0.7's inference GRU read the states beside the residuals and its config lacks
+    ``encoder_reads``: its checkpoint loads as that model, weights and all."""
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    data = _contact_data()
+    config = cp.models.RVAEConfig(hidden=16, layers=2, episode_latent=2, step_latent=1)
+    old = cp.make_model("rvae", data, replace(config, encoder_reads="all"), seed=0)
+    assert cp.make_model("rvae", data, config).encoder.input_size < old.encoder.input_size
+    path = old.save(tmp_path / "m.pt")
+    with safe_open(str(path), framework="pt") as f:
+        header = json.loads(f.metadata()["competency"])
+        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
+    del header["config"]["encoder_reads"]
+    save_file(tensors, str(tmp_path / "old.pt"), metadata={"competency": json.dumps(header)})
+    loaded = cp.load_model(tmp_path / "old.pt")
+    assert loaded.config.encoder_reads == "all"
+    for name, value in old.state_dict().items():
+        torch.testing.assert_close(loaded.state_dict()[name], value, rtol=0, atol=0)
 
 
 def test_unknown_kind_and_setting_are_named(data):

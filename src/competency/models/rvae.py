@@ -17,10 +17,10 @@ Generative network (what forecasts run):
   all, and a forecast draws whether it stays put before the Gaussian moves it (one draw
   for all of a row's still dims, `draw_stays`).
 
-Inference network (training only): a GRU reads ``[s_t, a_t, s_{t+1} - s_t]`` and the step's
-residual against a Markovian base model (below) over one part of an episode (its even steps),
-and its state after the part's last step gives ``q(c | part)``, which explains the steps of
-the other part (its odd steps), and the other way round. A factor fixed through the episode
+Inference network (training only): a GRU reads each step's residual against a Markovian
+base model (below) over one part of an episode (its even steps), and its state after the
+part's last step gives ``q(c | part)``, which explains the steps of the other part (its odd
+steps), and the other way round. A factor fixed through the episode
 shows in both parts; the noise of one part's steps does not, so ``c`` cannot learn to
 memorise the episode's noise (inferred from the whole episode it did: its forecasts drawn
 from the prior then spread between the real noise levels instead of taking one). An MLP of
@@ -36,7 +36,10 @@ stds, so that an average over the part is enough to tell the factor and a few st
 base did not see coming (a contact) cannot outweigh it; from the raw changes alone it would
 have to learn the dynamics first and then subtract them, and it did not (on Pendulum with
 a hidden motor strength its latent learned whether the pole hung or spun, which the state
-already says, and nothing of the strength). No gradient flows from the GRU into the base.
+already says, and nothing of the strength). It reads the residuals alone, not the states
+beside them (`RVAEConfig.encoder_reads`): what ``c`` learns of the states is how an
+episode went, which a forecast's ``c``, drawn whatever the start, then contradicts. No
+gradient flows from the GRU into the base.
 
 Loss: the negative ELBO per real step, ``sum_t [NLL(s_{t+1}) + beta KL(q(z_t) || N(0, I))] +
 beta KL(q(c) || N(0, I))`` over the real steps of the batch (``beta = 1``: the ELBO itself,
@@ -110,6 +113,8 @@ from competency.models.base import Batch, ModelInfo, WorldModel, stood_still
 
 SPLITS = ("halves", "interleaved")
 """The ways `RVAEConfig.split` can split an episode."""
+ENCODER_READS = ("residuals", "all")
+"""What `RVAEConfig.encoder_reads` can give the inference GRU."""
 
 
 @dataclass(frozen=True)
@@ -173,6 +178,14 @@ class RVAEConfig:
     trained beside the decoder, ``r = (s_{t+1} - s_t - mu(s_t, a_t)) / sigma(s_t, a_t)``
     (normalised), its square and its products with the action (False: the raw steps only,
     the model of competency 0.2)."""
+    encoder_reads: str = "residuals"
+    """What the inference GRU reads with a base model: ``"residuals"``, the residual
+    features alone, or ``"all"``, the states, actions and changes beside them (competency
+    0.3-0.7). A hidden factor shows in the residuals; what the GRU reads of the states
+    lets ``c`` carry how an episode went (how near the arm came to the ball), which a
+    forecast's ``c``, drawn from the prior whatever its start, then contradicts: on the
+    Pusher with a hidden actuator noise and four times quick's data, forecasts grew worse
+    with the data with it and better without it (README, "The world models")."""
 
     def __post_init__(self) -> None:
         if (
@@ -189,6 +202,11 @@ class RVAEConfig:
             )
         if not 0 <= self.nll_beta <= 1:
             raise InputError(f"rvae nll_beta must lie in [0, 1], got {self.nll_beta}")
+        if self.encoder_reads not in ENCODER_READS:
+            raise InputError(
+                f"unknown rvae encoder_reads {self.encoder_reads!r}; known: "
+                f"{', '.join(ENCODER_READS)}"
+            )
         if self.split not in SPLITS:
             raise InputError(f"unknown rvae split {self.split!r}; known: {', '.join(SPLITS)}")
 
@@ -225,8 +243,10 @@ class RecurrentVAE(WorldModel):
     kind = "rvae"
     Config = RVAEConfig
     # what checkpoints of earlier versions were trained with, where they lack the field: 0.2
-    # the first three, 0.3 nll_beta on, 0.5 step_prior and residual_clip, 0.6 still
+    # the first three, 0.3 nll_beta on, 0.5 step_prior and residual_clip, 0.6 still, 0.8
+    # encoder_reads
     saved_defaults = {
+        "encoder_reads": "all",
         "residual": False,
         "split": "halves",
         "nll_beta": 0.0,
@@ -255,7 +275,10 @@ class RecurrentVAE(WorldModel):
         # the base serves only the inference of c: without an episode latent it is not made
         residual = config.residual and C > 0
         self.base = mlp(S + A, config.hidden, 2 * S, config.layers) if residual else None
-        enc_in = 2 * S + A + (S * (2 + A) if residual else 0)
+        if not residual:
+            enc_in = 2 * S + A
+        else:
+            enc_in = S * (2 + A) + (2 * S + A if config.encoder_reads == "all" else 0)
         self.encoder = nn.GRU(enc_in, E, batch_first=True) if C else None
         self.episode_posterior = nn.Linear(E, 2 * C) if C else None
         self.step_posterior = mlp(2 * S + A + C, E, 2 * Z) if Z else None
@@ -382,7 +405,8 @@ class RecurrentVAE(WorldModel):
             r = r.clamp(-self.config.residual_clip, self.config.residual_clip)
         a = x[..., -self.info.action_dim :]
         ra = (r[..., :, None] * a[..., None, :]).flatten(-2)  # [Bt, T, S*A]
-        return torch.cat([xd, r, r * r, ra], -1), (mean, std)
+        feats = [r, r * r, ra] if self.config.encoder_reads == "residuals" else [xd, r, r * r, ra]
+        return torch.cat(feats, -1), (mean, std)
 
     def _episode_posteriors(
         self, xd: Tensor, steps: Tensor
