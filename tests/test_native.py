@@ -103,6 +103,8 @@ def test_other_heads_and_autograd_take_torch_ops():
         assert native.rnn_rollout(model, state.h, state.s, actions) is None  # two head layers
     one, _ = planning_rnn("cartpole-stochastic")
     assert native.rnn_rollout(one, state.h, state.s, actions) is None  # autograd is on
+    with torch.inference_mode():  # float64 actions: torch's ops, not a kernel's dtype error
+        assert native.rnn_rollout(one, state.h, state.s, actions.double()) is None
 
 
 def test_native_and_torch_plans_agree(monkeypatch, fresh_kernels):

@@ -118,7 +118,8 @@ def rnn_rollout(model: Any, h: Tensor, s: Tensor, actions: Tensor) -> Tensor | N
     other than one SiLU layer), and the caller steps the model instead."""
     if (
         s.device.type != "cpu"
-        or s.dtype != torch.float32
+        or {s.dtype, h.dtype, actions.dtype} != {torch.float32}
+        or actions.device != s.device
         or torch.is_grad_enabled()
         or model.config.head_layers != 1
     ):
