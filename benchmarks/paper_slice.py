@@ -27,6 +27,7 @@ from dataclasses import replace
 import torch
 
 import competency as cp
+from competency import native
 from competency.evaluate import ground_truth
 from competency.models import COMPARED
 from competency.presets import get_preset
@@ -89,6 +90,8 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
+    if device.type == "cpu":  # the planner kernel's build or load: once a process, not a stage
+        native.kernels()
     rows, measured, one, spread = [], 0.0, 0.0, 0.0
     for name in args.variants.split(","):
         stages = stage_times(name, args, device)

@@ -20,10 +20,10 @@ Generative network (what forecasts run):
 Inference network (training only): a GRU reads each step's residual against a Markovian
 base model (below) over one part of an episode (its even steps), and its state after the
 part's last step gives ``q(c | part)``, which explains the steps of the other part (its odd
-steps), and the other way round. A factor fixed through the episode
-shows in both parts; the noise of one part's steps does not, so ``c`` cannot learn to
-memorise the episode's noise (inferred from the whole episode it did: its forecasts drawn
-from the prior then spread between the real noise levels instead of taking one). An MLP of
+steps), and the other way round. A factor fixed through the episode shows in both parts;
+the noise of one part's steps does not, so ``c`` cannot learn to memorise the episode's
+noise (inferred from the whole episode it did: its forecasts drawn from the prior then
+spread between the real noise levels instead of taking one). An MLP of
 ``[s_t, a_t, s_{t+1} - s_t, c]`` gives ``q(z_t | ...)``: as in any conditional VAE, the
 recognition networks see the changes they explain.
 
