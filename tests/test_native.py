@@ -3,6 +3,7 @@ torch ops where it is switched off or does not build, and non-finite states kept
 
 import os
 import shutil
+import warnings
 
 import numpy as np
 import pytest
@@ -87,6 +88,9 @@ def test_a_failed_build_warns_once_and_the_planner_still_plans(monkeypatch, fres
     monkeypatch.setattr(ext, "load", no_compiler)
     model, data = planning_rnn("cartpole-stochastic")
     with pytest.warns(RuntimeWarning, match=r"did not build \(Error building extension: g\+\+"):
+        assert native.kernels() is None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no second warning: the failure is remembered
         assert native.kernels() is None
     task = cp.get_task("cartpole-stochastic")
     policy = MPCPolicy(model, task.reward, MPCConfig(horizon=3, candidates=8))
