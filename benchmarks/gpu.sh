@@ -8,6 +8,11 @@ set -euo pipefail
 PY=${PY:-.venv/bin/python}
 LOG=benchmarks/gpu-$(date +%Y-%m-%d).log
 "$PY" -c "import torch; assert torch.cuda.is_available(), 'no CUDA device'; print(torch.cuda.get_device_name())" | tee "$LOG"
+# nothing inside a forecast step waits on the GPU (CUDA's sync debug mode)
+("$PY" -m pytest -q tests/test_forecast.py -k gpu_waits_on_nothing || true) | tee -a "$LOG"
 "$PY" benchmarks/forecast.py --device cuda --instances 100 --samples 1000 | tee -a "$LOG"
 "$PY" benchmarks/planner.py --device cuda --problems 1 100 3200 10000 | tee -a "$LOG"
-"$PY" benchmarks/paper_slice.py --device cuda --instances "${INSTANCES:-10}" --episodes 2000 | tee -a "$LOG"
+# the planner's rollouts in bfloat16 (tensor cores), timed and checked against float32
+"$PY" benchmarks/planner.py --device cuda --problems 3200 10000 --precision bfloat16 | tee -a "$LOG"
+"$PY" benchmarks/paper_slice.py --device cuda --instances "${INSTANCES:-10}" --episodes 2000 \
+    --precision "${PRECISION:-float32}" | tee -a "$LOG"

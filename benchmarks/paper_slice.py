@@ -30,6 +30,7 @@ import competency as cp
 from competency import native
 from competency.evaluate import ground_truth
 from competency.models import COMPARED
+from competency.policies.mpc import PRECISIONS
 from competency.presets import get_preset
 from competency.tasks import VARIANTS
 
@@ -46,6 +47,7 @@ def timed(fn, *args, **kwargs) -> tuple[float, object]:
 def stage_times(name: str, args: argparse.Namespace, device: torch.device) -> dict:
     """Stage -> (measured s, extrapolated s, workers it divides among) of one variant."""
     paper = get_preset("paper")
+    paper = replace(paper, mpc=replace(paper.mpc, precision=args.precision))
     task = cp.get_task(name)
     steps = args.steps or task.horizon
     scale = (paper.n_instances / args.instances) * (task.horizon / steps)
@@ -86,6 +88,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=500, help="episodes collected and trained")
     ap.add_argument("--workers", type=int, default=1, help="extrapolate to W workers too")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's)")
+    ap.add_argument("--precision", default="float32", choices=list(PRECISIONS), help="planner's")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -112,6 +115,7 @@ def main() -> None:
     )
     summary = {
         "device": str(device),
+        "precision": args.precision,
         "threads": torch.get_num_threads(),
         "instances": args.instances,
         "steps": args.steps,

@@ -184,10 +184,23 @@ def test_evaluate_with_the_mpc_agent_trains_its_planner(workdir):
         "2",
         "--model",
         "rnn.pt",
+        "--planner-precision",
+        "bfloat16",
         cwd=workdir,
     )
     assert r.returncode == 0, r.stderr
     assert "Deterministic RNN" in r.stdout and "Oracle" in r.stdout
+
+
+def test_the_planner_precision_reaches_the_presets_planner():
+    from competency import inputs
+    from competency.presets import get_preset
+
+    p = get_preset("quick")
+    assert inputs.planning(p, None) is p
+    low = inputs.planning(p, "bfloat16")
+    assert low.mpc.precision == "bfloat16" and p.mpc.precision == "float32"
+    assert low.mpc.horizon == p.mpc.horizon and low.n_instances == p.n_instances
 
 
 @pytest.mark.parametrize(
@@ -196,6 +209,10 @@ def test_evaluate_with_the_mpc_agent_trains_its_planner(workdir):
         (["assess", "rvae.pt", "--agent", "mpc", "--planner", "data.npz"], "not a competency"),
         (["evaluate", "--preset", "tiny", "--instances", "0"], "--instances must be >= 1"),
         (["evaluate", "--preset", "tiny", "--real", "1"], "--real must be >= 2"),
+        (
+            ["evaluate", "--preset", "tiny", "--planner-precision", "fp8"],
+            "--planner-precision must be one of float32, bfloat16, float16",
+        ),
     ],
 )
 def test_bad_agent_input_gives_one_line(workdir, args, message):

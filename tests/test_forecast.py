@@ -200,3 +200,35 @@ def test_a_lean_forecast_names_what_it_did_not_evaluate(trained, task, data):
         cp.forecast(trained["mlp"], agent, s0, 10, 4, keep=5)
     with pytest.raises(cp.InputError, match="evaluate takes Criterion and Outcome objects"):
         cp.forecast(trained["mlp"], agent, s0, 10, 4, evaluate=[lambda o, a: o[..., 0] > 0])
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+@pytest.mark.parametrize("agent", ["mpc", "lqr"])
+def test_a_forecast_step_on_a_gpu_waits_on_nothing(trained, task, data, agent):
+    """Inside a forecast step (the policy's act, the planner's candidate rollout, the
+    model's step) nothing synchronises the GPU with the host: CUDA's sync debug mode
+    raises on any op that would. The checks of the whole trajectory come after the loop."""
+    import copy
+
+    from competency.policies.base import reset_policy
+
+    device = torch.device("cuda")  # copies: the session's models stay on the CPU
+    model = copy.deepcopy(trained["rvae"]).to(device)
+    policy = task.make_agent(agent, copy.deepcopy(trained["rnn"]).to(device))
+    if agent == "mpc":
+        policy.config = cp.policies.mpc.MPCConfig(4, 16)
+    s = torch.as_tensor(data.obs[:8, 0], device=device)
+    generator = torch.Generator(device=device).manual_seed(0)
+    carry = reset_policy(policy, s, {}, generator)
+    state = model.init_state(s, generator)
+    carry, a = policy.act(carry, s)  # the first step moves what it needs to the device
+    state, s = model.step(state, a, generator)
+    torch.cuda.synchronize()
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        for _ in range(3):
+            carry, a = policy.act(carry, s)
+            state, s = model.step(state, a, generator)
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
+    assert torch.isfinite(s).all()

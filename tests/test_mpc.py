@@ -16,6 +16,7 @@ from competency.policies.mpc import MPCConfig, MPCPolicy
         ({"beta": 0.0}, r"beta must lie in \(0, 1\]"),
         ({"beta": 1.5}, r"beta must lie in \(0, 1\]"),
         ({"sigma": -1.0}, "sigma and gamma"),
+        ({"precision": "fp8"}, "precision must be one of float32, bfloat16, float16, got 'fp8'"),
     ],
 )
 def test_bad_planner_settings_are_named(kwargs, match):
@@ -130,3 +131,39 @@ def test_the_plan_does_not_depend_on_the_thread_count(trained, task, data):
     finally:
         torch.set_num_threads(before)
     assert torch.equal(plans[0], plans[1])
+
+
+@pytest.mark.parametrize("precision", ["bfloat16", "float16"])
+def test_a_reduced_precision_planner_plans_as_float32_does(trained, task, data, precision):
+    """The candidates' rollout in bfloat16 or float16 (matmuls under autocast, the states
+    and returns float32): the same sampling noise, so the plans differ only by the
+    rounding of the predicted returns; and the planning RNN really ran in that precision."""
+    obs = torch.as_tensor(data.obs[:, 0])[:16]
+    plans = {}
+    for p in ("float32", precision):
+        policy = MPCPolicy(trained["rnn"], task.reward, MPCConfig(8, 64, precision=p))
+        carry = policy.reset(obs, generator=torch.Generator().manual_seed(0))
+        actions = []
+        for _ in range(3):
+            carry, a = policy.act(carry, obs)
+            actions.append(a)
+        plans[p] = torch.stack(actions)
+        assert plans[p].dtype == torch.float32 and carry.mean.dtype == torch.float32
+    low, high = cp.models.base.action_bounds(trained["rnn"], "cpu")
+    err = (plans[precision] - plans["float32"]).abs().max() / (high - low).max()
+    assert 0 < err < 0.02  # it did round differently, and by little
+
+
+def test_gru_step_under_a_cpu_autocast_rounds_its_matmuls():
+    """gru_cell has no autocast rule on a CPU; `gru_step` then writes it out as linears,
+    which are float32 to rounding and bfloat16-rounded under the autocast."""
+    from competency.models._nn import gru_step
+
+    gru = torch.nn.GRU(5, 16, batch_first=True)
+    x, h = torch.randn(64, 5), torch.randn(64, 16)
+    exact = gru_step(gru, x, h)
+    with torch.autocast("cpu", torch.bfloat16):
+        low = gru_step(gru, x, h)
+    assert low.dtype == torch.float32
+    err = (low - exact).abs().max().item()
+    assert 1e-4 < err < 3e-2

@@ -25,6 +25,12 @@ Planner = Annotated[
     Path | None,
     typer.Option(help="Planning model (an rnn checkpoint) for --agent mpc; default: train one."),
 ]
+PlannerPrecision = Annotated[
+    str | None,
+    typer.Option(
+        help="The MPC planner's rollouts in float32, bfloat16 or float16 (default: the preset's)."
+    ),
+]
 Models = Annotated[
     list[Path] | None,
     typer.Option("--model", help="Checkpoints to score (repeatable); default: train all three."),

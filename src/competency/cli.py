@@ -166,12 +166,14 @@ def evaluate(
     seed: opt.Seed = 0,
     device: opt.Device = "cpu",
     stages: opt.StagesOpt = None,
+    planner_precision: opt.PlannerPrecision = None,
 ) -> None:
     """The Brier table of the three world models on one task variant."""
     inputs.seed_everything(seed)
     the_task, dev = inputs.task(variant, task), inputs.device(device)
     standards = [outcomes.parse_standard(text, the_task.outcomes) for text in standard or []]
     p = inputs.sized(get_preset(preset), n_instances=instances, n_samples=samples, n_real=real)
+    p = inputs.planning(p, planner_precision)
     t0 = time.perf_counter()
     with store(stages, _say) as cache:
         given, kinds = Given(agent, model, planner), inputs.kinds(ensemble)
@@ -250,13 +252,14 @@ def reproduce_cmd(
         int | None,
         typer.Option(help="Torch threads (per Ray task: its CPUs); default: torch's, Ray's 1."),
     ] = None,
+    planner_precision: opt.PlannerPrecision = None,
 ) -> None:
     """The paper's experiments on all five variants: data, the three models and the planner,
     ground truth with the agent in the loop, forecasts, tables, figures, an HTML report.
     Stages are cached under OUT: a rerun (after a kill, say) skips what is finished. Runs
     with the same --threads give the same artefacts on either backend."""
     inputs.seed_everything(seed)
-    p, dev = get_preset(preset), inputs.device(device)
+    p, dev = inputs.planning(get_preset(preset), planner_precision), inputs.device(device)
     tasks = [*(variant or ([] if task else VARIANTS)), *(inputs.task("", t) for t in task or [])]
     command = f"competency {' '.join(sys.argv[1:])}"
     runner = inputs.backend(backend, ray_address, threads)

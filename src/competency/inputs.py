@@ -14,6 +14,7 @@ import torch
 from competency.errors import InputError, unknown
 from competency.models import COMPARED
 from competency.models.base import WorldModel
+from competency.policies.mpc import PRECISIONS
 from competency.presets import Preset
 from competency.stages import Backend
 from competency.tasks import Task, get_task
@@ -104,6 +105,18 @@ def sized(preset: Preset, **sizes: int | None) -> Preset:
         if v < least:
             raise InputError(f"--{k.removeprefix('n_')} must be >= {least}, got {v}")
     return replace(preset, **given)
+
+
+def planning(preset: Preset, precision: str | None) -> Preset:
+    """``preset`` with its planner's candidates rolled out in ``precision`` (None: the
+    preset's), or a one-line error naming an unknown precision."""
+    if precision is None:
+        return preset
+    if precision not in PRECISIONS:
+        raise InputError(
+            f"--planner-precision must be one of {', '.join(PRECISIONS)}, got {precision!r}"
+        )
+    return replace(preset, mpc=replace(preset.mpc, precision=precision))
 
 
 def task(variant: str, ref: str | None = None) -> Task:

@@ -24,9 +24,21 @@ def gru_step(gru: nn.GRU, x: Tensor, h: Tensor) -> Tensor:
     """One step of a one-layer ``nn.GRU`` as a cell: ``x [K, I]``, ``h [K, H]`` -> ``[K, H]``.
 
     Training runs the fused sequence kernel; forecasting steps the same weights one step at
-    a time, exactly as ``nn.GRUCell`` would.
+    a time, exactly as ``nn.GRUCell`` would. Under a CPU's `torch.autocast`, which has no
+    rule for ``gru_cell``, the cell is written out as two linears so that its matmuls take
+    the autocast's precision as they do on a GPU (the reduced-precision planner,
+    `competency.policies.mpc.MPCConfig.precision`).
     """
-    return torch.gru_cell(x, h, gru.weight_ih_l0, gru.weight_hh_l0, gru.bias_ih_l0, gru.bias_hh_l0)
+    w_ih, w_hh, b_ih, b_hh = gru.weight_ih_l0, gru.weight_hh_l0, gru.bias_ih_l0, gru.bias_hh_l0
+    if x.device.type != "cpu" or not torch.is_autocast_enabled("cpu"):
+        return torch.gru_cell(x, h, w_ih, w_hh, b_ih, b_hh)
+    (xr, xz, xn), (hr, hz, hn) = (
+        F.linear(x, w_ih, b_ih).chunk(3, -1),
+        F.linear(h, w_hh, b_hh).chunk(3, -1),
+    )
+    r, z = torch.sigmoid(xr + hr), torch.sigmoid(xz + hz)
+    n = torch.tanh(xn + r * hn)
+    return n + z * (h - n)
 
 
 def gaussian_head(raw: Tensor, min_std: float) -> tuple[Tensor, Tensor]:

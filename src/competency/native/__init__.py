@@ -115,9 +115,10 @@ def rnn_rollout(model: Any, h: Tensor, s: Tensor, actions: Tensor) -> Tensor | N
     """States ``[R, T, S]`` of the deterministic RNN ``model`` (`models.rnn`) from GRU state
     ``h [R, H]`` and state ``s [R, S]`` through ``actions [R, T, A]``, by the native kernel;
     None where it does not apply (not built, not float32 on a CPU, autograd on, a head
-    other than one SiLU layer), and the caller steps the model instead."""
+    other than one SiLU layer, under an autocast), and the caller steps the model instead."""
     if (
         s.device.type != "cpu"
+        or torch.is_autocast_enabled("cpu")
         or {s.dtype, h.dtype, actions.dtype} != {torch.float32}
         or actions.device != s.device
         or torch.is_grad_enabled()

@@ -68,10 +68,13 @@ class CartPoleLQR:
         Q, R = np.diag(self.config.q), np.array([[self.config.r]])
         P = scipy.linalg.solve_discrete_are(A, B, Q, R)
         self.gain = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)  # [1, 4]
+        self._gain = torch.as_tensor(self.gain, dtype=torch.float32)
 
     def reset(self, s0: Tensor, task: Any = None) -> None:
         return None
 
     def act(self, carry: None, obs: Tensor) -> tuple[None, Tensor]:
-        K = torch.as_tensor(self.gain, dtype=obs.dtype, device=obs.device)
-        return None, (-obs @ K.T).clamp(-1.0, 1.0)
+        if self._gain.device != obs.device or self._gain.dtype != obs.dtype:
+            # moved once: a copy from the host at every step would wait on a GPU's queue
+            self._gain = self._gain.to(obs.device, obs.dtype)
+        return None, (-obs @ self._gain.T).clamp(-1.0, 1.0)

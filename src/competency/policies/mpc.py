@@ -53,6 +53,9 @@ def _pool(threads: int) -> ThreadPoolExecutor:
     return ThreadPoolExecutor(threads, thread_name_prefix="competency-mpc")
 
 
+PRECISIONS = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
+"""`MPCConfig.precision`'s names and dtypes."""
+
 Reward = Callable[..., Tensor]
 """``reward(states[k, M, H, S], actions[k, M, H, A], **params) -> [k, M, H]`` per-step
 rewards; each task parameter ``[k, P]`` arrives as ``[k, 1, 1, P]`` (the Pusher's target)."""
@@ -76,6 +79,10 @@ class MPCConfig:
     max_rows: int | None = None
     """Model rows rolled out at once (problems x candidates are chunked to this); None:
     2,048 on a CPU (`CPU_ROWS`: each chunk on one core), 2^20 on a GPU."""
+    precision: str = "float32"
+    """The candidates' rollout: ``"float32"``, or ``"bfloat16"`` / ``"float16"`` to run the
+    planning model's matmuls in that precision under `torch.autocast` (tensor cores on a
+    GPU); the states it returns, the rewards and the weighting stay float32."""
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -88,6 +95,10 @@ class MPCConfig:
             raise InputError(f"MPC sigma and gamma must be >= 0, got {self.sigma}, {self.gamma}")
         if self.max_rows is not None and self.max_rows < 1:
             raise InputError(f"MPC max_rows must be >= 1, got {self.max_rows}")
+        if self.precision not in PRECISIONS:
+            raise InputError(
+                f"MPC precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}"
+            )
 
 
 class MPCCarry(NamedTuple):
@@ -127,6 +138,7 @@ class MPCPolicy:
         self.reward = reward
         self.config = config or MPCConfig()
         self.seed = seed
+        self._bounds: tuple[Tensor, Tensor] | None = None
 
     def reset(
         self,
@@ -210,6 +222,13 @@ class MPCPolicy:
         next_state, _ = self.model.step(state, a, None)  # follow the real history
         return carry._replace(mean=new_mean, prev=a, model_state=next_state), a
 
+    def _action_bounds(self, device: torch.device) -> tuple[Tensor, Tensor]:
+        """The model's action bounds on ``device``, made once: a copy from the host at every
+        refinement would wait on a GPU's queue (a copy from pageable memory synchronises)."""
+        if self._bounds is None or self._bounds[0].device != device:
+            self._bounds = action_bounds(self.model, device)
+        return self._bounds
+
     def _refine(
         self, mean: Tensor, prev: Tensor, state: Any, eps: Tensor, params: dict[str, Tensor]
     ) -> Tensor:
@@ -223,10 +242,12 @@ class MPCPolicy:
         for t in range(H):  # the action filter of PDDM's code
             last = c.beta * (mean[:, None, t] + eps[:, :, t]) + (1 - c.beta) * last
             cand[:, :, t] = last
-        low, high = action_bounds(self.model, mean.device)
+        low, high = self._action_bounds(mean.device)
         cand = torch.maximum(torch.minimum(cand, high), low)
         rows = map_state(lambda x: x.repeat_interleave(M, 0), state)
-        states = self.model.rollout(rows, cand.reshape(k * M, H, A))
+        dtype = PRECISIONS[c.precision]
+        with torch.autocast(mean.device.type, dtype, enabled=dtype != torch.float32):
+            states = self.model.rollout(rows, cand.reshape(k * M, H, A)).float()
         r = self.reward(
             states.reshape(k, M, H, -1),
             cand,
