@@ -941,7 +941,11 @@ def targets(result: dict[str, Any]) -> list[str]:
 
 
 def merge(paths: Sequence[Path]) -> dict[str, Any]:
-    """One result from the JSON files of several runs at the same sizes (rows in order)."""
+    """One result from the JSON files of several runs at the same sizes (rows in order).
+
+    Runs of other rows or seeds add them; a run of the same row and seed with other models
+    (``--models rvae`` after a change to the RVAE alone) adds its models to that seed's,
+    replacing those it ran again, and the paired differences are made anew."""
     runs = []
     for path in paths:
         try:
@@ -950,28 +954,41 @@ def merge(paths: Sequence[Path]) -> dict[str, Any]:
             raise SystemExit(f"cannot read {path}: {e}") from None
     first = runs[0]
     for other in runs[1:]:
-        if other["sizes"] != first["sizes"] or other["models"] != first["models"]:
-            raise SystemExit("--merge needs runs at the same sizes and with the same models")
+        if other["sizes"] != first["sizes"]:
+            raise SystemExit("--merge needs runs at the same sizes")
     rows: dict[str, dict[str, Any]] = {}
     for row in (row for r in runs for row in r["rows"]):
         same = rows.get(row["name"])
         if same is None:
-            rows[row["name"]] = {**row, "runs": list(row["runs"])}
-        elif same["successes"] != row["successes"]:  # the truth is fixed (seed 0)
+            rows[row["name"]] = {**row, "runs": [dict(run) for run in row["runs"]]}
+            continue
+        if same["successes"] != row["successes"]:  # the truth is fixed (seed 0)
             raise SystemExit(f"--merge: row {row['name']} has another ground truth in two runs")
-        else:  # another training seed of the same row
-            same["runs"] += row["runs"]
+        seeds = {run["seed"]: run for run in same["runs"]}
+        for run in row["runs"]:
+            if run["seed"] not in seeds:  # another training seed of the same row
+                same["runs"].append(dict(run))
+                continue
+            mine = seeds[run["seed"]]  # the same seed: these models added or replaced
+            mine["scores"] = {**mine["scores"], **run["scores"]}
+            mine["probabilities"] = {**mine["probabilities"], **run["probabilities"]}
+    for row in rows.values():
+        for run in row["runs"]:
+            per = {kind: np.asarray(s["per_instance"]) for kind, s in run["scores"].items()}
+            run["paired"] = {f"{a}-{b}": paired(per[a], per[b]) for a, b in pairs(list(per))}
     versions = {r["machine"]["competency"] for r in runs}
     machine = dict(first["machine"])
-    if len(versions) > 1:  # say which rows each version ran
+    if len(versions) > 1:  # say which models and rows each version ran
         machine["competency"] = ", ".join(
-            f"{r['machine']['competency']} ({', '.join(row['name'] for row in r['rows'])})"
+            f"{r['machine']['competency']} ({'/'.join(r['models'])} on "
+            f"{', '.join(row['name'] for row in r['rows'])})"
             for r in runs
         )
     return {
         **first,
         "machine": machine,
         "command": " ; ".join(r["command"] for r in runs),
+        "models": list(dict.fromkeys(kind for r in runs for kind in r["models"])),
         "rows": list(rows.values()),
         "seeds": sorted({seed for r in runs for seed in r["seeds"]}),
         "seconds": sum(r["seconds"] for r in runs),

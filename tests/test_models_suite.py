@@ -118,14 +118,15 @@ def test_merged_runs_make_one_table_with_every_rows_verdict(suite, run, tmp_path
     suite.main(["--merge", f"{path},{path}", "--out", str(tmp_path / "m.md")])
     text = (tmp_path / "m.md").read_text()
     targets = text[text.index("## Targets") : text.index("## Paper variants")]
-    assert targets.count("| pendulum-strength | 0 | yes |") == 2
+    assert targets.count("| pendulum-strength | 0 | yes |") == 1  # one seed, run twice
     assert f"competency {result['machine']['competency']}\n" in text  # one version: as is
     other = tmp_path / "b.json"
     other.write_text(json.dumps({**result, "machine": {**result["machine"], "competency": "9.9"}}))
     suite.main(["--merge", f"{path},{other}", "--out", str(tmp_path / "v.md")])
     rows = ", ".join(row["name"] for row in result["rows"])
     version = result["machine"]["competency"]
-    assert f"competency {version} ({rows}), 9.9 ({rows})" in (tmp_path / "v.md").read_text()
+    said = f"competency {version} (rvae/mlp/rnn on {rows}), 9.9 (rvae/mlp/rnn on {rows})"
+    assert said in (tmp_path / "v.md").read_text()
     assert "| cartpole-stochastic | 0 | yes |" in targets
     gap, ok = suite.verdict(
         {"rvae": {"brier_reruns": 0.10}, "mlp": {"brier_reruns": 0.12}},
@@ -137,3 +138,32 @@ def test_merged_runs_make_one_table_with_every_rows_verdict(suite, run, tmp_path
         suite.verdict({"rvae": {"brier_reruns": 0.106}, "mlp": {"brier_reruns": 0.1}}, {}, False)[1]
         == "no"
     )
+
+
+def test_a_run_of_the_rvae_alone_replaces_its_scores_and_pairs_anew(suite, run, tmp_path):
+    """After a change to the RVAE alone, its run merges over a full one: the RVAE's scores
+    and the paired differences are the new run's, the MLP's and RNN's the old run's."""
+    _, result = run
+    old, new = tmp_path / "old.json", tmp_path / "new.json"
+    old.write_text(json.dumps(result))
+    rvae_only = json.loads(json.dumps(result))
+    rvae_only["models"] = ["rvae"]
+    for row in rvae_only["rows"]:
+        for r in row["runs"]:
+            s = r["scores"]["rvae"]
+            s["per_instance"] = [x + 0.5 for x in s["per_instance"]]  # a far worse RVAE
+            s["brier_reruns"] += 0.5
+            r["scores"] = {"rvae": s}
+            r["probabilities"] = {"rvae": r["probabilities"]["rvae"]}
+            r["paired"] = {}
+    new.write_text(json.dumps(rvae_only))
+    merged = suite.merge([old, new])
+    assert merged["models"] == ["rvae", "mlp", "rnn"]
+    for before, row in zip(result["rows"], merged["rows"], strict=True):
+        assert [r["seed"] for r in row["runs"]] == [r["seed"] for r in before["runs"]]
+        for b, r in zip(before["runs"], row["runs"], strict=True):
+            assert r["scores"]["mlp"] == b["scores"]["mlp"]
+            assert r["scores"]["rvae"]["brier_reruns"] == b["scores"]["rvae"]["brier_reruns"] + 0.5
+            d = r["paired"]["rvae-mlp"]
+            assert d["mean"] == pytest.approx(b["paired"]["rvae-mlp"]["mean"] + 0.5)
+            assert d["low"] > 0.4  # made anew from the new RVAE's per-instance scores

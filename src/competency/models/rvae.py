@@ -121,8 +121,11 @@ ENCODER_READS = ("residuals", "all")
 class RVAEConfig:
     """Recurrent VAE sizes and loss schedule."""
 
-    hidden: int = 200
-    """Width of the decoder MLP's hidden layers (the probabilistic MLP's)."""
+    hidden: int = 400
+    """Width of the hidden layers of the decoder MLP and of the base model: twice the
+    probabilistic MLP's (0.3-0.8: the MLP's 200). The Pusher's outcomes turn on its
+    contacts, which no hidden factor explains and which at the MLP's width the RVAE
+    forecast no better than the MLP does (README, "0.9: a wider step")."""
     layers: int = 3
     """Hidden layers of the decoder MLP."""
     episode_latent: int = 4
