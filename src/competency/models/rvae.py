@@ -11,8 +11,8 @@ Generative network (what forecasts run):
   Gaussian prior (the conditional VAE's prior of Sohn et al., NeurIPS 2015), an MLP fit to
   the posteriors of the training steps;
 - ``p(s_{t+1} | s_t, a_t, c, z_t)``, a diagonal Gaussian over the normalised change of state
-  whose mean and std are one MLP of ``[s_t, a_t, c, z_t]``, as wide and deep as the
-  probabilistic MLP's (`MLPConfig`); for each dim the data show standing still
+  whose mean and std are one MLP of ``[s_t, a_t, c, z_t]``, as deep as the probabilistic
+  MLP's (`MLPConfig`) and twice as wide (``hidden``); for each dim the data show standing still
   (`ModelInfo.still`), the same MLP also gives the probability that it does not change at
   all, and a forecast draws whether it stays put before the Gaussian moves it (one draw
   for all of a row's still dims, `draw_stays`).
