@@ -986,6 +986,7 @@ def merge(paths: Sequence[Path]) -> dict[str, Any]:
         )
     return {
         **first,
+        "date": max(r["date"] for r in runs),  # ISO times: the latest run's
         "machine": machine,
         "command": " ; ".join(r["command"] for r in runs),
         "models": list(dict.fromkeys(kind for r in runs for kind in r["models"])),
