@@ -104,39 +104,26 @@ def suite_row(name: str, world: str, seed: int = 7):
     return replace(row, hidden=Redrawn)
 
 
-SUITE_INSTANCES, SUITE_RERUNS, MAX_ENVS = 200, 20, 2000
-"""The suite's B and R (`benchmarks/models.py`'s default sizes) and its env copies at once."""
-
-
 def run_world(source: str, name: str, world: str, preset: str, reruns: int) -> dict:
     """Success counts ``[B]`` in R re-runs of one variant (``source``: its store) or suite
     row (``source == "suite"``) in ``world``; the suite's ``truth`` is its own ground truth
-    (`benchmarks/models.py`'s ``ground_truth``), the worlds' re-runs chunked as it chunks them."""
+    (`benchmarks/models.py`'s ``ground_truth``), the worlds' re-runs stepped as it steps them
+    (``rerun_successes``)."""
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     if source == "suite":
         import models
 
         if world == "truth":  # the suite's own, to the bit
-            k = models.ground_truth(models.ROWS[name], models.Sizes(reruns=reruns), MAX_ENVS)
-            return {"k": k["successes"].tolist(), "R": reruns, "seconds": time.perf_counter() - t0}
-        row = suite_row(name, world)
-        seeds = np.arange(SUITE_INSTANCES, dtype=np.int64) + models.INSTANCE_OFFSET
+            k = models.ground_truth(models.ROWS[name], models.Sizes(reruns=reruns))["successes"]
+            return {"k": k.tolist(), "R": reruns, "seconds": time.perf_counter() - t0}
+        row, sizes = suite_row(name, world), models.Sizes()
+        seeds = np.arange(sizes.instances, dtype=np.int64) + models.INSTANCE_OFFSET
         policy = row.policy()
         real = cp.rollout(models.ROWS[name].make_env, policy, seeds, row.horizon)
-        k, step = np.zeros(len(seeds), np.int64), max(1, MAX_ENVS // reruns)
-        for i in range(0, len(seeds), step):  # chunked as the suite's truth is
-            j = min(len(seeds), i + step)
-            k[i:j] = real_successes(
-                row.make_env,
-                policy,
-                row.success,
-                real.obs[i:j, 0],
-                seeds[i:j] + RERUN_OFFSET,
-                reruns,
-                row.horizon,
-                params={p: v[i:j] for p, v in real.params.items()},
-            )
+        k = models.rerun_successes(
+            row, policy, real.obs[:, 0], real.params, seeds + RERUN_OFFSET, reruns
+        )
         return {"k": k.tolist(), "R": reruns, "seconds": time.perf_counter() - t0}
     if world != "episode":
         draw_batch_factors(world)
@@ -202,9 +189,12 @@ def main() -> None:
     t0 = time.perf_counter()
     truths = {v: load_truth(args.store / v / "truth.npz") for v in variants}
     jobs = {(v, w): (str(args.store), truths[v].n_real) for v in variants for w in worlds}
-    for r in rows:
-        jobs[r, "truth"] = ("suite", SUITE_RERUNS)
-        jobs.update({(r, w): ("suite", SUITE_RERUNS) for w in worlds})
+    if rows:
+        import models  # benchmarks/models.py, beside this script
+
+        R = models.Sizes().reruns  # the suite's own
+        for r in rows:
+            jobs.update({(r, w): ("suite", R) for w in ("truth", *worlds)})
     # a fresh process per world: its env classes patched for it alone
     with ProcessPoolExecutor(args.jobs, max_tasks_per_child=1) as pool:
         futures = {  # the suite's truth keeps its own R, as the store's does

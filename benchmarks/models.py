@@ -76,6 +76,9 @@ from competency.report import paired_label
 INSTANCE_OFFSET = 1_000_000
 """Instance ``i`` is the reset seed ``INSTANCE_OFFSET + i`` (as `ground_truth` with seed 0)."""
 
+MAX_ENVS = 2000
+"""Real env copies stepped at once (``--max-envs``)."""
+
 UNCERTAIN = (0.05, 0.95)
 """A start is uncertain when its true probability lies strictly between these."""
 
@@ -506,24 +509,39 @@ def log(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
-def ground_truth(row: Row, sizes: Sizes, max_envs: int) -> dict[str, Any]:
+def rerun_successes(
+    row: Row,
+    policy: NoisyController,
+    s0: np.ndarray,
+    params: dict[str, np.ndarray],
+    seeds: np.ndarray,
+    R: int,
+    max_envs: int = MAX_ENVS,
+) -> np.ndarray:
+    """``[B]`` successes in R re-runs of the row from each start ``s0 [B, S]`` (re-run
+    streams from ``seeds [B]``, `oracle_seeds`), stepped ``max_envs`` env copies at a time
+    (a MuJoCo copy holds its own model and data)."""
+    k = np.zeros(len(s0), np.int64)
+    step = max(1, max_envs // R)
+    for i in range(0, len(s0), step):
+        j = min(len(s0), i + step)
+        part = {name: v[i:j] for name, v in params.items()}
+        k[i:j] = real_successes(
+            row.make_env, policy, row.success, s0[i:j], seeds[i:j], R, row.horizon, params=part
+        )
+    return k
+
+
+def ground_truth(row: Row, sizes: Sizes, max_envs: int = MAX_ENVS) -> dict[str, Any]:
     """Scored outcomes and re-run successes of the row's instances, as
-    `competency.evaluate.ground_truth` draws them, with the re-runs stepped ``max_envs``
-    env copies at a time (a MuJoCo copy holds its own model and data)."""
+    `competency.evaluate.ground_truth` draws them (`rerun_successes`)."""
     B, R, T = sizes.instances, sizes.reruns, row.horizon
     policy = row.policy()
     seeds = np.arange(B, dtype=np.int64) + INSTANCE_OFFSET
     real = cp.rollout(row.make_env, policy, seeds, T)
     o = cp.met(row.success, real)
     s0 = real.obs[:, 0]
-    k = np.zeros(B, np.int64)
-    step = max(1, max_envs // R)
-    for i in range(0, B, step):
-        j = min(B, i + step)
-        part = {name: v[i:j] for name, v in real.params.items()}
-        k[i:j] = real_successes(
-            row.make_env, policy, row.success, s0[i:j], seeds[i:j], R, T, params=part
-        )
+    k = rerun_successes(row, policy, s0, real.params, seeds, R, max_envs)
     out = {"seeds": seeds, "s0": s0, "params": real.params, "outcomes": o, "successes": k}
     rerun_seeds = oracle_seeds(seeds, R)  # [B, R]
     factors = row.factors(rerun_seeds)
@@ -1033,7 +1051,7 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
         ("samples", "N, forecasts per instance"),
     ]:
         ap.add_argument(f"--{field}", type=int, help=f"{what} (default: from --size)")
-    ap.add_argument("--max-envs", type=int, default=2000, help="real env copies at once")
+    ap.add_argument("--max-envs", type=int, default=MAX_ENVS, help="real env copies at once")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     ap.add_argument("--out", type=Path, default=Path("docs/results/models.md"))
     ap.add_argument("--json", type=Path, help="write every number here, too")

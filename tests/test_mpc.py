@@ -111,6 +111,18 @@ def test_a_task_without_a_reward_refuses_the_mpc_agent_in_one_line(trained):
         task.make_agent("mpc", trained["rnn"])
 
 
+def three_actions(policy: MPCPolicy, obs: torch.Tensor, seed: int) -> torch.Tensor:
+    """``[3, K, A]`` the actions of three steps from ``obs`` (held there), planning with
+    the stream ``seed``; the carry's warm start stays float32 throughout."""
+    carry = policy.reset(obs, generator=torch.Generator().manual_seed(seed))
+    actions = []
+    for _ in range(3):
+        carry, a = policy.act(carry, obs)
+        actions.append(a)
+        assert carry.mean.dtype == torch.float32
+    return torch.stack(actions)
+
+
 def test_the_plan_does_not_depend_on_the_thread_count(trained, task, data):
     """The CPU planner's chunks run side by side on a pool, each on one thread: one
     thread or two, the same actions bit for bit."""
@@ -120,13 +132,7 @@ def test_the_plan_does_not_depend_on_the_thread_count(trained, task, data):
     try:
         for threads in (1, 2):
             torch.set_num_threads(threads)
-            policy = MPCPolicy(trained["rnn"], task.reward, config)
-            carry = policy.reset(obs, generator=torch.Generator().manual_seed(3))
-            actions = []
-            for _ in range(3):
-                carry, a = policy.act(carry, obs)
-                actions.append(a)
-            plans.append(torch.stack(actions))
+            plans.append(three_actions(MPCPolicy(trained["rnn"], task.reward, config), obs, 3))
             assert torch.get_num_threads() == threads  # the pool gives the threads back
     finally:
         torch.set_num_threads(before)
@@ -142,13 +148,8 @@ def test_a_reduced_precision_planner_plans_as_float32_does(trained, task, data, 
     plans = {}
     for p in ("float32", precision):
         policy = MPCPolicy(trained["rnn"], task.reward, MPCConfig(8, 64, precision=p))
-        carry = policy.reset(obs, generator=torch.Generator().manual_seed(0))
-        actions = []
-        for _ in range(3):
-            carry, a = policy.act(carry, obs)
-            actions.append(a)
-        plans[p] = torch.stack(actions)
-        assert plans[p].dtype == torch.float32 and carry.mean.dtype == torch.float32
+        plans[p] = three_actions(policy, obs, 0)
+        assert plans[p].dtype == torch.float32
     low, high = cp.models.base.action_bounds(trained["rnn"], "cpu")
     err = (plans[precision] - plans["float32"]).abs().max() / (high - low).max()
     assert 0 < err < 0.02  # it did round differently, and by little
