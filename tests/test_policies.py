@@ -52,8 +52,9 @@ def test_bad_policies_are_named():
         cp.get_task("cartpole-stochastic").make_agent("ppo")
 
 
-def test_a_stable_baselines3_agent_is_assessed_end_to_end(trained):
+def test_a_stable_baselines3_agent_is_assessed_end_to_end(trained, tmp_path, monkeypatch):
     sb3 = pytest.importorskip("stable_baselines3")
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path))  # its logger's folder, else one per run in /tmp
     task = cp.get_task("cartpole-stochastic")
     agent = sb3.PPO(
         "MlpPolicy",

@@ -33,7 +33,7 @@ from competency.errors import FileFormatError
 from competency.evaluate import Evaluation, ground_truth, outcome_samples, score_probabilities
 from competency.forecast import forecast
 from competency.metrics import oracle_brier
-from competency.models import COMPARED, WorldModel, load_model, make_model, train
+from competency.models import COMPARED, TrainConfig, WorldModel, load_model, make_model, train
 from competency.outcomes import (
     Standard,
     Statement,
@@ -142,28 +142,39 @@ def prepare(
             made.extend(stages.run_all([(f"{task.name}/data.npz", config, write)]))
         return made[0]
 
-    def training(name: str, kind: str, model_seed: int, config: Any) -> Job:
+    def training(name: str, kind: str, model_seed: int, config: Any, settings: TrainConfig) -> Job:
         data_path, data_key = data()
         key = {
             "stage": "train",
             "data": data_key,
             "kind": kind,
             "model": describe(config),
-            "train": describe(preset.train),
+            "train": describe(settings),
             "seed": model_seed,
             "device": device.type,  # another device trains other weights
         }
         make = partial(
-            _train, task.env_id, data_path, kind, config, preset, model_seed, device, digest(key)
+            _train,
+            task.env_id,
+            data_path,
+            kind,
+            config,
+            settings,
+            model_seed,
+            device,
+            digest(key),
         )
         return f"{task.name}/{name}.pt", key, make
 
     jobs: dict[str, Job] = {}  # by artefact: <kind>.pt, planner.pt
     if checkpoints is None:
         for kind in kinds:
-            jobs[kind] = training(kind, kind, seed, preset.model_config(kind))
+            jobs[kind] = training(kind, kind, seed, preset.model_config(kind), preset.train)
     if plans and planner is None:
-        jobs["planner"] = training("planner", "rnn", streams.planner_seed(seed), preset.planner)
+        settings = preset.planner_train or preset.train
+        jobs["planner"] = training(
+            "planner", "rnn", streams.planner_seed(seed), preset.planner, settings
+        )
     trained = dict(zip(jobs, stages.run_all(list(jobs.values())), strict=True))
     models, model_keys = {}, {}
     if checkpoints is None:
@@ -211,7 +222,7 @@ def _train(
     data_path: Path,
     kind: str,
     config: Any,
-    preset: Preset,
+    settings: TrainConfig,
     seed: int,
     device: torch.device,
     key: str,
@@ -228,7 +239,7 @@ def _train(
     train(
         model,
         trajectories,
-        preset.train,
+        settings,
         seed=seed,
         device=device,
         state_path=state,

@@ -61,6 +61,10 @@ class Preset:
     """The MPC agent's planning RNN (its own, trained on the same data with another seed).
     An absolute-error loss, whose minimiser is the median: a ball at rest is predicted at
     rest, where squared error lets it drift (measured in the README's Pusher section)."""
+    planner_train: TrainConfig | None = None
+    """The planning RNN's training settings (None: ``train``). The planner is part of the
+    agent being assessed, not a world model under test: with its own settings a change to
+    the world models' training leaves the agent, and so the ground truth, as it was."""
 
     def model_config(self, kind: str) -> object:
         """The config of model ``kind`` in this preset (of an ensemble ``"rvae-x5"``, its
@@ -93,12 +97,14 @@ QUICK = replace(
     PAPER,
     name="quick",
     n_episodes=6000,
-    train=TrainConfig(epochs=16, batch_size=32),
+    # at 16 epochs (competency 0.9) the last epoch was the best of every Pusher model
+    train=TrainConfig(epochs=32, batch_size=32),
     n_instances=160,
     n_samples=20,
     n_real=20,
     mpc=MPCConfig(horizon=8, candidates=32),
     planner=RNNConfig(hidden=64, head=64, l1=True),
+    planner_train=TrainConfig(epochs=16, batch_size=32),
 )
 """The paper's run scaled down for a CPU: `competency reproduce` (its time: README,
 "Reproducing the paper")."""
@@ -122,8 +128,13 @@ PRESETS: dict[str, Preset] = {
             chunk=3,
             mpc=MPCConfig(horizon=4, candidates=16),
         ),
-        replace(  # quick's data and models, fewer instances, a planner 3x cheaper per step
-            QUICK, name="demo", n_instances=120, planner=RNNConfig(hidden=32, head=32, l1=True)
+        replace(  # quick's data and models at half the epochs, fewer instances, a planner 3x
+            # cheaper per step
+            QUICK,
+            name="demo",
+            train=QUICK.planner_train,
+            n_instances=120,
+            planner=RNNConfig(hidden=32, head=32, l1=True),
         ),
         QUICK,
         replace(  # the paper's scoring of the LQR agent, on less data and training
