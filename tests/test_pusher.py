@@ -1,5 +1,6 @@
 """Pusher on MuJoCo: the env's physics, observation, batched twin, task and outcomes."""
 
+import json
 from dataclasses import replace
 
 import gymnasium as gym
@@ -296,3 +297,22 @@ def test_a_forecast_without_its_targets_is_refused_by_the_planner(tiny):
         cp.forecast(planner, agent, s0, horizon=2, n_samples=1)
     fc = cp.forecast(planner, agent, s0, horizon=2, n_samples=1, params=params)
     assert fc.params["target"].shape == (1, 2)
+
+
+def test_the_planner_trains_with_its_own_settings(tiny, tmp_path, monkeypatch):
+    from competency import experiment
+    from competency.stages import Stages
+
+    trained = {}
+
+    def spy(model, data, settings, **kw):
+        trained[model.kind, settings.epochs] = trained.get((model.kind, settings.epochs), 0) + 1
+        return cp.train(model, data, settings, **kw)
+
+    monkeypatch.setattr(experiment, "train", spy)
+    preset = replace(tiny, planner_train=replace(tiny.train, epochs=1))
+    stages = Stages(tmp_path, log=lambda line: None)
+    experiment.prepare(cp.get_task("pusher-deterministic"), preset, stages, kinds=("mlp",))
+    assert trained == {("mlp", tiny.train.epochs): 1, ("rnn", 1): 1}
+    key = json.loads((tmp_path / "pusher-deterministic" / "planner.pt.stage.json").read_text())
+    assert key["config"]["train"]["epochs"] == 1
