@@ -132,7 +132,7 @@ PRESETS: dict[str, Preset] = {
             # cheaper per step
             QUICK,
             name="demo",
-            train=QUICK.planner_train,
+            train=TrainConfig(epochs=16, batch_size=32),
             n_instances=120,
             planner=RNNConfig(hidden=32, head=32, l1=True),
         ),
