@@ -76,7 +76,7 @@ def test_mpc_with_a_trained_planning_rnn_keeps_the_pole_up():
     demo = get_preset("demo")
     data = cp.collect(task.make_env(), demo.n_episodes, demo.collect_horizon, seed=0)
     planner = cp.make_model("rnn", data, demo.planner, seed=1)  # the agent's own planner
-    cp.train(planner, data, demo.train, seed=1, progress=False)
+    cp.train(planner, data, demo.planner_settings, seed=1, progress=False)
     agent = task.make_agent("mpc", planner, demo.mpc)
     s0 = np.random.default_rng(0).uniform(-0.05, 0.05, (100, 4))
     real = cp.rollout(task.make_env(), agent, seeds=range(100), horizon=task.horizon, states=s0)

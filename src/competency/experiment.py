@@ -171,9 +171,8 @@ def prepare(
         for kind in kinds:
             jobs[kind] = training(kind, kind, seed, preset.model_config(kind), preset.train)
     if plans and planner is None:
-        settings = preset.planner_train or preset.train
         jobs["planner"] = training(
-            "planner", "rnn", streams.planner_seed(seed), preset.planner, settings
+            "planner", "rnn", streams.planner_seed(seed), preset.planner, preset.planner_settings
         )
     trained = dict(zip(jobs, stages.run_all(list(jobs.values())), strict=True))
     models, model_keys = {}, {}

@@ -66,6 +66,11 @@ class Preset:
     agent being assessed, not a world model under test: with its own settings a change to
     the world models' training leaves the agent, and so the ground truth, as it was."""
 
+    @property
+    def planner_settings(self) -> TrainConfig:
+        """The planning RNN's training settings: ``planner_train``, else ``train``."""
+        return self.planner_train or self.train
+
     def model_config(self, kind: str) -> object:
         """The config of model ``kind`` in this preset (of an ensemble ``"rvae-x5"``, its
         members')."""
