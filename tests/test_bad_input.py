@@ -325,6 +325,10 @@ def test_written_files_get_the_usual_permissions_not_the_temporary_files(files, 
         (lambda: cp.rollout("Pendulum-v1", None, seeds=[-1], horizon=3), "reset seed"),
         (lambda: cp.rollout("Pendulum-v1", None, seeds=[], horizon=3), "reset seed"),
         (lambda: cp.models.TrainConfig(batch_size=0), "bad training settings"),
+        (lambda: cp.models.TrainConfig(lr=float("nan")), "bad training settings"),
+        (lambda: cp.models.TrainConfig(weight_decay=-1e-4), "bad training settings"),
+        (lambda: cp.models.TrainConfig(lr_final=-0.1), r"lr_final must lie in \[0, 1\]"),
+        (lambda: cp.models.TrainConfig(lr_final=float("nan")), "lr_final must lie in"),
         (lambda: cp.collect("MountainCarContinuous-v0", 2, 5, seed=-1), r"seed must lie in"),
         (
             lambda: cp.rollout(

@@ -48,18 +48,27 @@ class TrainConfig:
     """Epochs without a better validation loss before stopping (counted after warm-up)."""
     grad_clip: float = 10.0
     """Max global gradient norm."""
+    lr_final: float = 0.05
+    """Learning rate at the end of a cosine decay, as a fraction of ``lr`` (1: constant)."""
 
     def __post_init__(self) -> None:
-        if self.batch_size < 1 or self.lr <= 0 or self.grad_clip <= 0 or self.patience < 1:
+        # written as "not x > 0" so that a NaN fails too
+        if (
+            self.batch_size < 1
+            or not self.lr > 0
+            or not self.grad_clip > 0
+            or self.patience < 1
+            or not self.weight_decay >= 0
+        ):
             raise InputError(
-                f"bad training settings: batch_size {self.batch_size}, lr "
-                f"{self.lr}, grad_clip {self.grad_clip}, patience {self.patience}"
+                f"bad training settings: batch_size {self.batch_size}, lr {self.lr}, "
+                f"grad_clip {self.grad_clip}, patience {self.patience}, weight_decay "
+                f"{self.weight_decay}"
             )
         if not 0 <= self.val_fraction < 1:
             raise InputError(f"val_fraction must lie in [0, 1), got {self.val_fraction}")
-
-    lr_final: float = 0.05
-    """Learning rate at the end of a cosine decay, as a fraction of ``lr`` (1: constant)."""
+        if not 0 <= self.lr_final <= 1:
+            raise InputError(f"lr_final must lie in [0, 1], got {self.lr_final}")
 
 
 @dataclass
