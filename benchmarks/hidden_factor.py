@@ -45,7 +45,7 @@ import torch
 
 import competency as cp
 from competency.envs import cartpole, pusher
-from competency.experiment import load_truth
+from competency.experiment import load_truth, stored_run
 from competency.metrics import oracle_brier, paired_interval, rerun_brier
 from competency.presets import get_preset
 from competency.rollout import real_successes
@@ -127,7 +127,7 @@ def run_world(source: str, name: str, world: str, preset: str, reruns: int) -> d
         return {"k": k.tolist(), "R": reruns, "seconds": time.perf_counter() - t0}
     if world != "episode":
         draw_batch_factors(world)
-    task, ev = cp.get_task(name), load_truth(Path(source) / name / "truth.npz")
+    task, ev = cp.get_task(name), load_truth(stored_run(Path(source) / name).truth)
     planner = cp.load_model(Path(source) / name / "planner.pt")
     policy = task.build_agent(get_preset(preset), planner, "mpc")
     env, success, horizon = task.make_env(), task.success, task.horizon
@@ -178,8 +178,8 @@ def main() -> None:
     for v in variants:
         if v not in VARIANTS:
             sys.exit(f"hidden_factor.py: {v!r} has no hidden factor to redraw ({VARIANTS})")
-        if not (args.store / v / "truth.npz").exists():
-            sys.exit(f"hidden_factor.py: {args.store / v} has no truth.npz (run reproduce)")
+        if not (args.store / v / "results.json").exists():
+            sys.exit(f"hidden_factor.py: {args.store / v} holds no run of reproduce")
     for r in rows:
         if r not in SUITE_ROWS:
             sys.exit(f"hidden_factor.py: {r!r} is no hidden-factor row ({SUITE_ROWS})")
@@ -187,7 +187,8 @@ def main() -> None:
         if w not in WORLDS:
             sys.exit(f"hidden_factor.py: unknown world {w!r}; use {', '.join(WORLDS)}")
     t0 = time.perf_counter()
-    truths = {v: load_truth(args.store / v / "truth.npz") for v in variants}
+    stored = {v: stored_run(args.store / v) for v in variants}
+    truths = {v: load_truth(stored[v].truth) for v in variants}
     jobs = {(v, w): (str(args.store), truths[v].n_real) for v in variants for w in worlds}
     if rows:
         import models  # benchmarks/models.py, beside this script
@@ -227,9 +228,9 @@ def main() -> None:
             ev = truths[name]
             k, R = ev.true_successes, ev.n_real
             forecasts = {
-                m: np.load(p).reshape(len(k), -1)[:, 0]
+                m: np.load(stored[name].forecasts[m]).reshape(len(k), -1)[:, 0]
                 for m in ("rvae", "mlp", "rnn")
-                if (p := args.store / name / f"forecast-{m}.npy").exists()
+                if m in stored[name].forecasts
             }
         else:
             truth = done[name, "truth"]

@@ -37,7 +37,7 @@ hour on a 2-core CPU, most of it training (each further training seed adds most 
 again); ``--size tiny`` runs in seconds. Writes a Markdown table
 to ``--out`` and, with ``--json``, every number including the per-instance probabilities.
 ``--quick DIR`` adds the same scores for the variants of ``competency reproduce --preset
-quick --out DIR`` (read from each variant's ``truth.npz`` and ``forecast-<model>.npy``).
+quick --out DIR`` (each variant's ground truth and forecasts, `competency.experiment.stored_run`).
 """
 
 from __future__ import annotations
@@ -675,30 +675,31 @@ def spread(row: dict[str, Any], kind: str) -> tuple[float, float, float]:
 def quick_variants(folder: Path) -> tuple[list[dict[str, Any]], str]:
     """The scores of every variant of a ``competency reproduce`` output ``folder`` that
     holds its ground truth and forecasts, and a note on what could not be read."""
+    from competency.experiment import stored_run
     from competency.reproduce import _load_truth
 
     found, missing = [], []
-    for truth_path in sorted(folder.glob("*/truth.npz")):
-        ev = _load_truth(truth_path)
-        o, k, R = ev.outcomes, ev.true_successes, ev.n_real
-        kinds = sorted(
-            p.stem.removeprefix("forecast-") for p in truth_path.parent.glob("forecast-*.npy")
-        )
-        if not kinds:
-            missing.append(truth_path.parent.name)
+    for meta in sorted(folder.glob("*/results.json")):
+        run = stored_run(meta.parent)
+        if not run.truth.exists() or not run.forecasts:
+            missing.append(meta.parent.name)
             continue
+        ev = _load_truth(run.truth)
+        o, k, R = ev.outcomes, ev.true_successes, ev.n_real
+        kinds = sorted(run.forecasts)
         probabilities = {
-            kind: np.load(truth_path.parent / f"forecast-{kind}.npy", allow_pickle=False)
-            for kind in kinds
+            kind: np.load(path, allow_pickle=False) for kind, path in run.forecasts.items()
         }
         # an ensemble's holds [B, 1 + E]: the pooled probability, then each member's
         probabilities = {k: f if f.ndim == 1 else f[:, 0] for k, f in probabilities.items()}
         model_scores = {kind: scores(f, o, k, R) for kind, f in probabilities.items()}
         found.append(
             {
-                "name": truth_path.parent.name,
+                "name": meta.parent.name,
+                "folder": str(folder),
                 "agent": ev.agent,
                 "instances": len(o),
+                "samples": run.n_samples,
                 "reruns": R,
                 **truth_summary(o, k, R),
                 "outcomes": o,
@@ -715,8 +716,8 @@ def quick_variants(folder: Path) -> tuple[list[dict[str, Any]], str]:
         )
     if not found:
         note = (
-            f"{folder} holds no variant with truth.npz and forecast-*.npy (reproduce writes "
-            "them into --out; the committed docs/results/quick leaves the .npz files out)"
+            f"{folder} holds no variant with its results.json, ground truth and forecasts "
+            "(reproduce writes them into --out)"
         )
     elif missing:
         note = f"no forecasts for {', '.join(missing)}"
@@ -857,46 +858,66 @@ def markdown(result: dict[str, Any]) -> str:
                 cells.append(f"{_b(mean)} [{_b(low)}-{_b(high)}]")
             body.append(cells)
         lines += _table(header, body)
-    lines += targets(result)
+    lines += targets(result["rows"], [])
     lines += ["", "## Paper variants from `competency reproduce --preset quick`", ""]
-    lines.append(QUICK_SECTION[0])
-    quick = result.get("quick")
+    lines += quick_section(result.get("quick"))
+    return "\n".join(lines) + "\n"
+
+
+def quick_section(quick: dict[str, Any] | None) -> list[str]:
+    """The paper variants' section of the table, between its markers (`QUICK_SECTION`):
+    their scores, paired differences and targets, a variant once per folder it came from
+    (the quick run at its N, and the same checkpoints forecast again at a larger N)."""
+    lines = [QUICK_SECTION[0]]
     if quick is None:
         lines.append("Not filled: run with `--quick DIR`, DIR the `--out` of that command.")
-    else:
-        lines += [f"From `{quick['folder']}`. {quick['note']}".rstrip(), ""]
-        if quick["variants"]:
-            header = ["variant", "agent", "B x R", "success", "uncertain", "oracle", "base rate"]
-            header += ["model", "Brier (re-runs) [95%]", "- oracle", "Brier (scored)", "ECE"]
-            body = []
-            for v in quick["variants"]:
-                for kind, s in v["scores"].items():
-                    body.append(
-                        [
-                            v["name"],
-                            v["agent"],
-                            f"{v['instances']} x {v['reruns']}",
-                            f"{v['success_reruns']:.0%}",
-                            f"{v['uncertain']:.0%}",
-                            _b(v["oracle"]),
-                            _b(v["base_rate_brier"]),
-                            kind,
-                            *_score_cells(s, v["oracle"]),
-                        ]
-                    )
+        return [*lines, QUICK_SECTION[1]]
+    folders = ", ".join(f"`{f}`" for f in quick.get("folders") or [quick["folder"]])
+    made = f" (`{quick['command']}`)" if quick.get("command") else ""
+    lines += [f"From {folders}{made}. {quick['note']}".rstrip(), ""]
+    variants = quick["variants"]
+    if variants:
+        header = ["variant", "agent", "B x R, N", "success", "uncertain", "oracle", "base rate"]
+        header += ["model", "Brier (re-runs) [95%]", "- oracle", "Brier (scored)", "ECE"]
+        body = []
+        for v in variants:
+            for kind, s in v["scores"].items():
+                body.append(
+                    [
+                        v["name"],
+                        v["agent"],
+                        f"{v['instances']} x {v['reruns']}, {v['samples']}",
+                        f"{v['success_reruns']:.0%}",
+                        f"{v['uncertain']:.0%}",
+                        _b(v["oracle"]),
+                        _b(v["base_rate_brier"]),
+                        kind,
+                        *_score_cells(s, v["oracle"]),
+                    ]
+                )
+        lines += _table(header, body)
+        names = sorted({name for v in variants for name in v["paired"]})
+        if names:
+            lines += [""]
+            header = ["variant", "N", *[n.upper().replace("-", " - ", 1) for n in names]]
+            body = [
+                [v["name"], str(v["samples"])]
+                + [_interval(v["paired"][n]) if n in v["paired"] else "-" for n in names]
+                for v in variants
+            ]
             lines += _table(header, body)
-            names = sorted({name for v in quick["variants"] for name in v["paired"]})
-            if names:
-                lines += [""]
-                header = ["variant", *[n.upper().replace("-", " - ", 1) for n in names]]
-                body = [
-                    [v["name"]]
-                    + [_interval(v["paired"][n]) if n in v["paired"] else "-" for n in names]
-                    for v in quick["variants"]
-                ]
-                lines += _table(header, body)
-    lines.append(QUICK_SECTION[1])
-    return "\n".join(lines) + "\n"
+        lines += targets([], variants)
+    return [*lines, QUICK_SECTION[1]]
+
+
+def replace_quick_section(text: str, quick: dict[str, Any]) -> str:
+    """``text`` (a table this script wrote) with its paper variants' section made anew
+    from ``quick``, the rest as it was."""
+    start, end = (text.find(marker) for marker in QUICK_SECTION)
+    if start < 0 or end < start:
+        raise SystemExit("--replace-quick: --out holds no section between the quick markers")
+    section = "\n".join(quick_section(quick))
+    return text[:start] + section + text[end + len(QUICK_SECTION[1]) :]
 
 
 HIDDEN_VARIANTS = ("cartpole-stochastic", "pusher-stochastic", "pusher-partially-observable")
@@ -925,20 +946,23 @@ def verdict(scores: dict[str, Any], paired: dict[str, Any], hidden: bool) -> tup
     return f"{gap:+.4f}", "yes" if gap < 0 and below else "no"
 
 
-def targets(result: dict[str, Any]) -> list[str]:
-    """The table of every row's (and paper variant's) verdict."""
+def targets(rows: Sequence[dict[str, Any]], variants: Sequence[dict[str, Any]]) -> list[str]:
+    """The table of every row's (or paper variant's) verdict."""
     lines = [
         "",
-        "## Targets",
-        "",
-        f"Gap: the RVAE's Brier against the re-runs minus the best baseline's (the MLP, the "
-        f"RNN; not an ensemble of RVAEs). Target "
-        f"without a hidden factor: gap <= {TOLERANCE}; with one: gap < 0 and the paired "
-        "interval of RVAE - MLP entirely below 0.",
+        "## Targets" if rows else "Targets (as above):",
         "",
     ]
+    if rows:
+        lines += [
+            f"Gap: the RVAE's Brier against the re-runs minus the best baseline's (the MLP, "
+            f"the RNN; not an ensemble of RVAEs). Target without a hidden factor: gap <= "
+            f"{TOLERANCE}; with one: gap < 0 and the paired interval of RVAE - MLP entirely "
+            "below 0.",
+            "",
+        ]
     body = []
-    for r in result["rows"]:
+    for r in rows:
         hidden = r["hidden"] != "none"
         for run in r["runs"]:
             gap, ok = verdict(run["scores"], run["paired"], hidden)
@@ -947,13 +971,12 @@ def targets(result: dict[str, Any]) -> list[str]:
                 [r["name"], str(run["seed"]), "yes" if hidden else "no", gap]
                 + [_interval(mlp) if mlp else "-", ok]
             )
-    for v in (result.get("quick") or {}).get("variants", []):
+    for v in variants:
         hidden = v["name"] in HIDDEN_VARIANTS
         gap, ok = verdict(v["scores"], v["paired"], hidden)
         mlp = v["paired"].get("rvae-mlp")
-        body.append(
-            [v["name"], "0", "yes" if hidden else "no", gap, _interval(mlp) if mlp else "-", ok]
-        )
+        name = f"{v['name']} (N = {v['samples']})"
+        body.append([name, "0", "yes" if hidden else "no", gap, _interval(mlp) if mlp else "-", ok])
     header = ["row", "seed", "hidden factor", "gap", "RVAE - MLP [95%]", "target met"]
     return lines + _table(header, body)
 
@@ -1055,7 +1078,17 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     ap.add_argument("--out", type=Path, default=Path("docs/results/models.md"))
     ap.add_argument("--json", type=Path, help="write every number here, too")
-    ap.add_argument("--quick", type=Path, help="a `competency reproduce --preset quick` --out")
+    ap.add_argument(
+        "--quick",
+        type=Path,
+        action="append",
+        help="a `competency reproduce --preset quick` --out (repeatable: another N of it)",
+    )
+    ap.add_argument(
+        "--replace-quick",
+        action="store_true",
+        help="make only --out's paper variants section anew from --quick, run nothing",
+    )
     ap.add_argument(
         "--merge", help="JSON files of earlier runs, comma-separated: tabulate them, run nothing"
     )
@@ -1107,16 +1140,32 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "seeds": seeds,
         "rows": [],
     }
+    quick = None
+    if args.quick:
+        found = [quick_variants(folder) for folder in args.quick]
+        variants = [v for vs, _ in found for v in vs]
+        note = " ".join(n for _, n in found if n)
+        quick = {"folders": [str(f) for f in args.quick], "note": note, "variants": variants}
+        log(f"[quick] {len(variants)} variants from {len(args.quick)} folder(s). {note}".rstrip())
+    if args.replace_quick:
+        if quick is None:
+            raise SystemExit("--replace-quick needs --quick DIR")
+        try:
+            text = args.out.read_text()
+        except OSError as e:
+            raise SystemExit(f"--replace-quick: cannot read --out {args.out} ({e})") from None
+        text = replace_quick_section(text, {**quick, "command": command})
+        atomic_write(args.out, lambda tmp: tmp.write_text(text))
+        log(f"wrote the paper variants of {args.out}")
+        return {"quick": quick}
     if args.merge:
         result = merge([Path(p) for p in args.merge.split(",")])
         result["command"] += f" ; {command}"
     else:
         for name in rows:
             result["rows"].append(run_row(ROWS[name], sizes, kinds, seeds, args.max_envs))
-    if args.quick is not None:
-        variants, note = quick_variants(args.quick)
-        result["quick"] = {"folder": str(args.quick), "note": note, "variants": variants}
-        log(f"[quick] {len(variants)} variants from {args.quick}. {note}".rstrip())
+    if quick is not None:
+        result["quick"] = {**quick, "command": command}
     if not args.merge:
         result["seconds"] = time.perf_counter() - t0
     atomic_write(args.out, lambda tmp: tmp.write_text(markdown(result)))

@@ -384,10 +384,10 @@ def test_evaluate_keeps_its_stages_with_stages_and_reuses_them(workdir):
     args = ("evaluate", "--preset", "tiny", "--model", "rvae.pt", "--stages", "kept")
     first = run(*args, "--out", "kept-report", cwd=workdir)
     assert first.returncode == 0, first.stderr
-    assert (workdir / "kept" / "cartpole-stochastic" / "truth.npz").exists()
+    assert (workdir / "kept" / "cartpole-stochastic" / "truth-r6.npz").exists()
     again = run(*args, cwd=workdir)
     assert again.returncode == 0, again.stderr
-    assert "truth.npz: done already" in again.stdout and " ..." not in again.stdout
+    assert "truth-r6.npz: done already" in again.stdout and " ..." not in again.stdout
     table = [line for line in first.stdout.splitlines() if line.startswith("│ Recurrent")]
     assert (
         table

@@ -114,7 +114,7 @@ def test_a_killed_ray_run_redoes_only_the_unfinished_chunks(tmp_path, backend):
         if (now := finished_stages()) != finished:
             finished, quiet = now, time.monotonic()
     assert any("chunks/forecast-" in str(p) for p in finished)
-    assert not (out / "cartpole-stochastic" / "forecast-mlp.npy").exists()  # not merged yet
+    assert not (out / "cartpole-stochastic" / "forecast-mlp-n8.npy").exists()  # not merged yet
 
     log: list[str] = []
     preset = replace(get_preset("tiny"), n_instances=24, chunk=1)
@@ -125,7 +125,7 @@ def test_a_killed_ray_run_redoes_only_the_unfinished_chunks(tmp_path, backend):
     assert skipped == {str(rel) for rel in finished}  # ... and skipped
     redone = {line.split()[0] for line in log if line.endswith("(ray)") and "..." in line}
     assert redone and not redone & skipped  # the rest ran once, on Ray
-    assert all(len(np.load(out / "cartpole-stochastic" / f"forecast-{k}.npy")) == 24
+    assert all(len(np.load(out / "cartpole-stochastic" / f"forecast-{k}-n8.npy")) == 24
                for k in ("rvae", "rnn", "mlp"))  # fmt: skip
 
 

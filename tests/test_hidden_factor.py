@@ -37,7 +37,7 @@ def test_a_strength_row_drawn_without_its_factor_is_measurably_another_world(tmp
     [
         (["--rows", "invpend"], "'invpend' is no hidden-factor row"),
         (["--rows", "pendulum-strength", "--worlds", "sometimes"], "unknown world 'sometimes'"),
-        (["--store", "nowhere"], "has no truth.npz"),
+        (["--store", "nowhere"], "holds no run of reproduce"),
         ([], "give --store DIR"),
     ],
 )

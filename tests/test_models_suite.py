@@ -3,6 +3,7 @@
 import importlib.util
 import json
 import math
+import shutil
 import sys
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import pytest
 
 from competency import reproduce as rp
 from competency.evaluate import Evaluation
+from competency.experiment import forecast_name, truth_name
 
 SUITE = Path(__file__).resolve().parents[1] / "benchmarks" / "models.py"
 
@@ -37,9 +39,12 @@ def quick_dir(tmp_path_factory):
     ev = Evaluation(
         "cartpole-stochastic", "mpc", np.arange(B), np.zeros((B, 4)), k > 2, k, R, 0, 0.1
     )
-    rp._save_truth(ev, folder / "truth.npz")
+    rp._save_truth(ev, folder / truth_name(R))
     for kind in ("rvae", "mlp", "rnn"):
-        np.save(folder / f"forecast-{kind}.npy", rng.integers(0, 6, B) / 5)
+        np.save(folder / forecast_name(kind, 5), rng.integers(0, 6, B) / 5)
+    models = {kind: {} for kind in ("rvae", "mlp", "rnn")}
+    meta = {"n_real": R, "n_samples": 5, "models": models}
+    (folder / "results.json").write_text(json.dumps(meta))
     return out
 
 
@@ -127,7 +132,9 @@ def test_merged_runs_make_one_table_with_every_rows_verdict(suite, run, tmp_path
     version = result["machine"]["competency"]
     said = f"competency {version} (rvae/mlp/rnn on {rows}), 9.9 (rvae/mlp/rnn on {rows})"
     assert said in (tmp_path / "v.md").read_text()
-    assert "| cartpole-stochastic | 0 | yes |" in targets
+    quick = text[text.index(suite.QUICK_SECTION[0]) :]
+    assert "| cartpole-stochastic (N = 5) | 0 | yes |" in quick  # the variant's own targets
+    assert "cartpole-stochastic" not in targets
     gap, ok = suite.verdict(
         {"rvae": {"brier_reruns": 0.10}, "mlp": {"brier_reruns": 0.12}},
         {"rvae-mlp": {"mean": -0.02, "low": -0.03, "high": -0.01}},
@@ -138,6 +145,49 @@ def test_merged_runs_make_one_table_with_every_rows_verdict(suite, run, tmp_path
         suite.verdict({"rvae": {"brier_reruns": 0.106}, "mlp": {"brier_reruns": 0.1}}, {}, False)[1]
         == "no"
     )
+
+
+def test_replace_quick_remakes_the_paper_variants_alone(suite, run, quick_dir, tmp_path):
+    """The quick run and its checkpoints forecast again at another N: one section, a row of
+    each, the suite's rows above it as they were."""
+    text, _ = run
+    out = tmp_path / "models.md"
+    out.write_text(text)
+    again = tmp_path / "again"
+    shutil.copytree(quick_dir, again)
+    meta = again / "cartpole-stochastic" / "results.json"
+    meta.write_text(meta.read_text().replace('"n_samples": 5', '"n_samples": 7'))
+    for kind in ("rvae", "mlp", "rnn"):
+        folder = again / "cartpole-stochastic"
+        (folder / forecast_name(kind, 5)).rename(folder / forecast_name(kind, 7))
+    suite.main(
+        ["--replace-quick", "--out", str(out), "--quick", str(quick_dir), "--quick", str(again)]
+    )
+    new = out.read_text()
+    start = text.index(suite.QUICK_SECTION[0])
+    assert new[:start] == text[:start]
+    section = new[start:]
+    assert (
+        "| cartpole-stochastic (N = 5) |" in section
+        and "| cartpole-stochastic (N = 7) |" in section
+    )
+    assert section.count("| cartpole-stochastic | mpc | 12 x 5, 7 |") == 3  # a row per model
+    assert "--replace-quick" in section and new.endswith(suite.QUICK_SECTION[1] + "\n")
+
+
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["--replace-quick"], "--replace-quick needs --quick DIR"),
+        (["--replace-quick", "--quick", "."], "cannot read --out"),
+    ],
+)
+def test_replace_quick_refuses_what_it_cannot_do(suite, tmp_path, argv, message):
+    with pytest.raises(SystemExit, match=message):
+        suite.main([*argv, "--out", str(tmp_path / "none.md")])
+    (tmp_path / "plain.md").write_text("# no markers\n")
+    with pytest.raises(SystemExit, match="no section between the quick markers"):
+        suite.main(["--replace-quick", "--quick", ".", "--out", str(tmp_path / "plain.md")])
 
 
 def test_a_run_of_the_rvae_alone_replaces_its_scores_and_pairs_anew(suite, run, tmp_path):

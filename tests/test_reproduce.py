@@ -1,5 +1,6 @@
 """`competency reproduce`: cached, resumable stages and the report they leave."""
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -37,9 +38,9 @@ def test_a_killed_run_resumes_without_redoing_finished_stages(tmp_path, small, m
         rp.reproduce(small, out, variants=VARIANTS, log=lambda line: None)
     first = {p.relative_to(out): p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
     chunks = out / "pusher-stochastic" / "chunks"
-    assert (chunks / "truth-000000-000003.npz").exists()  # the chunk that finished
-    assert not (chunks / "truth-000003-000004.npz").exists()  # the chunk in progress
-    assert not (out / "pusher-stochastic" / "truth.npz").exists()  # ... and their merge
+    assert (chunks / "truth-r2-000000-000003.npz").exists()  # the chunk that finished
+    assert not (chunks / "truth-r2-000003-000004.npz").exists()  # the chunk in progress
+    assert not (out / "pusher-stochastic" / "truth-r2.npz").exists()  # ... and their merge
     assert not list(out.rglob(".*.npz"))  # ... left no torn temporary file
     monkeypatch.setattr(experiment, "save_truth", real_truth)
 
@@ -50,8 +51,8 @@ def test_a_killed_run_resumes_without_redoing_finished_stages(tmp_path, small, m
         assert (out / rel).stat().st_mtime_ns == mtime, rel
     skipped = [line for line in log if "skipped" in line]
     assert len(skipped) == len([p for p in first if str(p).endswith(".stage.json")])
-    assert any("pusher-stochastic/truth.npz:" in line for line in log)
-    assert "  pusher-stochastic/chunks/truth-000000-000003.npz ..." not in log
+    assert any("pusher-stochastic/truth-r2.npz:" in line for line in log)
+    assert "  pusher-stochastic/chunks/truth-r2-000000-000003.npz ..." not in log
     text = path.read_text()
     assert "| cartpole-stochastic |" in text and "| pusher-stochastic |" in text
     assert text.count("| variant | RVAE - MLP | RVAE - RNN |") == 2 * 2  # re-runs, scored run
@@ -61,7 +62,8 @@ def test_a_killed_run_resumes_without_redoing_finished_stages(tmp_path, small, m
     assert page.count("data:image/png;base64,") == 2 * 2 + 1  # calibration, spread; histogram
     assert "<th>RVAE - MLP</th>" in page
 
-    # a third run redoes nothing; a changed size redoes the stages that depend on it
+    # a third run redoes nothing; a changed size redoes the stages that depend on it, beside
+    # the first size's artefacts, which a run back at that size finds in place
     log.clear()
     rp.reproduce(small, out, variants=VARIANTS, log=log.append)
     assert not [line for line in log if line.endswith(" ...")]
@@ -70,10 +72,18 @@ def test_a_killed_run_resumes_without_redoing_finished_stages(tmp_path, small, m
     redone = [line.split()[0] for line in log if line.endswith(" ...")]
     order = ("rvae", "rnn", "mlp")
     chunks = [
-        f"chunks/forecast-{k}-{a}.npy" for k in order for a in ("000000-000003", "000003-000004")
+        f"chunks/forecast-{k}-n3-{a}.npy" for k in order for a in ("000000-000003", "000003-000004")
     ]
-    merges = [f"forecast-{k}.npy" for k in order]
+    merges = [f"forecast-{k}-n3.npy" for k in order]
     assert redone == [f"cartpole-stochastic/{name}" for name in chunks + merges]
+    results = json.loads((out / "cartpole-stochastic" / "results.json").read_text())
+    assert results["n_samples"] == 3  # the report is the last run's
+    assert experiment.stored_run(out / "cartpole-stochastic").forecasts == {
+        k: out / "cartpole-stochastic" / f"forecast-{k}-n3.npy" for k in KINDS
+    }
+    log.clear()
+    rp.reproduce(small, out, variants=VARIANTS[:1], log=log.append)
+    assert not [line for line in log if line.endswith(" ...")]
 
 
 def test_the_tables_hold_every_model_and_the_oracle(tmp_path, small):
@@ -94,7 +104,7 @@ def test_the_tables_hold_every_model_and_the_oracle(tmp_path, small):
 
     # the paired table: RVAE - MLP and RVAE - RNN, from the forecasts stored on disk
     assert tables.paired_rerun[0] == ["variant", "RVAE - MLP", "RVAE - RNN"]
-    f = {k: np.load(tmp_path / "cartpole-deterministic" / f"forecast-{k}.npy") for k in KINDS}
+    f = {k: np.load(tmp_path / "cartpole-deterministic" / f"forecast-{k}-n2.npy") for k in KINDS}
     rerun_b = {k: cp.rerun_brier(f[k], ev.true_successes, ev.n_real) for k in KINDS}
     scored = {k: (f[k] - ev.outcomes) ** 2 for k in KINDS}
     for table, per_instance in ((tables.paired_rerun, rerun_b), (tables.paired_brier, scored)):
@@ -144,13 +154,13 @@ def test_a_changed_resolved_config_remakes_exactly_the_stages_that_depend_on_it(
         experiment.run_variant(experiment.prepare(t, p, stages), stages)
         merged = {name for name in stages.ran if "/chunks/" not in name}
         for name in set(stages.ran) - merged:  # a chunk ran only where its artefact did
-            stem = name.split("/chunks/")[1].rsplit("-", 2)[0]  # "truth", "forecast-rvae"
+            stem = name.split("/chunks/")[1].rsplit("-", 2)[0]  # "truth-r2", "forecast-rvae-n2"
             assert any(m.startswith(f"{v}{stem}.") for m in merged), name
         return merged
 
     v = "cartpole-stochastic/"
     models = {f"{v}{k}.pt" for k in (*KINDS, "planner")}
-    downstream = {f"{v}truth.npz", *(f"{v}forecast-{k}.npy" for k in KINDS)}
+    downstream = {f"{v}truth-r2.npz", *(f"{v}forecast-{k}-n2.npy" for k in KINDS)}
     assert ran(task) == {f"{v}data.npz", *models, *downstream}
     assert ran(task) == set()
     # a reward weight changes what the planner does, not what it plans with

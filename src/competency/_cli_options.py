@@ -31,6 +31,9 @@ PlannerPrecision = Annotated[
         help="The MPC planner's rollouts in float32, bfloat16 or float16 (default: the preset's)."
     ),
 ]
+Instances = Annotated[int | None, typer.Option(help="Instances B (default: preset's).")]
+Samples = Annotated[int | None, typer.Option(help="Forecasts per instance N (default: preset's).")]
+Real = Annotated[int | None, typer.Option(help="Real rollouts per instance R (default: preset's).")]
 Models = Annotated[
     list[Path] | None,
     typer.Option("--model", help="Checkpoints to score (repeatable); default: train all three."),

@@ -158,9 +158,9 @@ def evaluate(
     out: Annotated[Path | None, typer.Option(help="Report folder.")] = None,
     agent: opt.Agent = None,
     planner: opt.Planner = None,
-    instances: Annotated[int | None, typer.Option(help="Instances B (default: preset's).")] = None,
-    samples: Annotated[int | None, typer.Option(help="Forecasts per instance N.")] = None,
-    real: Annotated[int | None, typer.Option(help="Real rollouts per instance R.")] = None,
+    instances: opt.Instances = None,
+    samples: opt.Samples = None,
+    real: opt.Real = None,
     ensemble: opt.Ensemble = None,
     standard: opt.Standards = None,
     seed: opt.Seed = 0,
@@ -238,6 +238,9 @@ def reproduce_cmd(
         list[str] | None, typer.Option(help="Only these variants (repeatable); default: all five.")
     ] = None,
     task: Annotated[list[str] | None, typer.Option(help="Tasks of your own, module:attr.")] = None,
+    instances: opt.Instances = None,
+    samples: opt.Samples = None,
+    real: opt.Real = None,
     ensemble: opt.Ensemble = None,
     seed: opt.Seed = 0,
     device: opt.Device = "cpu",
@@ -257,9 +260,11 @@ def reproduce_cmd(
     """The paper's experiments on all five variants: data, the three models and the planner,
     ground truth with the agent in the loop, forecasts, tables, figures, an HTML report.
     Stages are cached under OUT: a rerun (after a kill, say) skips what is finished. Runs
-    with the same --threads give the same artefacts on either backend."""
+    with the same --threads give the same artefacts on either backend. A run at another
+    --samples or --real keeps the first's artefacts beside its own and reuses the rest."""
     inputs.seed_everything(seed)
-    p, dev = inputs.planning(get_preset(preset), planner_precision), inputs.device(device)
+    p = inputs.sized(get_preset(preset), n_instances=instances, n_samples=samples, n_real=real)
+    p, dev = inputs.planning(p, planner_precision), inputs.device(device)
     tasks = [*(variant or ([] if task else VARIANTS)), *(inputs.task("", t) for t in task or [])]
     command = f"competency {' '.join(sys.argv[1:])}"
     runner = inputs.backend(backend, ray_address, threads)

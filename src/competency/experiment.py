@@ -366,7 +366,7 @@ def chunked_stages(
 
 
 def save_truth(ev: Evaluation, path: Path) -> None:
-    """Write the ground truth of ``ev`` (``truth.npz``) atomically; `load_truth` reads it."""
+    """Write the ground truth of ``ev`` (`truth_name`) atomically; `load_truth` reads it."""
     meta = {"task": ev.task, "agent": ev.agent, "n_real": ev.n_real, "oracle": ev.oracle}
     arrays = {
         "instance_seeds": ev.instance_seeds,
@@ -380,7 +380,7 @@ def save_truth(ev: Evaluation, path: Path) -> None:
 
 
 def load_truth(path: Path) -> Evaluation:
-    """The ground truth a truth stage wrote (``truth.npz``), without scores."""
+    """The ground truth a truth stage wrote (`truth_name`), without scores."""
     try:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
@@ -403,6 +403,43 @@ def load_truth(path: Path) -> Evaluation:
 
 def _file_name(name: str) -> str:
     return name.replace(":", "_").replace("/", "_")
+
+
+def truth_name(n_real: int) -> str:
+    """The file of a variant's ground truth from ``n_real`` re-runs (``truth-r20.npz``):
+    the sizes are in the names, so that runs at other sizes keep their artefacts beside
+    these in one store instead of replacing them."""
+    return f"truth-r{n_real}.npz"
+
+
+def forecast_name(model: str, n_samples: int) -> str:
+    """The file of model ``model``'s probabilities from ``n_samples`` forecasts per instance
+    (``forecast-rvae-n20.npy``; `truth_name` says why the size is in it)."""
+    return f"forecast-{_file_name(model)}-n{n_samples}.npy"
+
+
+class StoredRun(NamedTuple):
+    """Where one variant's run in a store (``reproduce --out``) keeps its ground truth and
+    its models' probabilities, at the sizes of the run that last wrote its report."""
+
+    truth: Path
+    forecasts: dict[str, Path]
+    """By model, those of the run's models whose forecasts are in place."""
+    n_samples: int
+    """Forecasts per instance (N) behind ``forecasts``."""
+
+
+def stored_run(folder: Path) -> StoredRun:
+    """The artefacts of the run whose ``results.json`` is in ``folder`` (a variant's folder
+    of a ``reproduce`` store): its sizes pick the files (`truth_name`, `forecast_name`)."""
+    try:
+        meta = json.loads((folder / "results.json").read_text())
+        n_real, n_samples, models = int(meta["n_real"]), int(meta["n_samples"]), meta["models"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise FileFormatError(f"{folder} holds no results.json of reproduce ({e})") from None
+    fcs = {m: folder / forecast_name(m, n_samples) for m in models}
+    there = {m: p for m, p in fcs.items() if p.exists()}
+    return StoredRun(folder / truth_name(n_real), there, n_samples)
 
 
 def outcome_stage(
@@ -433,7 +470,8 @@ def outcome_stage(
             arrays.update({f"{names[name]}/{k}": v for k, v in drawn.items()})
         atomic_write(path, lambda tmp: _savez(tmp, arrays))
 
-    [(path, _)] = stages.run_all([(f"{task.name}/outcomes-{instance}.npz", config, make)])
+    name = f"{task.name}/outcomes-{instance}-r{n_real}-n{n_samples}.npz"
+    [(path, _)] = stages.run_all([(name, config, make)])
     with np.load(path, allow_pickle=False) as z:
         real = {o.name: z[f"real/{o.name}"] for o in task.outcomes}
         fcs = {n: {o.name: z[f"{m}/{o.name}"] for o in task.outcomes} for n, m in names.items()}
@@ -455,7 +493,7 @@ def run_variant(setup: Setup, stages: Stages, outcomes: bool | None = None) -> V
     progress = stages.backend is None  # a worker's bars would go nowhere
     policy = setup.policy  # what a chunk's task takes along: not every model of the setup
     truth = Chunked(
-        f"{task.name}/truth.npz",
+        f"{task.name}/{truth_name(preset.n_real)}",
         {
             "stage": "truth",
             "run": setup.key,
@@ -480,7 +518,7 @@ def run_variant(setup: Setup, stages: Stages, outcomes: bool | None = None) -> V
             model, policy, task, s0[a:b], rows, preset.n_samples, chunk, device, progress, path
         )
 
-    names = {name: f"{task.name}/forecast-{_file_name(name)}.npy" for name in setup.models}
+    names = {name: f"{task.name}/{forecast_name(name, preset.n_samples)}" for name in setup.models}
     config = {"stage": "forecast", "truth": truth_key, "samples": preset.n_samples, "seed": seed}
     forecasts = [
         Chunked(
