@@ -7,6 +7,9 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+import torch
+
+import competency as cp
 
 
 def run(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -72,6 +75,18 @@ def test_an_ensemble_trains_and_assesses_with_its_spread_and_self_confidence(wor
     assert "Probabilistic MLP x2 forecasts" in r.stdout
     assert "20 forecasts; the 2 models disagree:" in r.stdout
     assert "(FaMSeC outcome assessment, -1 to 1) that time_upright >= 3 s" in r.stdout
+
+
+def test_an_ensemble_trains_its_members_on_every_episode_with_no_bootstrap(workdir):
+    args = ["--preset", "tiny", "--model", "mlp", "--ensemble", "2", "--epochs", "1"]
+    for flag, name in (([], "boot.pt"), (["--no-bootstrap"], "seeds.pt")):
+        r = run("train", "data.npz", *args, *flag, "--out", name, cwd=workdir)
+        assert r.returncode == 0, r.stderr
+    boot, seeds = cp.load_model(workdir / "boot.pt"), cp.load_model(workdir / "seeds.pt")
+    assert boot.bootstrap and not seeds.bootstrap
+    # member 0 starts from the same weights in both; only the episodes it sees differ
+    first = [next(m.members[0].parameters()) for m in (boot, seeds)]
+    assert first[0].shape == first[1].shape and not torch.equal(*first)
 
 
 def test_validate_prints_the_table_and_writes_the_plot(workdir):
@@ -156,6 +171,7 @@ def test_demo_runs_end_to_end_on_the_tiny_preset(tmp_path):
         (["assess", "rvae.pt", "--instance", "-1"], "--instance is a reset seed"),
         (["train", "data.npz", "--resume", "--out", "fresh.pt"], "nothing to resume"),
         (["train", "data.npz", "--preset", "tiny", "--ensemble", "0"], "at least one member"),
+        (["train", "data.npz", "--preset", "tiny", "--no-bootstrap"], "give --ensemble E too"),
         (["assess", "rvae.pt", "--standard", "speed<=3"], "unknown outcome 'speed'"),
         (["validate", "rvae.pt", "--data", "rvae.pt"], "not a competency data file"),
         (["assess", "rvae.pt", "--standard", "time_upright=3"], "a standard reads"),

@@ -82,6 +82,13 @@ def train_cmd(
     ensemble: Annotated[
         int | None, typer.Option(help="Train an ensemble of this many models (one checkpoint).")
     ] = None,
+    bootstrap: Annotated[
+        bool,
+        typer.Option(
+            help="An ensemble's members each train on their own bootstrap resample of the "
+            "episodes (--no-bootstrap: all on every episode, differing in seed only)."
+        ),
+    ] = True,
 ) -> None:
     """Train one world model (or an ensemble) on a data file and save its checkpoint.
 
@@ -91,8 +98,12 @@ def train_cmd(
     p = get_preset(preset)
     if model not in MODELS:
         raise unknown("model", model, MODELS)
+    if not bootstrap and ensemble is None:
+        raise InputError("--no-bootstrap is for an ensemble's members: give --ensemble E too")
     episodes = load_trajectories(data)
-    m = make_model(model, episodes, p.model_config(model), seed=seed, ensemble=ensemble)
+    m = make_model(
+        model, episodes, p.model_config(model), seed=seed, ensemble=ensemble, bootstrap=bootstrap
+    )
     out = out or Path(f"{model}.pt")
     state = out.with_name(out.name + ".train-state")
     if resume and not state.exists():
