@@ -85,34 +85,59 @@ rp.reproduce(preset, sys.argv[1], variants=("cartpole-stochastic",),
 """
 
 
+def processes_with(marker: bytes) -> list[int]:
+    """The live processes whose environment holds ``marker`` (a killed run's Ray workers
+    inherit it from their driver, wherever they were started)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        try:
+            if entry.name.isdigit() and marker in (entry / "environ").read_bytes():
+                pids.append(int(entry.name))
+        except OSError:  # gone, or a zombie (its environ reads empty or not at all)
+            pass
+    return pids
+
+
+def kill_everything_with(marker: bytes, within: float = 60.0) -> None:
+    """SIGKILL every process of a run, as a machine that loses power would: the driver's
+    group and the workers Ray started outside it, until none is left."""
+    deadline = time.monotonic() + within
+    while pids := processes_with(marker):
+        assert time.monotonic() < deadline, f"processes {pids} outlive SIGKILL"
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        time.sleep(0.1)
+
+
+@pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs Linux's /proc")
 def test_a_killed_ray_run_redoes_only_the_unfinished_chunks(tmp_path, backend):
     out = tmp_path / "run"
+    marker = f"COMPETENCY_KILLED_RUN={os.getpid()}-{time.time_ns()}"
     proc = subprocess.Popen(
         [sys.executable, "-c", textwrap.dedent(KILLED_RUN), str(out)],
         start_new_session=True,  # the driver and the local Ray it starts: one group to kill
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        env={**os.environ, marker.split("=")[0]: marker.split("=")[1]},
     )
     chunks = out / "cartpole-stochastic" / "chunks"
     deadline = time.monotonic() + 240
     while not list(chunks.glob("forecast-rvae-*.npy.stage.json")):
         assert proc.poll() is None and time.monotonic() < deadline, "no forecast chunk finished"
         time.sleep(0.05)
+    assert proc.pid in processes_with(marker.encode())  # the scan sees the run
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
+    kill_everything_with(marker.encode())  # no orphaned worker may finish a stage later
 
-    def finished_stages() -> dict[Path, int]:
-        return {
-            p.relative_to(out): p.stat().st_mtime_ns
-            for p in out.rglob("*")
-            if p.is_file() and p.with_name(p.name + ".stage.json").exists()
-        }
-
-    finished, quiet = finished_stages(), time.monotonic()
-    while time.monotonic() - quiet < 3:  # workers the kill orphaned finish their task and go
-        time.sleep(0.2)
-        if (now := finished_stages()) != finished:
-            finished, quiet = now, time.monotonic()
+    finished = {
+        p.relative_to(out): p.stat().st_mtime_ns
+        for p in out.rglob("*")
+        if p.is_file() and p.with_name(p.name + ".stage.json").exists()
+    }
     assert any("chunks/forecast-" in str(p) for p in finished)
     assert not (out / "cartpole-stochastic" / "forecast-mlp-n8.npy").exists()  # not merged yet
 
