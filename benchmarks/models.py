@@ -926,6 +926,10 @@ HIDDEN_VARIANTS = ("cartpole-stochastic", "pusher-stochastic", "pusher-partially
 TOLERANCE = 0.005
 """Where there is no hidden factor, the RVAE may trail the best baseline by this much."""
 
+ORACLE_GAP = {"pusher-partially-observable": 0.027}
+"""Paper variants whose target also bounds the RVAE's excess over the oracle's floor (issue
+11: half the 0.054 it had on the partially observable Pusher)."""
+
 
 def verdict(scores: dict[str, Any], paired: dict[str, Any], hidden: bool) -> tuple[str, str]:
     """The RVAE's gap to the best baseline (Brier against the re-runs; an ensemble of RVAEs
@@ -946,11 +950,25 @@ def verdict(scores: dict[str, Any], paired: dict[str, Any], hidden: bool) -> tup
     return f"{gap:+.4f}", "yes" if gap < 0 and below else "no"
 
 
+def oracle_verdict(variant: dict[str, Any], ok: str) -> str:
+    """``ok`` with `ORACLE_GAP`'s clause for ``variant`` applied, the excess said."""
+    limit = ORACLE_GAP.get(variant["name"])
+    if limit is None or "rvae" not in variant["scores"] or ok == "-":
+        return ok
+    excess = variant["scores"]["rvae"]["brier_reruns"] - variant["oracle"]
+    met = "yes" if ok == "yes" and excess <= limit else "no"
+    return f"{met} (RVAE - oracle {excess:.4f}, target <= {limit})"
+
+
 def targets(rows: Sequence[dict[str, Any]], variants: Sequence[dict[str, Any]]) -> list[str]:
     """The table of every row's (or paper variant's) verdict."""
     lines = [
         "",
-        "## Targets" if rows else "Targets (as above):",
+        "## Targets"
+        if rows
+        else "Targets (as above; "
+        + "; ".join(f"{k} also RVAE - oracle <= {v}" for k, v in ORACLE_GAP.items())
+        + "):",
         "",
     ]
     if rows:
@@ -974,6 +992,7 @@ def targets(rows: Sequence[dict[str, Any]], variants: Sequence[dict[str, Any]]) 
     for v in variants:
         hidden = v["name"] in HIDDEN_VARIANTS
         gap, ok = verdict(v["scores"], v["paired"], hidden)
+        ok = oracle_verdict(v, ok)
         mlp = v["paired"].get("rvae-mlp")
         name = f"{v['name']} (N = {v['samples']})"
         body.append([name, "0", "yes" if hidden else "no", gap, _interval(mlp) if mlp else "-", ok])

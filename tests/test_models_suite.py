@@ -145,6 +145,16 @@ def test_merged_runs_make_one_table_with_every_rows_verdict(suite, run, tmp_path
         suite.verdict({"rvae": {"brier_reruns": 0.106}, "mlp": {"brier_reruns": 0.1}}, {}, False)[1]
         == "no"
     )
+    po = {
+        "name": "pusher-partially-observable",
+        "oracle": 0.09,
+        "scores": {"rvae": {"brier_reruns": 0.118}},
+    }
+    assert suite.oracle_verdict(po, "yes") == "no (RVAE - oracle 0.0280, target <= 0.027)"
+    po["scores"]["rvae"]["brier_reruns"] = 0.116
+    assert suite.oracle_verdict(po, "yes") == "yes (RVAE - oracle 0.0260, target <= 0.027)"
+    assert suite.oracle_verdict(po, "no").startswith("no (")
+    assert suite.oracle_verdict({**po, "name": "pusher-stochastic"}, "yes") == "yes"
 
 
 def test_replace_quick_remakes_the_paper_variants_alone(suite, run, quick_dir, tmp_path):
