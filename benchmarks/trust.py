@@ -73,6 +73,11 @@ def main() -> None:
     ap.add_argument("--miss", type=float, default=0.3, help="|p - p_true| that is a miss")
     ap.add_argument("--data", default=None, help="training data (.npz) instead of collecting")
     ap.add_argument("--checkpoints", default=None, help="trained models to score, comma-separated")
+    ap.add_argument(
+        "--no-bootstrap",
+        action="store_true",
+        help="an ensemble's members all train on every episode (differing in seed only)",
+    )
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--json", default=None, help="write the JSON line here, too")
     args = ap.parse_args()
@@ -111,7 +116,7 @@ def main() -> None:
         if given:
             model = cp.load_model(name, env_id=task.env_id)
         else:
-            model = cp.make_model(name, data, seed=0)
+            model = cp.make_model(name, data, seed=0, bootstrap=not args.no_bootstrap)
             cp.train(model, data, train, seed=0, progress=False)
         scores: dict[str, dict[str, np.ndarray]] = {}
         for key, (s0, p_true) in sets.items():
