@@ -115,13 +115,14 @@ def kill_everything_with(marker: bytes, within: float = 60.0) -> None:
 @pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs Linux's /proc")
 def test_a_killed_ray_run_redoes_only_the_unfinished_chunks(tmp_path, backend):
     out = tmp_path / "run"
-    marker = f"COMPETENCY_KILLED_RUN={os.getpid()}-{time.time_ns()}"
+    tag = f"{os.getpid()}-{time.time_ns()}"  # this run's alone
+    marker = f"COMPETENCY_KILLED_RUN={tag}"
     proc = subprocess.Popen(
         [sys.executable, "-c", textwrap.dedent(KILLED_RUN), str(out)],
         start_new_session=True,  # the driver and the local Ray it starts: one group to kill
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
-        env={**os.environ, marker.split("=")[0]: marker.split("=")[1]},
+        env={**os.environ, "COMPETENCY_KILLED_RUN": tag},
     )
     chunks = out / "cartpole-stochastic" / "chunks"
     deadline = time.monotonic() + 240
