@@ -115,24 +115,24 @@ def kill_everything_with(marker: bytes, within: float = 60.0) -> None:
 @pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs Linux's /proc")
 def test_a_killed_ray_run_redoes_only_the_unfinished_chunks(tmp_path, backend):
     out = tmp_path / "run"
-    tag = f"{os.getpid()}-{time.time_ns()}"  # this run's alone
-    marker = f"COMPETENCY_KILLED_RUN={tag}"
+    key, tag = "COMPETENCY_KILLED_RUN", f"{os.getpid()}-{time.time_ns()}"  # this run's alone
+    marker = f"{key}={tag}".encode()
     proc = subprocess.Popen(
         [sys.executable, "-c", textwrap.dedent(KILLED_RUN), str(out)],
         start_new_session=True,  # the driver and the local Ray it starts: one group to kill
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
-        env={**os.environ, "COMPETENCY_KILLED_RUN": tag},
+        env={**os.environ, key: tag},
     )
     chunks = out / "cartpole-stochastic" / "chunks"
     deadline = time.monotonic() + 240
     while not list(chunks.glob("forecast-rvae-*.npy.stage.json")):
         assert proc.poll() is None and time.monotonic() < deadline, "no forecast chunk finished"
         time.sleep(0.05)
-    assert proc.pid in processes_with(marker.encode())  # the scan sees the run
+    assert proc.pid in processes_with(marker)  # the scan sees the run
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    kill_everything_with(marker.encode())  # no orphaned worker may finish a stage later
+    kill_everything_with(marker)  # no orphaned worker may finish a stage later
 
     finished = {
         p.relative_to(out): p.stat().st_mtime_ns
