@@ -74,9 +74,9 @@ def main() -> None:
     ap.add_argument("--data", default=None, help="training data (.npz) instead of collecting")
     ap.add_argument("--checkpoints", default=None, help="trained models to score, comma-separated")
     ap.add_argument(
-        "--no-bootstrap",
+        "--bootstrap",
         action="store_true",
-        help="an ensemble's members all train on every episode (differing in seed only)",
+        help="an ensemble's members each train on a bootstrap resample of the episodes",
     )
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--json", default=None, help="write the JSON line here, too")
@@ -116,7 +116,7 @@ def main() -> None:
         if given:
             model = cp.load_model(name, env_id=task.env_id)
         else:
-            model = cp.make_model(name, data, seed=0, bootstrap=not args.no_bootstrap)
+            model = cp.make_model(name, data, seed=0, bootstrap=args.bootstrap)
             cp.train(model, data, train, seed=0, progress=False)
         scores: dict[str, dict[str, np.ndarray]] = {}
         for key, (s0, p_true) in sets.items():

@@ -77,9 +77,9 @@ def test_an_ensemble_trains_and_assesses_with_its_spread_and_self_confidence(wor
     assert "(FaMSeC outcome assessment, -1 to 1) that time_upright >= 3 s" in r.stdout
 
 
-def test_an_ensemble_trains_its_members_on_every_episode_with_no_bootstrap(workdir):
+def test_an_ensemble_trains_its_members_on_every_episode_unless_bootstrap(workdir):
     args = ["--preset", "tiny", "--model", "mlp", "--ensemble", "2", "--epochs", "1"]
-    for flag, name in (([], "boot.pt"), (["--no-bootstrap"], "seeds.pt")):
+    for flag, name in ((["--bootstrap"], "boot.pt"), ([], "seeds.pt")):
         r = run("train", "data.npz", *args, *flag, "--out", name, cwd=workdir)
         assert r.returncode == 0, r.stderr
     boot, seeds = cp.load_model(workdir / "boot.pt"), cp.load_model(workdir / "seeds.pt")
@@ -171,7 +171,7 @@ def test_demo_runs_end_to_end_on_the_tiny_preset(tmp_path):
         (["assess", "rvae.pt", "--instance", "-1"], "--instance is a reset seed"),
         (["train", "data.npz", "--resume", "--out", "fresh.pt"], "nothing to resume"),
         (["train", "data.npz", "--preset", "tiny", "--ensemble", "0"], "at least one member"),
-        (["train", "data.npz", "--preset", "tiny", "--no-bootstrap"], "give --ensemble E too"),
+        (["train", "data.npz", "--preset", "tiny", "--bootstrap"], "give --ensemble E too"),
         (["assess", "rvae.pt", "--standard", "speed<=3"], "unknown outcome 'speed'"),
         (["validate", "rvae.pt", "--data", "rvae.pt"], "not a competency data file"),
         (["assess", "rvae.pt", "--standard", "time_upright=3"], "a standard reads"),

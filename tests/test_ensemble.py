@@ -74,9 +74,22 @@ def test_members_start_from_their_own_seeds_and_the_first_is_the_single_model(da
     assert len({member_seed(3, i) for i in range(10)}) == 10
 
 
+def test_a_seed_only_ensembles_first_member_trains_as_the_single_model(data, tiny):
+    """Without a bootstrap member 0 sees what the single model sees, batch for batch."""
+    one = cp.make_model("mlp", data, tiny.mlp, seed=3)
+    ens = cp.make_model("mlp", data, tiny.mlp, seed=3, ensemble=2)
+    for model in (one, ens):
+        cp.train(model, data, tiny.train, epochs=1, seed=3, progress=False)
+    assert not ens.bootstrap
+    for a, b in zip(one.parameters(), ens.members[0].parameters(), strict=True):
+        assert torch.equal(a, b)
+    pairs = zip(one.parameters(), ens.members[1].parameters(), strict=True)
+    assert not all(torch.equal(a, b) for a, b in pairs)
+
+
 def test_members_train_on_their_own_bootstrap(data, tiny):
     """Members see different resamples: trained alike from the same weights, they differ."""
-    ens = cp.make_model("mlp", data, tiny.mlp, seed=0, ensemble=2)
+    ens = cp.make_model("mlp", data, tiny.mlp, seed=0, ensemble=2, bootstrap=True)
     ens.members[1].load_state_dict(ens.members[0].state_dict())
     cp.train(ens, data, tiny.train, epochs=1, seed=0, progress=False)
     a, b = (next(m.parameters()) for m in ens.members)

@@ -86,9 +86,9 @@ def train_cmd(
         bool,
         typer.Option(
             help="An ensemble's members each train on their own bootstrap resample of the "
-            "episodes (--no-bootstrap: all on every episode, differing in seed only)."
+            "episodes, as PETS's do (default: all on every episode, differing in seed only)."
         ),
-    ] = True,
+    ] = False,
 ) -> None:
     """Train one world model (or an ensemble) on a data file and save its checkpoint.
 
@@ -98,8 +98,8 @@ def train_cmd(
     p = get_preset(preset)
     if model not in MODELS:
         raise unknown("model", model, MODELS)
-    if not bootstrap and ensemble is None:
-        raise InputError("--no-bootstrap is for an ensemble's members: give --ensemble E too")
+    if bootstrap and ensemble is None:
+        raise InputError("--bootstrap is for an ensemble's members: give --ensemble E too")
     episodes = load_trajectories(data)
     m = make_model(
         model, episodes, p.model_config(model), seed=seed, ensemble=ensemble, bootstrap=bootstrap

@@ -85,7 +85,7 @@ def make_model(
     *,
     seed: int = 0,
     ensemble: int | None = None,
-    bootstrap: bool = True,
+    bootstrap: bool = False,
     **overrides: Any,
 ) -> WorldModel:
     """A new world model of ``kind`` sized for ``data`` and normalised on it.
@@ -100,7 +100,10 @@ def make_model(
         ensemble: make an `Ensemble` of this many members of ``kind`` (None: one model);
             member ``i`` starts from the weights of seed `member_seed` ``(seed, i)``.
         bootstrap: an ensemble's members each train on their own bootstrap resample of
-            the training episodes (False: on the same episodes, differing in seed only).
+            the training episodes, as PETS's do (False, the default: all on the same
+            episodes, differing in seed only; each member is then as good as the single
+            model and, the Brier score being convex, the ensemble at least as good in
+            expectation, where a resample's 63% of distinct episodes cost every member).
         **overrides: fields of that config to change (``hidden=64``).
     """
     kind, named = parse_name(kind)

@@ -1,8 +1,10 @@
 """An ensemble of world models of one kind, stepped as one batched op (TS-inf).
 
-The members share a kind and a config and differ in their initial weights and, where
-``bootstrap`` is set, in the training episodes each one sees (a bootstrap resample of the
-training split). In a forecast each trajectory keeps one member from start to end (PETS'
+The members share a kind and a config and differ in their seed (initial weights, the
+validation episodes each holds out, the batches) and, where ``bootstrap`` is set, in the
+training episodes each one sees (a bootstrap resample of the training split; off by
+default, as in Lakshminarayanan et al.'s deep ensembles, who found the seed alone better
+than bagging). In a forecast each trajectory keeps one member from start to end (PETS'
 TS-inf: the spread between members is the model's epistemic uncertainty, the spread within
 one member its aleatoric noise): row ``r`` of a batch is member ``r mod E``
 (`member_of_rows`), so a sample's member is a fixed function of its position.
@@ -87,7 +89,7 @@ class Ensemble(WorldModel):
 
     stochastic = True  # even of deterministic members, the samples of different members differ
 
-    def __init__(self, members: Sequence[WorldModel], bootstrap: bool = True):
+    def __init__(self, members: Sequence[WorldModel], bootstrap: bool = False):
         nn.Module.__init__(self)
         if len(members) < 1:
             raise InputError("an ensemble needs at least one member")
