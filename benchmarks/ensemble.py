@@ -29,7 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -107,7 +107,17 @@ class TemporaryStore:
         self._dir.cleanup()
 
 
-def main() -> None:
+class InProcess(Executor):
+    """``--workers 1``: each job runs at once, in this process (no fork of a process whose
+    torch threads have run)."""
+
+    def submit(self, fn, /, *args, **kwargs):  # type: ignore[no-untyped-def]
+        done: Future = Future()
+        done.set_result(fn(*args, **kwargs))
+        return done
+
+
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", type=Path, required=True, help="a finished reproduce folder")
     ap.add_argument("--out", type=Path, required=True, help="members and forecasts go here")
@@ -115,8 +125,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=100, help="N of its forecast-rvae-n<N>.npy")
     ap.add_argument("--members", type=int, default=5)
     ap.add_argument("--variants", default=None, help="comma-separated (default: the folder's)")
-    ap.add_argument("--workers", type=int, default=2)
-    args = ap.parse_args()
+    ap.add_argument("--workers", type=int, default=2, help="processes (1: this one)")
+    args = ap.parse_args(argv)
     p = get_preset(args.preset)
     variants = (
         args.variants.split(",")
@@ -129,7 +139,7 @@ def main() -> None:
             raise SystemExit(f"{path} is missing: reproduce --samples {args.samples} first")
     t0 = time.perf_counter()
     chunks = _chunks(p.n_instances, p.chunk)
-    with ProcessPoolExecutor(args.workers) as pool:
+    with ProcessPoolExecutor(args.workers) if args.workers > 1 else InProcess() as pool:
         v0, (a, b) = variants[0], chunks[0]
         model0 = str(args.run / v0 / "rvae.pt")
         again = pool.submit(_forecast, args.run, args.preset, args.samples, v0, model0, a, b)

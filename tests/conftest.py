@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import importlib
+import importlib.util
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +18,26 @@ from competency.presets import get_preset
 torch.set_num_threads(1)
 
 KINDS = ["rvae", "rnn", "mlp", "rvae-paper"]
+
+
+@pytest.fixture(scope="module")
+def load_benchmark():
+    """``load_benchmark("models")``: the script ``benchmarks/models.py`` as a module (named
+    ``benchmark_models`` while the test module runs, so that its dataclasses pickle)."""
+    loaded = []
+
+    def load(name: str):
+        path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+        spec = importlib.util.spec_from_file_location(f"benchmark_{name}", path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module
+        loaded.append(spec.name)
+        spec.loader.exec_module(module)
+        return module
+
+    yield load
+    for name in loaded:
+        del sys.modules[name]
 
 
 @pytest.fixture(scope="session")

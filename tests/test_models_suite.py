@@ -1,11 +1,8 @@
 """The model-quality benchmark (benchmarks/models.py) at tiny sizes on one env."""
 
-import importlib.util
 import json
 import math
 import shutil
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,17 +11,10 @@ from competency import reproduce as rp
 from competency.evaluate import Evaluation
 from competency.experiment import forecast_name, truth_name
 
-SUITE = Path(__file__).resolve().parents[1] / "benchmarks" / "models.py"
-
 
 @pytest.fixture(scope="module")
-def suite():
-    spec = importlib.util.spec_from_file_location("benchmark_models", SUITE)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    yield module
-    del sys.modules[spec.name]
+def suite(load_benchmark):
+    return load_benchmark("models")
 
 
 @pytest.fixture(scope="module")
