@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 import time
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from pathlib import Path
@@ -38,12 +39,18 @@ import torch
 from competency import seeds as streams
 from competency.data import load_trajectories
 from competency.evaluate import Evaluation, epistemic_share
-from competency.experiment import Given, _chunks, forecast_name, load_truth, prepare, truth_name
-from competency.forecast import forecast
+from competency.experiment import (
+    Given,
+    _chunks,
+    _forecast_chunk,
+    forecast_name,
+    load_truth,
+    prepare,
+    truth_name,
+)
 from competency.metrics import paired_interval, rerun_brier
 from competency.models import load_model, make_model, train
 from competency.models.ensemble import Ensemble
-from competency.outcomes import probability, uncertainty
 from competency.presets import get_preset
 from competency.stages import Stages
 
@@ -72,39 +79,23 @@ def _member(run: Path, out: Path, preset: str, variant: str, i: int) -> str:
 def _forecast(
     run: Path, preset: str, samples: int, variant: str, model_path: str, a: int, b: int
 ) -> np.ndarray:
-    """The pooled (and each member's) probability of instances ``[a, b)``, as reproduce's
-    forecast stage computes it."""
+    """The pooled (and each member's) probability of instances ``[a, b)``, by reproduce's
+    own forecast stage (with every checkpoint given, `prepare` runs no stage of its own)."""
     torch.set_num_threads(1)
     p = get_preset(preset)
     folder = run / variant
     given = Given(checkpoints=[Path(model_path)], planner=folder / "planner.pt")
-    with TemporaryStore() as stages:
-        setup = prepare(variant, p, stages, 0, "cpu", given=given)
-    [model] = setup.models.values()
     ev = load_truth(folder / truth_name(p.n_real))
     rows = {k: v[a:b] for k, v in ev.params.items()}
     seed = streams.chunk_seed(0, int(ev.instance_seeds[a]))
-    fc = forecast(
-        model, setup.policy, ev.s0[a:b], setup.task.horizon, samples, seed, params=rows,
-        progress=False,
-    )  # fmt: skip
-    f = probability(fc, setup.task.success)
-    if fc.members is not None:
-        f = np.concatenate([f[:, None], uncertainty(fc, setup.task.success).members], 1)
-    return f
-
-
-class TemporaryStore:
-    """A throwaway stage store: with every checkpoint given, `prepare` runs no stage."""
-
-    def __enter__(self) -> Stages:
-        import tempfile
-
-        self._dir = tempfile.TemporaryDirectory()
-        return Stages(Path(self._dir.name), log=lambda _: None)
-
-    def __exit__(self, *exc: object) -> None:
-        self._dir.cleanup()
+    with tempfile.TemporaryDirectory() as tmp:
+        setup = prepare(variant, p, Stages(Path(tmp), log=lambda _: None), given=given)
+        [model] = setup.models.values()
+        path = Path(tmp) / "chunk.npy"
+        cpu = torch.device("cpu")
+        _forecast_chunk(model, setup.policy, setup.task, ev.s0[a:b], rows, samples, seed, cpu,
+                        False, path)  # fmt: skip
+        return np.load(path, allow_pickle=False)
 
 
 class InProcess(Executor):
@@ -157,7 +148,7 @@ def main(argv: list[str] | None = None) -> None:
             members += [load_model(trained[v, i].result()) for i in range(1, args.members)]
             ensembles[v] = args.out / v / f"rvae-x{args.members}.pt"
             Ensemble(members, bootstrap=False).save(ensembles[v])
-        print(f"members trained ({time.perf_counter() - t0:.0f} s)", flush=True)
+        print(f"members trained or found ({time.perf_counter() - t0:.0f} s)", flush=True)
         saved = {
             v: args.out / v / forecast_name(f"rvae-x{args.members}", args.samples) for v in variants
         }

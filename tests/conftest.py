@@ -22,8 +22,9 @@ KINDS = ["rvae", "rnn", "mlp", "rvae-paper"]
 
 @pytest.fixture(scope="module")
 def load_benchmark():
-    """``load_benchmark("models")``: the script ``benchmarks/models.py`` as a module (named
-    ``benchmark_models`` while the test module runs, so that its dataclasses pickle)."""
+    """``load_benchmark("models")``: the script ``benchmarks/models.py`` as a module, in
+    ``sys.modules`` as ``benchmark_models`` while the test module runs (its dataclasses
+    look their module up there)."""
     loaded = []
 
     def load(name: str):

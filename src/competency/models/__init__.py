@@ -101,9 +101,9 @@ def make_model(
             member ``i`` starts from the weights of seed `member_seed` ``(seed, i)``.
         bootstrap: an ensemble's members each train on their own bootstrap resample of
             the training episodes, as PETS's do (False, the default: all on the same
-            episodes, differing in seed only; each member is then as good as the single
-            model and, the Brier score being convex, the ensemble at least as good in
-            expectation, where a resample's 63% of distinct episodes cost every member).
+            episodes, differing in seed only, so that each member trains as the single
+            model of its seed would; a resample keeps about 63% of the distinct episodes,
+            which costs every member).
         **overrides: fields of that config to change (``hidden=64``).
     """
     kind, named = parse_name(kind)
