@@ -60,6 +60,12 @@ def score(f: np.ndarray, ev: Evaluation) -> np.ndarray:
     return rerun_brier(f, ev.true_successes, ev.n_real)
 
 
+def sampling_noise(p: np.ndarray, n: float) -> np.ndarray:
+    """What drawing ``n`` forecasts adds to a Brier score on its own, estimated without bias
+    from their frequency ``p``: p(1 - p) / (n - 1)."""
+    return p * (1 - p) / (n - 1)
+
+
 def _member(run: Path, out: Path, preset: str, variant: str, i: int) -> str:
     """Train member ``i`` (> 0) of ``variant``'s seed-only ensemble, as `train` trains it."""
     torch.set_num_threads(1)
@@ -142,12 +148,12 @@ def main(argv: list[str] | None = None) -> None:
             for v in variants
             for i in range(1, args.members)
         }
-        ensembles = {}
+        ensembles = {v: args.out / v / f"rvae-x{args.members}.pt" for v in variants}
         for v in variants:
-            members = [load_model(args.run / v / "rvae.pt")]
-            members += [load_model(trained[v, i].result()) for i in range(1, args.members)]
-            ensembles[v] = args.out / v / f"rvae-x{args.members}.pt"
-            Ensemble(members, bootstrap=False).save(ensembles[v])
+            paths = [trained[v, i].result() for i in range(1, args.members)]
+            if not ensembles[v].exists():  # a rerun's is there already
+                members = [load_model(m) for m in [args.run / v / "rvae.pt", *paths]]
+                Ensemble(members, bootstrap=False).save(ensembles[v])
         print(f"members trained or found ({time.perf_counter() - t0:.0f} s)", flush=True)
         saved = {
             v: args.out / v / forecast_name(f"rvae-x{args.members}", args.samples) for v in variants
@@ -172,13 +178,12 @@ def main(argv: list[str] | None = None) -> None:
         sq_ens, sq_one = score(f, ev), score(one, ev)
         diff, lo, hi = paired_interval(sq_ens, sq_one)
         share = epistemic_share(members, args.samples)
-        # less the spread that drawing the forecasts adds: p(1 - p) / (n - 1) of n forecasts,
-        # the pooled one's the sum of its E members' of N/E each, weighted 1 / E^2
+        # the pooled forecast's noise: its E members' of N/E forecasts each, weighted 1 / E^2
         n = args.samples / args.members
-        own = [float(np.mean(score(m, ev) - m * (1 - m) / (n - 1))) for m in members.T]
-        noise = np.sum(members * (1 - members) / (n - 1), 1) / args.members**2
+        own = [float(np.mean(score(m, ev) - sampling_noise(m, n))) for m in members.T]
+        noise = sampling_noise(members, n).sum(1) / args.members**2
         pooled = float(np.mean(sq_ens - noise))
-        alone = float(np.mean(sq_one - one * (1 - one) / (args.samples - 1)))
+        alone = float(np.mean(sq_one - sampling_noise(one, args.samples)))
         row = {
             "variant": v,
             "ensemble": float(sq_ens.mean()),
