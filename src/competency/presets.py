@@ -1,9 +1,9 @@
-"""Named presets that size every stage: ``tiny`` (tests, seconds), ``demo`` (the README's
-main job: ``cartpole-stochastic`` with the MPC agent, planning on a 32-wide RNN),
+"""Named presets that size every stage: ``tiny`` (tests, seconds), ``demo`` (``make demo``'s
+run: ``cartpole-stochastic`` with the MPC agent, planning on a 32-wide RNN),
 ``quick`` (`competency reproduce` on a CPU: five variants with the MPC agent, 160
 instances, N = R = 20, a small planner), ``cartpole-lqr`` (CartPole with the LQR agent at
 the paper's 1000 instances and N = R = 100), ``paper`` (the paper's sizes, the MPC agent at
-PDDM's M and H: GPU). How long each takes, measured, is in the README.
+PDDM's M and H: GPU). How long each takes, measured: docs/reference/presets.md.
 
 Presets stack: ``quick`` and ``cartpole-lqr`` are ``paper`` with what they change, ``demo``
 is ``quick`` with what it changes.
@@ -31,7 +31,7 @@ class Preset:
     collect_horizon: int
     """Steps per random-action episode (short: a randomly pushed pole soon lies far from
     upright, and data of a fallen or spinning pole teaches nothing about the regime the agent
-    keeps; the README compares lengths)."""
+    keeps; docs/tasks.md, CartPole, compares lengths)."""
     train: TrainConfig
     """Training settings shared by the three models."""
     rvae: RVAEConfig = field(default_factory=RVAEConfig)
@@ -60,7 +60,7 @@ class Preset:
     planner: RNNConfig = field(default_factory=lambda: RNNConfig(l1=True))
     """The MPC agent's planning RNN (its own, trained on the same data with another seed).
     An absolute-error loss, whose minimiser is the median: a ball at rest is predicted at
-    rest, where squared error lets it drift (measured in the README's Pusher section)."""
+    rest, where squared error lets it drift (measured in docs/tasks.md, Pusher)."""
     planner_train: TrainConfig | None = None
     """The planning RNN's training settings (None: ``train``). The planner is part of the
     agent being assessed, not a world model under test: with its own settings a change to
@@ -85,7 +85,7 @@ class Preset:
 
 CPU_MPC = MPCConfig(horizon=8, candidates=50)
 """A planner small enough for a CPU that still keeps the pole up from Gymnasium's starting
-states (README, "Agents"; PDDM's M = 500, H = 15 is GPU work inside a forecast)."""
+states (docs/tasks.md, Agents; PDDM's M = 500, H = 15 is GPU work inside a forecast)."""
 
 PAPER = Preset(
     "paper",
@@ -111,8 +111,8 @@ QUICK = replace(
     planner=RNNConfig(hidden=64, head=64, l1=True),
     planner_train=TrainConfig(epochs=16, batch_size=32),
 )
-"""The paper's run scaled down for a CPU: `competency reproduce` (its time: README,
-"Reproducing the paper")."""
+"""The paper's run scaled down for a CPU: `competency reproduce` (its time:
+docs/reference/presets.md)."""
 
 PRESETS: dict[str, Preset] = {
     p.name: p

@@ -169,7 +169,7 @@ class PushReward:
     """The Pusher's planner reward, ``[k, M, H]`` for ``states [k, M, H, 12]`` and ``target
     [k, 1, 1, 2]``: the ball near the target, the fingertip near the ball, the ball slow
     once near the target, and a torque cost (without it the planner keeps the elbow pressed
-    into its limit; see the README on the Pusher's agent)."""
+    into its limit; see docs/tasks.md, Agents)."""
 
     params: PusherParams = field(default_factory=PusherParams)
     to_ball: float = 0.2
@@ -307,7 +307,7 @@ def _pusher_task(
             **params,
             "target": check_target(params["target"], p).astype(np.float32),
         },
-        planner_sigma=0.3,  # gentler candidates for the gear-200 arm (README, "Agents")
+        planner_sigma=0.3,  # gentler candidates for the gear-200 arm (docs/tasks.md, Agents)
         summary=summary,
         standards=(f"time_to_target<={seconds / 2:g}",),
     )

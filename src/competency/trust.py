@@ -10,10 +10,10 @@ is off the data: there the model extrapolates, and nothing it was shown says how
 the forecast leaves the data.
 
 Off the data a forecast is not always wrong, and on it not always right; what does pick out
-the forecasts that miss the re-runs is the members' disagreement (README, "How far to trust
-a forecast"). Given a criterion and an ensemble's forecast, `trust` also measures how far
-the members' own probabilities of it spread beyond what their sampling alone gives, and a
-spread above `DISAGREE` is low trust too.
+the forecasts that miss the re-runs is the members' disagreement (measured in
+docs/results/ensembles-trust.md). Given a criterion and an ensemble's forecast, `trust`
+also measures how far the members' own probabilities of it spread beyond what their
+sampling alone gives, and a spread above `DISAGREE` is low trust too.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ episode started), as weather forecasts are scored against tomorrow being like to
 ``1 - MSE(model) / MSE(persistence)`` at step k, overall and per state dim. 1 is a perfect
 forecast, 0 or below a model that knows no more than that nothing moves. An average error
 can look fine while one part of the state has no skill at all (the Pusher's ball:
-README, "What the Pusher's forecasts know"); `skill_warnings` names those dims.
+docs/results/ensembles-trust.md, Validation); `skill_warnings` names those dims.
 """
 
 from __future__ import annotations

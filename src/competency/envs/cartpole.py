@@ -32,7 +32,7 @@ class CartPoleParams:
 
     The starting-state half-widths ``init_high`` are the task's (Gymnasium's are 0.05 for
     every component): wide enough that the agent's true success probability spreads over
-    (0, 1) across starting states (measured in ``tests/test_evaluate.py`` and the README).
+    (0, 1) across starting states (measured in ``tests/test_evaluate.py`` and docs/tasks.md).
     """
 
     gravity: float = 9.8

@@ -64,15 +64,15 @@ state comes from a decoder GRU fed a fresh ``z_t`` at every step:
 - ``z_t`` carries noise that moves several state dims together within a step (CartPole's
   force noise moves both velocities), which a diagonal Gaussian cannot correlate. Through
   the MLP it can bend as the dynamics do; a linear form, ``mu + W z_t`` integrated out
-  exactly, fit the data better and forecast worse (README, "The world models"). It has one
+  exactly, fit the data better and forecast worse (CHANGELOG.md, 0.2.0). It has one
   dimension: at forecast time ``z_t`` comes from its prior, not from the posterior that saw
   the step's change, and the more dimensions the posterior has, the more it carries that
   the prior does not give back (``RVAEConfig.step_latent``).
 - ``z_t``'s prior is learned because its posterior also carries what the decoder does not
   see coming from the state (a link of the Pusher's arm hitting the ball): drawn from
   ``N(0, I)`` at forecast time, that set the ball moving where no arm was, and forecasts
-  pushed it onto the target far more often than the re-runs did (README, "The world
-  models"); the learned prior gives such a kick only where the state makes one likely. It
+  pushed it onto the target far more often than the re-runs did (CHANGELOG.md,
+  0.6.0); the learned prior gives such a kick only where the state makes one likely. It
   is fit to the posterior without pulling on it, so the posterior is kept near ``N(0, I)``
   as before: trained as one ELBO with it, the pair drifted together, and on
   InvertedPendulum-v5's 5-step episodes one training seed's validation loss swung until
@@ -125,7 +125,7 @@ class RVAEConfig:
     """Width of the hidden layers of the decoder MLP and of the base model: twice the
     probabilistic MLP's (0.3-0.8: the MLP's 200). The Pusher's outcomes turn on its
     contacts, which no hidden factor explains and which at the MLP's width the RVAE
-    forecast no better than the MLP does (README, "0.9: a wider step")."""
+    forecast no better than the MLP does (CHANGELOG.md, 0.9.0)."""
     layers: int = 3
     """Hidden layers of the decoder MLP."""
     episode_latent: int = 4
@@ -134,8 +134,8 @@ class RVAEConfig:
     """Dimension of the step latent ``z_t`` (0: none). One carries a within-step noise that
     moves several dims together (CartPole's force noise; without it cartpole-stochastic's
     forecasts lose most of their lead); with four, on the Pusher with a hidden actuator
-    noise, forecasts put the ball on the target twice as often as the re-runs did (README,
-    "The world models")."""
+    noise, forecasts put the ball on the target twice as often as the re-runs did
+    (CHANGELOG.md, 0.4.0)."""
     encoder: int = 64
     """Width of the inference GRU and MLP (training only)."""
     beta: float = 1.0
@@ -158,7 +158,7 @@ class RVAEConfig:
     Validation, and with it early stopping, scores the plain ELBO. With the plain NLL the
     sharply predicted dims drive the shared layers: on Reacher-v5 the mean of the fingertip's
     motion stayed so far off that forecasts of a controller that mostly reaches the target
-    said it almost never does (README, "The world models")."""
+    said it almost never does (CHANGELOG.md, 0.4.0)."""
     step_prior: bool = True
     """Draw ``z_t`` from a learned prior ``p(z_t | s_t, a_t, c)``: an MLP that starts as
     ``N(0, I)`` and is fit to the training steps' posteriors by ``KL(q || p)`` with ``q``
@@ -167,7 +167,7 @@ class RVAEConfig:
     """The residuals the inference GRU reads are clipped to this many of the base's stds
     (0: not clipped, competency 0.5). A hidden factor fixed through an episode shows in
     every step's residual, a contact in a few large ones, which unclipped can outweigh the
-    rest of the part (README, "The world models", for what it changed)."""
+    rest of the part (CHANGELOG.md, 0.6.0, for what it changed)."""
     still: bool = True
     """The state dims the data show standing still (`ModelInfo.still`: a ball at rest, a
     joint held at its limit) get, beside the Gaussian of their change, the probability that
@@ -175,7 +175,7 @@ class RVAEConfig:
     alone, competency 0.6). A Gaussian of a change that is exactly zero most of the time
     and now and then large spreads over both: on the Pusher, forecast balls crept at 1-10
     cm/s on most steps where real balls lay still, drifted onto the target, and were
-    counted there (README, "The world models")."""
+    counted there (CHANGELOG.md, 0.7.0)."""
     residual: bool = True
     """The inference GRU also reads each step's residual against a Markovian base model
     trained beside the decoder, ``r = (s_{t+1} - s_t - mu(s_t, a_t)) / sigma(s_t, a_t)``
@@ -188,7 +188,7 @@ class RVAEConfig:
     lets ``c`` carry how an episode went (how near the arm came to the ball), which a
     forecast's ``c``, drawn from the prior whatever its start, then contradicts: on the
     Pusher with a hidden actuator noise and four times quick's data, forecasts grew worse
-    with the data with it and better without it (README, "The world models")."""
+    with the data with it and better without it (CHANGELOG.md, 0.8.0)."""
 
     def __post_init__(self) -> None:
         if (
@@ -229,7 +229,7 @@ def draw_stays(p: Tensor, generator: torch.Generator | None) -> Tensor:
     Each dim keeps its own probability, and the draws are as dependent as they can be: a
     dim stays whenever a dim less likely to stay does. In the data the Pusher's four ball
     dims stay together whenever the ball rests; drawn independently, 0.7.0's forecast
-    balls moved without a touch (README, "What the Pusher's forecasts know")."""
+    balls moved without a touch (CHANGELOG.md, 0.7.0 and 0.7.1)."""
     if generator is None:
         return p > 0.5
     return torch.rand((*p.shape[:-1], 1), generator=generator, device=p.device) < p

@@ -2,7 +2,7 @@
 
 One kernel today: the MPC planner's rollout of its deterministic RNN (`rnn_rollout`,
 ``rnn_rollout.cpp``), which runs a step's elementwise work in one pass per row instead of
-a dozen passes of eager torch over the whole chunk (README, "Scale", for what it gains).
+a dozen passes of eager torch over the whole chunk (docs/results/speed.md, for what it gains).
 It is built with torch's own extension builder (``torch.utils.cpp_extension``: a C++
 compiler, and ninja, a dependency) under torch's extension cache (``TORCH_EXTENSIONS_DIR``, else
 ``~/.cache/torch_extensions``), in a folder named by a hash of the source, the flags,

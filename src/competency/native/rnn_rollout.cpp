@@ -5,7 +5,7 @@
 // state of a few dims and the action, its gate arithmetic, the head's SiLU and output
 // layer, the next state) is one loop over the row while it sits in cache. Eager torch runs
 // that as a dozen elementwise passes over the whole chunk, which cost this CPU twice the
-// matmuls (README, "Scale"). competency/native/__init__.py compiles it on first use.
+// matmuls (docs/results/speed.md). competency/native/__init__.py compiles it on first use.
 //
 // The weights arrive folded by the caller: the input normalisation into the input-gate
 // weights and bias (with the hidden biases of the reset and update gates), the change's

@@ -43,7 +43,7 @@ CPU_ROWS, GPU_ROWS = 2048, 2**20
 rolled out on one core while its hidden states sit in that core's L2 cache, the chunks
 side by side on torch's threads: that runs the planner at about 1.6 times the share of
 the FLOP rate of one chunk of 16,384 rows split across the cores (`benchmarks/planner.py`;
-README, "Scale"). A GPU wants far more rows."""
+docs/results/speed.md). A GPU wants far more rows."""
 
 
 @functools.cache
