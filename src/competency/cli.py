@@ -312,7 +312,7 @@ def demo(
     seed: opt.Seed = 0,
     device: opt.Device = "cpu",
 ) -> None:
-    """The first run (`make demo`): train the three models on cartpole-stochastic, print the Brier
+    """What `make demo` runs: train the three models on cartpole-stochastic, print the Brier
     table with the oracle, statements for two starting states, and write a report."""
     evaluate("cartpole-stochastic", preset=preset, out=out, agent=agent, seed=seed, device=device)
 
