@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean setup
+.PHONY: demo test docs lint bench clean setup
 
 setup: $(STAMP)
 
@@ -23,10 +23,17 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
+	$(DOCS)
 	$(BIN)/python -m pytest -q
+
+# the documentation site (mkdocs.yml, docs/) into site/, every warning an error
+DOCS = NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet --site-dir site
+
+docs: $(STAMP)
+	$(DOCS)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/forecast.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info src/*.egg-info
+	rm -rf $(VENV) build site *.egg-info src/*.egg-info
