@@ -16,7 +16,9 @@ from rich.markup import escape
 
 from competency import _cli_options as opt
 from competency import inputs, outcomes, report, trust
+from competency import calibration
 from competency import validate as validation
+from competency.cli_calibrate import calibrate_cmd, checkpoint_sha256
 from competency.data import collect as collect_data
 from competency.data import load_trajectories, save_trajectories
 from competency.errors import CompetencyError, InputError, unknown
@@ -156,8 +158,25 @@ def assess(
     )  # fmt: skip
     where = f"{the_task.name} from {state_text(s0, params)}"
     _say(f"{report.model_name(fc.model)} forecasts of {where} with agent {setup.agent}:")
-    for line in report.assessment_lines(m, fc, the_task, standards):
+    cal = _calibration_of(model, the_task.name, setup.agent)
+    for line in report.assessment_lines(m, fc, the_task, standards, cal):
         _say(f"  {line}")
+
+
+def _calibration_of(model: Path, task: str, agent: str) -> calibration.Calibration | None:
+    """The checkpoint's calibration (`competency calibrate`) where it has one for this task
+    and agent; a note where it has one for another."""
+    path = calibration.sidecar(model)
+    if not path.exists():
+        return None
+    cal = calibration.load_calibration(path, checkpoint_sha256(model))
+    if cal.applies_to(task, agent):
+        return cal
+    _say(f"(not using {path}: it calibrates agent {cal.agent} on {cal.task})")
+    return None
+
+
+app.command("calibrate")(calibrate_cmd)
 
 
 @app.command()
@@ -318,11 +337,18 @@ def demo(
 
 
 def main() -> None:
-    """Entry point: library errors become one line and exit code 1."""
+    """Entry point: library errors, and any refusal of the operating system to read or write a
+    file (no space, permission denied, a read-only filesystem), become one line and exit
+    code 1."""
     try:
         app()
     except CompetencyError as e:
         err.print(f"[red]error:[/] {escape(str(e))}", highlight=False, soft_wrap=True)
+        sys.exit(1)
+    except OSError as e:  # one the library did not name (a report's figure, say)
+        where = f"{e.filename}: " if e.filename else ""
+        text = f"{where}{e.strerror or e}".replace("\n", " ")
+        err.print(f"[red]error:[/] {escape(text)}", highlight=False, soft_wrap=True)
         sys.exit(1)
     except KeyboardInterrupt:
         err.print("interrupted")

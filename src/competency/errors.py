@@ -20,6 +20,19 @@ class FileFormatError(CompetencyError, ValueError):
     """A file that is missing, corrupt, of another format version or for another env."""
 
 
+class StorageError(CompetencyError, OSError):
+    """The operating system refused to read or write a file: no space left, permission
+    denied, a read-only filesystem, an I/O error. The message names the path and the cause;
+    ``errno`` and ``filename`` are the refusal's own."""
+
+    def __init__(self, message: str, errno: int | None = None, filename: str | None = None):
+        super().__init__(message)
+        self.errno, self.filename = errno, filename
+
+    def __str__(self) -> str:  # OSError would prefix "[Errno n]"
+        return str(self.args[0]) if self.args else ""
+
+
 def unknown(kind: str, name: str, known: object) -> UnknownNameError:
     """An `UnknownNameError` that lists the names that do exist."""
     return UnknownNameError(f"unknown {kind} {name!r}; choose one of: {', '.join(sorted(known))}")

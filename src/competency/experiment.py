@@ -26,7 +26,7 @@ import torch
 
 from competency import native
 from competency import seeds as streams
-from competency._io import atomic_write
+from competency._io import atomic_write, write_npz
 from competency.data import collect, load_trajectories, save_trajectories
 from competency.data.store import param_arrays, read_params
 from competency.errors import FileFormatError
@@ -34,6 +34,7 @@ from competency.evaluate import Evaluation, ground_truth, outcome_samples, score
 from competency.forecast import forecast
 from competency.metrics import oracle_brier
 from competency.models import COMPARED, TrainConfig, WorldModel, load_model, make_model, train
+from competency.models.train import readable_state
 from competency.outcomes import (
     Standard,
     Statement,
@@ -242,7 +243,7 @@ def _train(
         seed=seed,
         device=device,
         state_path=state,
-        resume=state.exists(),
+        resume=state.exists() and readable_state(state),  # a damaged one: train afresh
         progress=True,
     )
     model.save(path)
@@ -479,8 +480,7 @@ def outcome_stage(
 
 
 def _savez(tmp: Path, arrays: dict[str, np.ndarray]) -> None:
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
+    write_npz(tmp, arrays)  # the same arrays, the same bytes (the stage's hash)
 
 
 def run_variant(setup: Setup, stages: Stages, outcomes: bool | None = None) -> VariantResult:

@@ -6,6 +6,13 @@ A key hashes the stage's fully resolved config (the planner's sigma as the task 
 the reward's weights, the horizons), its inputs' keys, the device, the package version and
 a hash of the package's source files: editing the code never reuses a stale artefact.
 
+The store verifies before it trusts: a sidecar records the size and SHA-256 of the file
+its stage wrote, and a stage is skipped only if its file still has them; a missing,
+truncated or altered file is said in one line and remade. The key a stage hands its
+dependents is its own key and the hash of its file together, so a remade file that differs
+from the one they were made from remakes them too, and one that is the same bytes (every
+artefact is written deterministically) leaves them as they are.
+
 `Stages.run_all` runs independent stages (the models' trainings, the chunks of a ground
 truth or of a forecast) in turn in this process, or side by side on a backend that runs
 them elsewhere (`competency.distributed.RayBackend`): either way each stage writes its own
@@ -29,7 +36,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from competency._io import atomic_write
+from competency._io import atomic_write, storage_error
+from competency.errors import StorageError
 from competency.version import __version__
 
 PACKAGE = Path(__file__).parent
@@ -44,7 +52,55 @@ def digest(config: Any) -> str:
 
 def file_digest(path: Path) -> str:
     """A short hash of a file's bytes (a given checkpoint stands in for its training)."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+    return file_record(path)[HASH][:16]
+
+
+HASH = "sha256"
+"""The hash a sidecar records of its stage's file: SHA-256, at 1.5 GB/s on a CPU with SHA
+instructions, twice BLAKE2b's there (docs/design.md, "The stage store", has the cost)."""
+
+BLOCK = 1 << 20
+"""Bytes read at a time while hashing a file."""
+
+
+def file_record(path: Path) -> dict[str, Any]:
+    """The size and `HASH` of the file ``path``, as a sidecar records them.
+
+    Raises:
+        StorageError: the operating system refused to read it.
+    """
+    h, size = hashlib.new(HASH), 0
+    try:
+        with open(path, "rb") as f:
+            while block := f.read(BLOCK):
+                h.update(block)
+                size += len(block)
+    except OSError as e:
+        raise storage_error(e, path, "read") from None
+    return {"size": size, HASH: h.hexdigest()}
+
+
+def damage(path: Path, recorded: Any) -> str | None:
+    """What is wrong with the file ``path`` against its ``recorded`` size and hash (None:
+    nothing): ``"missing"``, or ``"damaged (100 bytes, expected 176)"``."""
+    if not isinstance(recorded, dict):
+        return "not recorded in its sidecar"
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        return "missing"
+    except OSError as e:
+        raise storage_error(e, path, "read") from None
+    if size != recorded.get("size"):
+        return f"damaged ({size} bytes, expected {recorded.get('size')})"
+    if file_record(path)[HASH] != recorded.get(HASH):
+        return f"damaged ({size} bytes as expected, but not the bytes recorded: its {HASH} differs)"
+    return None
+
+
+def sidecar(path: Path) -> Path:
+    """The ``.stage.json`` beside the artefact ``path``."""
+    return path.with_name(path.name + ".stage.json")
 
 
 @functools.cache
@@ -117,55 +173,90 @@ class Stages:
         """The key of a stage of ``config`` (with the package's version and source)."""
         return digest({**config, "package_version": __version__, "source": source_hash()})
 
-    def finished(self, name: str, key: str) -> bool:
-        """Whether ``root/name`` is in place with ``key`` (then counted as skipped)."""
+    def record(self, name: str, key: str) -> dict[str, Any] | None:
+        """The sidecar of ``root/name`` where the stage is finished with ``key`` and its file
+        is as the sidecar records it, else None; a missing or damaged file is said in one
+        line (it is remade)."""
         path = self.root / name
-        sidecar = path.with_name(path.name + ".stage.json")
-        if not (path.exists() and sidecar.exists()):
-            return False
         try:
-            record = json.loads(sidecar.read_text())
-        except (OSError, ValueError):
-            return False
-        if record.get("key") != key:
-            return False
-        self.skipped.append(name)
-        self.seconds[name] = float(record.get("seconds", 0.0))
-        self.log(f"  {name}: done already ({self.seconds[name]:.0f} s), skipped")
-        return True
+            record = json.loads(sidecar(path).read_text())
+        except FileNotFoundError:
+            return None
+        except ValueError:  # a torn or altered sidecar: the stage is redone
+            return None
+        except OSError as e:
+            raise storage_error(e, sidecar(path), "read") from None
+        if not isinstance(record, dict) or record.get("key") != key:
+            return None
+        files = record.get("files")
+        wrong = damage(path, files.get(path.name) if isinstance(files, dict) else None)
+        if wrong is not None:
+            self.log(f"  {name} is {wrong}: remaking it")
+            return None
+        return record
+
+    def finished(self, name: str, key: str) -> dict[str, Any] | None:
+        """`record`, counting the stage as skipped where it is finished."""
+        record = self.record(name, key)
+        if record is not None:
+            self.skipped.append(name)
+            self.seconds[name] = float(record.get("seconds", 0.0))
+            self.log(f"  {name}: done already ({self.seconds[name]:.0f} s), skipped")
+        return record
+
+    @staticmethod
+    def made(key: str, record: dict[str, Any]) -> str:
+        """The key a stage hands its dependents: its own ``key`` and the hash of the file
+        its sidecar ``record`` holds (a remade file of other bytes remakes them)."""
+        return digest({"key": key, "files": record["files"]})
 
     def run_all(self, jobs: list[Job]) -> list[tuple[Path, str]]:
-        """The artefacts and keys of ``jobs``, each run as `run` does: in turn here, or
-        side by side on the backend (then each stage is logged when it finishes)."""
+        """The artefacts and keys (`made`) of ``jobs``, each run as `run` does: in turn
+        here, or side by side on the backend (then each stage is logged when it finishes)."""
         if self.backend is None:
             return [self.run(*job) for job in jobs]
         keys = [self.key(config) for _, config, _ in jobs]
-        todo = [job for job, key in zip(jobs, keys, strict=True) if not self.finished(job[0], key)]
+        records = [self.finished(name, key) for (name, _, _), key in zip(jobs, keys, strict=True)]
+        todo = [job for job, record in zip(jobs, records, strict=True) if record is None]
         for (name, _, _), took in zip(todo, self.backend.run_all(self, todo), strict=True):
             self.ran.append(name)
             self.seconds[name] = took
-        return [(self.root / name, key) for (name, _, _), key in zip(jobs, keys, strict=True)]
+        out = []
+        for (name, _, _), key, record in zip(jobs, keys, records, strict=True):
+            if record is None:  # written by the backend's worker: read what it recorded
+                record = self.record(name, key)
+                if record is None:
+                    raise StorageError(f"stage {self.root / name} ran but left no artefact")
+            out.append((self.root / name, self.made(key, record)))
+        return out
 
     def run(
         self, name: str, config: dict[str, Any], make: Callable[[Path], None]
     ) -> tuple[Path, str]:
-        """The artefact ``root/name`` and its key; ``make(path)`` writes it (atomically)
-        unless a finished stage with the same key is already there."""
+        """The artefact ``root/name`` and its key (`made`); ``make(path)`` writes it
+        (atomically) unless a finished stage with the same key and an undamaged file is
+        already there. The sidecar records the file's size and hash.
+
+        Raises:
+            StorageError: the store could not be read or written (no space, permission
+                denied, a read-only filesystem); the stage's sidecar is not written.
+        """
         path = self.root / name
         key = self.key(config)
-        if self.finished(name, key):
-            return path, key
-        sidecar = path.with_name(path.name + ".stage.json")
+        record = self.finished(name, key)
+        if record is not None:
+            return path, self.made(key, record)
         self.log(f"  {name} ...")
         t0 = time.perf_counter()
         make(path)
         took = time.perf_counter() - t0
-        record = {"key": key, "config": config, "seconds": took}
-        atomic_write(sidecar, lambda tmp: tmp.write_text(json.dumps(record, default=str)))
+        files = {path.name: file_record(path)}
+        record = {"key": key, "config": config, "seconds": took, "files": files}
+        atomic_write(sidecar(path), lambda tmp: tmp.write_text(json.dumps(record, default=str)))
         self.ran.append(name)
         self.seconds[name] = took
         self.log(f"  {name}: {took:.0f} s")
-        return path, key
+        return path, self.made(key, record)
 
 
 @contextmanager

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
+import io
 import json
-import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from competency._io import atomic_write, check_header, existing_file
+from competency._io import atomic_write, check_header, first_line, read_bytes, write_npz
 from competency.errors import FileFormatError
 from competency.types import Params, Trajectories
 from competency.version import __version__
@@ -40,18 +40,14 @@ def save_trajectories(data: Trajectories, path: str | Path) -> Path:
         "package_version": __version__,
     }
 
-    def write(tmp: Path) -> None:
-        with open(tmp, "wb") as f:
-            np.savez_compressed(
-                f,
-                obs=data.obs,
-                actions=data.actions,
-                lengths=data.lengths,
-                meta=np.array(json.dumps(meta)),
-                **param_arrays(data.params),
-            )
-
-    return atomic_write(path, write)
+    arrays = {
+        "obs": data.obs,
+        "actions": data.actions,
+        "lengths": data.lengths,
+        "meta": np.array(json.dumps(meta)),
+        **param_arrays(data.params),
+    }
+    return atomic_write(path, lambda tmp: write_npz(tmp, arrays, compressed=True))
 
 
 def load_trajectories(path: str | Path, env_id: str | None = None) -> Trajectories:
@@ -62,16 +58,20 @@ def load_trajectories(path: str | Path, env_id: str | None = None) -> Trajectori
         env_id: when given, the file must have been collected on this env.
 
     Raises:
-        FileFormatError: missing, corrupt, of another format version, or for another env.
+        FileFormatError: missing, corrupt (truncated or altered: every array's CRC-32 is
+            checked), of another format version, or for another env.
+        StorageError: the operating system refused to read it.
     """
-    path = existing_file(path, "data file")
+    raw = read_bytes(path, "data file")
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             arrays = {k: z[k] for k in ("obs", "actions", "lengths")}
             params = read_params(z)
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
-        raise FileFormatError(f"{path} is not a competency data file ({e})") from None
+    except Exception as e:  # numpy, zipfile and zlib raise many types for a damaged file
+        raise FileFormatError(
+            f"{path} is not a competency data file, or is damaged ({first_line(e)})"
+        ) from None
     check_header(
         meta, path, "competency.trajectories", FORMAT_VERSION, "data file", "collect it again"
     )

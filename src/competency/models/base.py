@@ -12,6 +12,7 @@ moving, then the mean given that), which is how a planner uses any model.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -20,10 +21,10 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load, save
 from torch import Tensor, nn
 
-from competency._io import atomic_write, check_header, existing_file
+from competency._io import atomic_write, check_header, first_line, read_bytes
 from competency.errors import FileFormatError, InputError
 from competency.types import Trajectories, takes_keyword
 from competency.version import __version__
@@ -229,30 +230,65 @@ class WorldModel(nn.Module):
         }
 
     def save(self, path: str | Path) -> Path:
-        """Write weights, config, normalisation and provenance to one safetensors file."""
+        """Write weights, config, normalisation and provenance to one safetensors file, with
+        a hash of its header and tensors that `read_checkpoint` checks (`CHECKSUM`)."""
         header = self.checkpoint_header()
         tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
-        return atomic_write(
-            path,
-            lambda tmp: save_file(tensors, str(tmp), metadata={"competency": json.dumps(header)}),
-        )
+        # the tensors' bytes do not depend on the metadata (their offsets count from the end
+        # of the header), so the hash of a first serialisation holds for the second
+        body = _tensor_bytes(save(tensors, metadata={"competency": json.dumps(header)}))
+        header[CHECKSUM] = _checksum(header, body)
+        data = save(tensors, metadata={"competency": json.dumps(header)})
+        return atomic_write(path, lambda tmp: tmp.write_bytes(data))
+
+
+CHECKSUM = "sha256"
+"""The checkpoint header's entry with the SHA-256 of the rest of the header and of the
+tensors' bytes (a checkpoint written before competency checked it has none, and is read
+unchecked). One metadata entry, not two: safetensors writes its metadata in no fixed order,
+and the same model must give the same bytes (the stage store's hash)."""
+
+
+def _tensor_bytes(data: bytes) -> memoryview:
+    """The tensors' bytes of a safetensors file: all that follows its 8-byte header length
+    and its JSON header."""
+    n = int.from_bytes(data[:8], "little")
+    return memoryview(data)[8 + n :]
+
+
+def _checksum(header: dict[str, Any], body: bytes | memoryview) -> str:
+    rest = {k: v for k, v in header.items() if k != CHECKSUM}
+    h = hashlib.sha256(json.dumps(rest, sort_keys=True).encode())
+    h.update(body)
+    return h.hexdigest()
 
 
 def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], dict[str, Tensor]]:
-    """The JSON header and tensors of a checkpoint; never unpickles anything."""
-    path = existing_file(path, "checkpoint")
-    try:
-        tensors = load_file(str(path))
-        from safetensors import safe_open
+    """The JSON header and tensors of a checkpoint; never unpickles anything, and refuses a
+    checkpoint whose bytes differ from those it was written with (`CHECKSUM`).
 
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
+    Raises:
+        FileFormatError: missing, not a competency checkpoint, truncated or altered.
+        StorageError: the operating system refused to read it.
+    """
+    data = read_bytes(path, "checkpoint")
+    try:
+        tensors = load(data)
+        n = int.from_bytes(data[:8], "little")
+        meta = json.loads(data[8 : 8 + n]).get("__metadata__") or {}
         header = json.loads(meta["competency"])
-    except (SafetensorError, OSError, KeyError, ValueError, json.JSONDecodeError) as e:
+        if not isinstance(header, dict):
+            raise ValueError("its competency header is not a JSON object")
+    except (SafetensorError, KeyError, ValueError, TypeError, AttributeError) as e:
         raise FileFormatError(
             f"{path} is not a competency checkpoint (safetensors with a competency header): "
-            f"{str(e).splitlines()[0] if str(e) else type(e).__name__}"
+            f"{first_line(e)}"
         ) from None
+    if CHECKSUM in header and header[CHECKSUM] != _checksum(header, _tensor_bytes(data)):
+        raise FileFormatError(
+            f"{path} is damaged: its bytes are not those it was written with (its SHA-256 "
+            "differs from the one in its header); retrain it or restore a copy"
+        )
     check_header(header, path, "competency.model", CHECKPOINT_FORMAT, "checkpoint", "retrain it")
     return header, tensors
 

@@ -5,8 +5,10 @@ validation split, early stopping, gradient clipping, and the RVAE's beta schedul
 from __future__ import annotations
 
 import copy
+import io
 import json
 import math
+import zipfile
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -21,7 +23,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from competency._io import atomic_write, existing_file
+from competency._io import atomic_write, first_line, read_bytes
 from competency.errors import CompetencyError, FileFormatError, InputError
 from competency.models.base import Batch, WorldModel
 from competency.models.ensemble import Ensemble
@@ -95,20 +97,41 @@ def _to_batch(data: Trajectories, device: torch.device) -> Batch:
 
 
 def _save_state(path: Path, payload: dict) -> None:
-    atomic_write(path, lambda tmp: torch.save(payload, tmp))
+    """Write the training state atomically. torch serialises it in memory and Python writes
+    the bytes: torch's own file writer turns a full disk into a RuntimeError ("unexpected
+    pos"), Python's gives the OSError that `atomic_write` names in one line."""
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    atomic_write(path, lambda tmp: tmp.write_bytes(buffer.getbuffer()))
 
 
 def _load_state(path: Path, device: torch.device) -> dict:
-    """A training state written by `_save_state`; loaded without unpickling objects."""
-    existing_file(path, "training state")
+    """A training state written by `_save_state`; loaded without unpickling objects, after
+    checking the CRC-32 of every record of its zip (torch's reader checks none of them)."""
+    raw = io.BytesIO(read_bytes(path, "training state"))
     try:
-        saved = torch.load(path, map_location=device, weights_only=True)
+        with zipfile.ZipFile(raw) as z:
+            bad = z.testzip()
+        if bad is not None:
+            raise ValueError(f"damaged: the CRC-32 of {bad} does not match")
+        raw.seek(0)
+        saved = torch.load(raw, map_location=device, weights_only=True)
         saved["header"] = json.loads(saved["header"])
     except Exception as e:  # torch raises many types for a torn or foreign file
         raise FileFormatError(
-            f"{path} is not a competency training state ({str(e).splitlines()[0][:120]})"
+            f"{path} is not a competency training state, or is damaged ({first_line(e)})"
         ) from None
     return saved
+
+
+def readable_state(path: str | Path) -> bool:
+    """Whether ``path`` holds a training state that `train` can resume from (not a torn,
+    altered or foreign file)."""
+    try:
+        _load_state(Path(path), torch.device("cpu"))
+    except FileFormatError:
+        return False
+    return True
 
 
 def _rows(batch: Batch, idx: torch.Tensor) -> Batch:
