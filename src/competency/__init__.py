@@ -4,7 +4,13 @@ happen on the way? Forecasts with probabilistic world models and the agent in th
 from competency import policies, trust
 from competency.data import collect, load_trajectories, save_trajectories
 from competency.envs import register_envs
-from competency.errors import CompetencyError, FileFormatError, InputError, UnknownNameError
+from competency.errors import (
+    CompetencyError,
+    FileFormatError,
+    InputError,
+    StorageError,
+    UnknownNameError,
+)
 from competency.forecast import forecast
 from competency.metrics import brier_score, oracle_brier, paired_interval, rerun_brier
 from competency.models import MODELS, DivergenceError, load_model, make_model, train
@@ -37,6 +43,7 @@ __all__ = [
     "Forecast",
     "InputError",
     "Outcome",
+    "StorageError",
     "Task",
     "Trajectories",
     "UnknownNameError",
