@@ -15,8 +15,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from competency import _cli_options as opt
-from competency import inputs, outcomes, report, trust
-from competency import calibration
+from competency import calibration, inputs, outcomes, report, trust
 from competency import validate as validation
 from competency.cli_calibrate import calibrate_cmd, checkpoint_sha256
 from competency.data import collect as collect_data

@@ -25,6 +25,9 @@ BOOTSTRAP = 0xB007
 """Salt of an ensemble member's resample of the training episodes (`bootstrap_rng`)."""
 FORECAST = 0xF0CA
 """Salt of a model's sampling in the forecasts of one chunk of instances (`chunk_seed`)."""
+CALIBRATION = 0xCA1B
+"""Salt of the reset seeds of calibration's real runs and unlabelled starts
+(`calibration_seeds`)."""
 INSTANCE_BLOCK = 1_000_000
 """Instances of seed ``s`` are the reset seeds ``INSTANCE_BLOCK * (s + 1) + i``: apart from
 small ids and from each other seed's first million."""
@@ -43,6 +46,13 @@ def action_rng(seed: int) -> np.random.Generator:
 def instance_seeds(seed: int, n: int) -> np.ndarray:
     """``[n]`` reset seeds of an evaluation's instances."""
     return np.arange(n, dtype=np.int64) + INSTANCE_BLOCK * (seed + 1)
+
+
+def calibration_seeds(seed: int, n: int, part: int) -> np.ndarray:
+    """``[n]`` distinct reset seeds of calibration's real runs (``part`` 0) or unlabelled
+    starts (``part`` 1): draws of the start distribution apart from the instances."""
+    state = np.random.SeedSequence([seed, CALIBRATION, part]).generate_state(2 * n + 16)
+    return np.unique(state.astype(np.int64))[:n] if n else state[:0].astype(np.int64)
 
 
 def rerun_seeds(instances: np.ndarray | Sequence[int], n_real: int) -> np.ndarray:

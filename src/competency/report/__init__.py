@@ -17,6 +17,7 @@ from rich.markup import escape  # noqa: E402
 from rich.table import Table  # noqa: E402
 
 from competency._io import atomic_write  # noqa: E402
+from competency.calibration import Calibration, calibrated_text  # noqa: E402
 from competency.evaluate import (  # noqa: E402
     CALIBRATION_BINS,
     UNCERTAIN,
@@ -344,14 +345,22 @@ def uncertain_text(ev: Evaluation) -> str:
 
 
 def assessment_lines(
-    model: WorldModel, fc: Forecast, task: Task, standards: Sequence[Standard] = ()
+    model: WorldModel,
+    fc: Forecast,
+    task: Task,
+    standards: Sequence[Standard] = (),
+    calibration: Calibration | None = None,
 ) -> list[str]:
     """What `competency assess` says of one instance's forecasts: the statement (with the
-    ensemble's spread), a low-trust warning where the forecasts leave the model's training
-    data or the ensemble's members disagree, each outcome's spread and the self-confidence
-    against each standard."""
-    lines = [str(statements(fc, task.success)[0])]
+    ensemble's spread), the calibrated probability where the checkpoint has a calibration
+    (`competency calibrate`), a low-trust warning where the forecasts leave the model's
+    training data or the ensemble's members disagree, each outcome's spread and the
+    self-confidence against each standard."""
+    said = statements(fc, task.success)[0]
+    lines = [str(said)]
     warning = warning_for(model, fc, task.dt, criterion=task.success)
+    if calibration is not None:
+        lines.append(calibrated_text(calibration, said.probability, flagged=bool(warning)))
     lines += [warning] if warning else []
     for outcome in task.outcomes:
         lines.append(f"{outcome.description}: {spread(values(outcome, fc)[0], outcome.unit)}")
