@@ -61,7 +61,7 @@ PRIOR_STD = 0.5
 real runs move the map little, a few hundred that contradict the model move it where they
 say."""
 
-TEST_LEVEL = 0.05
+TEST_LEVEL = 0.01
 """The map is used only where the likelihood-ratio test of "the model is calibrated" (slope
 1, intercept 0) rejects at this level; elsewhere the model's probability stands."""
 
@@ -510,6 +510,7 @@ def fit_all(
     bins: int = BINS,
     confidence: float = 0.95,
     seed: int = 0,
+    starts_exact: bool = False,
 ) -> tuple[Recalibration, Certificate, SuccessRate, int]:
     """The three results from probabilities alone: the model's ``p_real [K]`` at the real
     runs' starts with their ``outcomes [K]``, its ``p_starts [M]`` at unlabelled starts, and
@@ -517,7 +518,8 @@ def fit_all(
 
     The unflagged runs are split at random (``seed``) into a fit part and a held-out part
     (``holdout`` of them) for the certificate; the success rate uses every run and start.
-    Returns ``(map, certificate, success_rate, runs in the fit)``."""
+    ``starts_exact``: as in `certify`. Returns ``(map, certificate, success_rate, runs in
+    the fit)``."""
     p_real = _probabilities(p_real, "forecast probabilities")
     K = len(p_real)
     if K == 0:
@@ -550,7 +552,8 @@ def fit_all(
     order = np.random.default_rng(seed).permutation(kept)
     fit, held = order[n_held:], order[:n_held]
     recal = fit_recalibration(p_real[fit], o[fit], n_samples)
-    cert = certify(recal(p_real[held]), o[held], recal(p_starts[~flag_s]), bins, confidence)
+    p_cert = recal(p_starts[~flag_s])
+    cert = certify(recal(p_real[held]), o[held], p_cert, bins, confidence, starts_exact)
     rate = success_rate(p_real, o, p_starts, confidence)
     return recal, cert, rate, len(fit)
 
