@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import zipfile
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -27,6 +27,7 @@ import torch
 from competency import native
 from competency import seeds as streams
 from competency._io import atomic_write, write_npz
+from competency.calibration import Calibration, calibrated_text
 from competency.data import collect, load_trajectories, save_trajectories
 from competency.data.store import param_arrays, read_params
 from competency.errors import FileFormatError
@@ -34,7 +35,6 @@ from competency.evaluate import Evaluation, ground_truth, outcome_samples, score
 from competency.forecast import forecast
 from competency.metrics import oracle_brier
 from competency.models import COMPARED, TrainConfig, WorldModel, load_model, make_model, train
-from competency.models.train import readable_state
 from competency.outcomes import (
     Standard,
     Statement,
@@ -85,6 +85,8 @@ class Setup:
     seed: int
     device: torch.device
     planner: WorldModel | None = None
+    checkpoints: dict[str, Path] = field(default_factory=dict)
+    """Name -> the file of each checkpoint the user gave (none where the run trained them)."""
 
 
 class OutcomeSamples(NamedTuple):
@@ -176,7 +178,7 @@ def prepare(
             "planner", "rnn", streams.planner_seed(seed), preset.planner, preset.planner_settings
         )
     trained = dict(zip(jobs, stages.run_all(list(jobs.values())), strict=True))
-    models, model_keys = {}, {}
+    models, model_keys, files = {}, {}, {}
     if checkpoints is None:
         for kind in kinds:
             path, model_keys[kind] = trained[kind]
@@ -186,7 +188,7 @@ def prepare(
             m = load_model(path, device=device, env_id=task.env_id)
             kind = getattr(m, "name", m.kind)  # an ensemble's: "rvae-x5"
             name = kind if kind not in models else f"{kind}:{Path(path).name}"
-            models[name], model_keys[name] = m, file_digest(path)
+            models[name], model_keys[name], files[name] = m, file_digest(path), Path(path)
     plan, plan_key = None, None
     if plans and planner is not None:
         plan, plan_key = (
@@ -210,7 +212,10 @@ def prepare(
             "planner_kernel": native.kernel_name() if plans and device.type == "cpu" else None,
         }
     )
-    return Setup(task, agent, policy, models, model_keys, key, preset, seed, device, plan)
+    return Setup(
+        task=task, agent=agent, policy=policy, models=models, model_keys=model_keys, key=key,
+        preset=preset, seed=seed, device=device, planner=plan, checkpoints=files,
+    )  # fmt: skip
 
 
 def _collect(env: Any, n: int, horizon: int, seed: int, name: str, path: Path) -> None:
@@ -235,17 +240,12 @@ def _train(
     state = path.with_name(f"{path.name}.{key}.train-state")
     for stale in path.parent.glob(f"{path.name}.*.train-state"):
         if stale != state:
-            stale.unlink()
-    train(
-        model,
-        trajectories,
-        settings,
-        seed=seed,
-        device=device,
-        state_path=state,
-        resume=state.exists() and readable_state(state),  # a damaged one: train afresh
-        progress=True,
-    )
+            stale.unlink(missing_ok=True)  # a run beside this one may have removed it
+    run = partial(train, model, trajectories, settings, seed=seed, device=device, progress=True)
+    try:
+        run(state_path=state, resume=state.exists())
+    except FileFormatError:  # a damaged state, or one a run beside this one finished and removed
+        run(state_path=state, resume=False)
     model.save(path)
     state.unlink(missing_ok=True)
 
@@ -570,12 +570,15 @@ def instance_statements(
     n_samples: int,
     seed: int = 0,
     standards: Sequence[Standard] = (),
+    calibrations: dict[str, Calibration] | None = None,
 ) -> list[InstanceStatements]:
     """Statements of every model about the ``n`` instances whose true probability is
     nearest a half (the interesting ones), each from its own ``n_samples`` forecasts, next
     to the R real re-runs; a statement whose forecasts leave the model's training data, or
-    whose ensemble's members disagree, says so (`competency.trust`), and each gives its
-    self-confidence against each of ``standards``."""
+    whose ensemble's members disagree, says so (`competency.trust`), a model with a
+    calibration (name -> `Calibration`, `competency calibrate`) states its calibrated
+    probability too, and each gives its self-confidence against each of ``standards``."""
+    calibrations = calibrations or {}
     ev, setup = result.evaluation, result.setup
     task = setup.task
     which = [int(i) for i in np.argsort(np.abs(ev.true_p - 0.5), kind="stable")[:n]]
@@ -597,6 +600,8 @@ def instance_statements(
             said = statements(fc, task.success)[0]
             warning = warning_for(model, fc, task.dt, criterion=task.success)
             extra = [warning] if warning else []
+            if name in calibrations:
+                extra.append(calibrated_text(calibrations[name], said.probability, bool(warning)))
             extra += [assessment_text(values(std.outcome, fc)[0], std) for std in standards]
             by_model[name] = replace(said, text="; ".join([said.text, *extra]))
         k = int(ev.true_successes[i])

@@ -124,16 +124,6 @@ def _load_state(path: Path, device: torch.device) -> dict:
     return saved
 
 
-def readable_state(path: str | Path) -> bool:
-    """Whether ``path`` holds a training state that `train` can resume from (not a torn,
-    altered or foreign file)."""
-    try:
-        _load_state(Path(path), torch.device("cpu"))
-    except FileFormatError:
-        return False
-    return True
-
-
 def _rows(batch: Batch, idx: torch.Tensor) -> Batch:
     return Batch(batch.obs[idx], batch.actions[idx], batch.mask[idx])
 
