@@ -17,7 +17,7 @@ checks:
   true success rate (coverage, width, effective real runs);
 - the certificate's bound covers the true ECE of the fitted map at its bins;
 - the map's true Brier and ECE against the model's own (per-instance differences averaged
-  over the repeats, with their paired bootstrap interval over the instances);
+  in every repeat, with a bootstrap interval resampling the repeats and the instances);
 - ``--compare``: the same for isotonic regression and histogram binning (10 equal-mass bins)
   fitted on the same runs (scikit-learn), the maps we did not choose; and the population's
   own isotonic map (fitted to ``p`` itself, unlimited runs), the best a monotone map of the
@@ -98,6 +98,20 @@ def suite_rows(path: Path, label: str = "") -> list[dict[str, Any]]:
     return out
 
 
+def two_way_interval(d: np.ndarray, n_boot: int = 2000, seed: int = 0) -> list[float]:
+    """Mean of ``d [repeats, B]`` (a map's true per-instance Brier less the model's, in each
+    repeat) and its 95% bootstrap interval resampling the repeats and the instances
+    together: the repeats are the calibration's own replications (which runs it drew), the
+    instances the starts that stand for the start distribution, and both vary."""
+    rng = np.random.default_rng(seed)
+    n_r, n_b = d.shape
+    means = np.empty(n_boot)
+    for j in range(n_boot):
+        r, b = rng.integers(0, n_r, n_r), rng.integers(0, n_b, n_b)
+        means[j] = d[r].mean(0)[b].mean()
+    return [float(d.mean()), float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))]
+
+
 def histogram_map(f_fit: np.ndarray, o_fit: np.ndarray, f: np.ndarray, bins: int = 10):
     """Histogram binning: equal-mass bins of the fit's probabilities, each bin's success
     rate (Gupta and Ramdas 2021); an empty bin keeps the model's probability."""
@@ -148,10 +162,10 @@ def run_row(
         t0 = time.perf_counter()
         cover = {"ppi": 0, "cp": 0, "certificate": 0}
         width = {"ppi": 0.0, "cp": 0.0, "bound": 0.0, "effective": 0.0}
-        after = np.zeros(B)
+        diffs = np.zeros((repeats, B))  # the map's true per-instance Brier less the model's
         ece_after, applied = 0.0, 0
-        alt = {name: np.zeros(B) for name in ALTERNATIVES} if compare else {}
-        for _ in range(repeats):
+        alt = {name: np.zeros((repeats, B)) for name in ALTERNATIVES} if compare else {}
+        for rep in range(repeats):
             i = rng.integers(0, B, K)
             y = (rng.random(K) < p[i]).astype(float)
             recal, cert, rate, _ = cal.fit_all(
@@ -166,24 +180,22 @@ def run_row(
             width["cp"] += rate.real_high - rate.real_low
             width["bound"] += cert.bound
             width["effective"] += rate.effective_runs
-            after += (g - p) ** 2 + oracle
+            diffs[rep] = (g - p) ** 2 + oracle - raw
             ece_after += expected_calibration_error(g, p, bins)
             applied += recal.applied
             for name, fit in ALTERNATIVES.items() if compare else ():
-                alt[name] += (np.clip(fit(f[i], y, f), 0, 1) - p) ** 2 + oracle
-        after /= repeats
-        mean, low, high = cp.paired_interval(after, raw)
+                alt[name][rep] = (np.clip(fit(f[i], y, f), 0, 1) - p) ** 2 + oracle - raw
         entry = {
             **{f"{k}_coverage": v / repeats for k, v in cover.items()},
             **{f"{k}_mean": v / repeats for k, v in width.items()},
-            "brier_after": float(after.mean()),
-            "brier_diff": [mean, low, high],
+            "brier_after": float((raw + diffs.mean(0)).mean()),
+            "brier_diff": two_way_interval(diffs),
             "ece_after": ece_after / repeats,
             "applied": applied / repeats,
             "seconds": time.perf_counter() - t0,
         }
-        for name, total in alt.items():
-            entry[f"{name}_diff"] = list(cp.paired_interval(total / repeats, raw))
+        for name, d in alt.items():
+            entry[f"{name}_diff"] = two_way_interval(d)
         result["by_k"][str(K)] = entry
         print(
             f"[{row['name']} {row['model']}] K={K}: PPI {entry['ppi_coverage']:.3f} "
@@ -219,7 +231,8 @@ def markdown(result: dict[str, Any]) -> str:
         "map's true ECE. Widths are means over the repeats; eff. runs: the real runs the "
         "forecasts are worth. Brier: the true Brier of the model and of its calibrated "
         "probabilities (fitted on half of the K runs, the other half certifies), with the "
-        "paired 95% interval of the per-instance difference after - before; applied: the "
+        "95% interval of the per-instance difference after - before, resampling the repeats and "
+        "the instances together (`two_way_interval`); applied: the "
         "share of repeats where the runs contradicted the model and the map was used.",
         "",
         "| row | model | K | PPI cover | CP cover | cert. cover | PPI width | CP width | "
@@ -248,8 +261,8 @@ def markdown(result: dict[str, Any]) -> str:
             "## What was tried: the maps we did not choose",
             "",
             "The same repeats, each alternative fitted on all K runs (no hold-out, so it "
-            "has twice the runs ours fits on): after - before, the paired 95% interval of the "
-            "true per-instance Brier. Best monotone: the isotonic map fitted to the true "
+            "has twice the runs ours fits on): after - before in true Brier, with the same "
+            "two-way interval. Best monotone: the isotonic map fitted to the true "
             "frequencies themselves, the floor of any monotone map of the model's probability.",
             "",
             "| row | model | K | isotonic | histogram (10 bins) | best monotone | model |",

@@ -44,6 +44,7 @@ from scipy.stats import beta, binomtest, chi2, norm
 
 from competency._io import atomic_write
 from competency.data import load_trajectories
+from competency.data.minari import is_minari, load_data
 from competency.errors import FileFormatError, InputError
 from competency.forecast import forecast
 from competency.models import WorldModel
@@ -56,7 +57,7 @@ from competency.trust import SAMPLES, trust
 from competency.types import Trajectories
 from competency.version import __version__
 
-PRIOR_STD = 0.5
+PRIOR_STD = 0.2
 """The std of the Gaussian prior of the map's slope (about 1) and intercept (about 0): a few
 real runs move the map little, a few hundred that contradict the model move it where they
 say."""
@@ -637,14 +638,17 @@ def runs_of(task: Task, runs: Trajectories, source: str = "the runs") -> RealRun
 
 
 def load_runs(path: str | Path, task: Task, env_id: str) -> RealRuns:
-    """Real runs from a file: trajectories saved with `save_trajectories` (a rollout's), or
-    an ``.npz`` of starts and outcomes alone (``s0 [K, S]``, ``outcomes [K]`` of 0/1, and
+    """Real runs from a file: trajectories saved with `save_trajectories` (a rollout's), a
+    local Minari dataset of the agent's episodes (``minari:<id>`` or its folder), or an
+    ``.npz`` of starts and outcomes alone (``s0 [K, S]``, ``outcomes [K]`` of 0/1, and
     ``param_<name> [K, P]`` for task parameters) for runs logged without their trajectories.
 
     Raises:
         FileFormatError: missing, damaged, or of another env.
         InputError: of another horizon, or with NaN or non-0/1 outcomes.
     """
+    if is_minari(path):
+        return runs_of(task, load_data(path, env_id, task.horizon), str(path))
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as z:

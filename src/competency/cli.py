@@ -20,6 +20,7 @@ from competency import validate as validation
 from competency.cli_calibrate import calibrate_cmd, checkpoint_sha256
 from competency.data import collect as collect_data
 from competency.data import load_trajectories, save_trajectories
+from competency.data.minari import collect_minari, load_data
 from competency.errors import CompetencyError, InputError, unknown
 from competency.experiment import Given, instance_statements, outcome_stage, prepare, run_variant
 from competency.forecast import forecast
@@ -52,6 +53,9 @@ def collect(
     preset: opt.PresetOpt = "quick",
     episodes: Annotated[int | None, typer.Option(help="Episodes (default: preset's).")] = None,
     horizon: Annotated[int | None, typer.Option(help="Steps per episode.")] = None,
+    minari: Annotated[
+        str | None, typer.Option(help="Write a local Minari dataset of this id instead.")
+    ] = None,
     seed: opt.Seed = 0,
 ) -> None:
     """Collect random-action episodes (task-independent training data)."""
@@ -60,6 +64,11 @@ def collect(
     episodes = p.n_episodes if episodes is None else episodes
     horizon = p.collect_horizon if horizon is None else horizon
     t0 = time.perf_counter()
+    if minari is not None:
+        folder = collect_minari(the_task.make_env(), minari, episodes, horizon, seed)
+        _say(f"collected {episodes} episodes of {the_task.name} in "
+             f"{time.perf_counter() - t0:.1f} s -> Minari dataset {minari} ({folder})")  # fmt: skip
+        return
     data = collect_data(the_task.make_env(), episodes, horizon, seed, the_task.name)
     save_trajectories(data, out)
     _say(
@@ -70,7 +79,9 @@ def collect(
 
 @app.command("train")
 def train_cmd(
-    data: Annotated[Path, typer.Argument(help="Data file from `competency collect`.")],
+    data: Annotated[
+        Path, typer.Argument(help="Data file from `competency collect`, or minari:<dataset id>.")
+    ],
     model: Annotated[str, typer.Option(help=f"Model kind: {', '.join(MODELS)}.")] = "rvae",
     out: Annotated[Path | None, typer.Option(help="Checkpoint to write.")] = None,
     preset: opt.PresetOpt = "quick",
@@ -101,7 +112,7 @@ def train_cmd(
         raise unknown("model", model, MODELS)
     if bootstrap and ensemble is None:
         raise InputError("--bootstrap is for an ensemble's members: give --ensemble E too")
-    episodes = load_trajectories(data)
+    episodes = load_data(data)
     m = make_model(
         model, episodes, p.model_config(model), seed=seed, ensemble=ensemble, bootstrap=bootstrap
     )
@@ -213,7 +224,10 @@ def evaluate(
     if report.epistemic_text(ev):
         _say(report.epistemic_text(ev))
     console.print(report.summary_line(ev, f"wall time {wall:.0f} s on {dev}"))
-    said = instance_statements(result, 2, p.n_samples, seed, standards)
+    given = setup.checkpoints.items()
+    found = {name: _calibration_of(path, the_task.name, setup.agent) for name, path in given}
+    calibrations = {name: c for name, c in found.items() if c is not None}
+    said = instance_statements(result, 2, p.n_samples, seed, standards, calibrations)
     lines = report.statement_lines(said)
     for line in lines:
         _say(line)

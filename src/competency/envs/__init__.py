@@ -49,13 +49,17 @@ EnvLike = str | gym.Env | Callable[[], gym.Env]
 def register_envs() -> None:
     """Register our environments with Gymnasium (idempotent; done on ``import competency``)."""
     if CARTPOLE_ID not in gym.registry:
-        gym.register(
+        gym.register(  # entry points as strings, so that a spec serialises (Minari's does)
             CARTPOLE_ID,
-            entry_point=CartPoleContinuousEnv,
+            entry_point="competency.envs.cartpole:CartPoleContinuousEnv",
             max_episode_steps=CartPoleParams().horizon,
         )
     if PUSHER_ID not in gym.registry:
-        gym.register(PUSHER_ID, entry_point=PusherEnv, max_episode_steps=PusherParams().horizon)
+        gym.register(
+            PUSHER_ID,
+            entry_point="competency.envs.pusher:PusherEnv",
+            max_episode_steps=PusherParams().horizon,
+        )
 
 
 class BatchedEnv(Protocol):
