@@ -291,11 +291,11 @@ def test_a_write_that_dies_midway_leaves_the_old_file(files, data, monkeypatch):
     cp.save_trajectories(data, path)
     before = path.read_bytes()
 
-    def dies(*args, **kwargs):
-        args[0].write(b"partial")
+    def dies(f, *args, **kwargs):  # the first array, half written
+        f.write(b"partial")
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(np, "savez_compressed", dies)
+    monkeypatch.setattr(np.lib.format, "write_array", dies)
     with pytest.raises(KeyboardInterrupt):
         cp.save_trajectories(data, path)
     assert path.read_bytes() == before

@@ -30,7 +30,7 @@ from safetensors.torch import save_file
 import competency as cp
 from competency import cli, experiment
 from competency.presets import get_preset
-from competency.stages import Stages
+from competency.stages import Stages, source_hash
 
 VARIANT = "cartpole-stochastic"
 SIZES = ["--preset", "tiny", "--instances", "4", "--samples", "2", "--real", "2"]
@@ -575,6 +575,7 @@ def test_a_sigkill_in_the_middle_of_a_stages_write_leaves_nothing_partial(
     [torn] = leftovers(root)  # killed with its temporary file written, not renamed
     assert ".rvae.pt.tmp-" in torn
     assert not (folder / "rvae.pt").exists() and not (folder / "rvae.pt.stage.json").exists()
+    source_hash.cache_clear()  # the package's files as the killed run read them
     code, out, err = cli_run(capsys, monkeypatch, *EVALUATE, "--stages", root)
     assert code == 0, err
     assert f"{VARIANT}/data.npz: done already" in out and f"{VARIANT}/rvae.pt ..." in out
@@ -589,6 +590,7 @@ def test_two_runs_at_once_on_one_store_end_as_one_run_alone(tmp_path, clean, cap
         _, err = proc.communicate(timeout=300)
         assert proc.returncode == 0, err
     assert not leftovers(root)
+    source_hash.cache_clear()  # the package's files as the two runs read them
     code, out, err = cli_run(capsys, monkeypatch, *EVALUATE, "--stages", root)
     assert code == 0, err
     assert not ran(out) and "remaking" not in out  # every sidecar matches its file

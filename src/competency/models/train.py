@@ -113,7 +113,7 @@ def _load_state(path: Path, device: torch.device) -> dict:
         with zipfile.ZipFile(raw) as z:
             bad = z.testzip()
         if bad is not None:
-            raise ValueError(f"damaged: the CRC-32 of {bad} does not match")
+            raise ValueError(f"the CRC-32 of its record {bad} does not match")
         raw.seek(0)
         saved = torch.load(raw, map_location=device, weights_only=True)
         saved["header"] = json.loads(saved["header"])
