@@ -23,6 +23,7 @@ import uuid
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import save_file
@@ -518,6 +519,23 @@ def test_a_damaged_user_file_is_one_line(what, damage, user_files, capsys, monke
     one_line(err, said, *(() if what == "task" else (str(path),)))
     assert not (user_files / "m.pt").exists() and not (user_files / "x.npz").exists()
     assert path.read_bytes() != before  # left for the user to see, not replaced
+
+
+@pytest.mark.parametrize("damage", [truncate, flip])
+def test_a_damaged_file_of_logged_runs_is_one_line(damage, tmp_path):
+    from competency import calibration
+
+    task = cp.get_task(VARIANT)
+    s0, params = task.instances(list(range(200)))
+    path = tmp_path / "runs.npz"
+    np.savez(
+        path, s0=s0, outcomes=np.arange(200) % 2, **{f"param_{k}": v for k, v in params.items()}
+    )
+    assert len(calibration.load_runs(path, task, task.env_id).outcomes) == 200
+    damage(path)
+    with pytest.raises(cp.FileFormatError, match="is damaged") as e:
+        calibration.load_runs(path, task, task.env_id)
+    assert str(path) in str(e.value) and "\n" not in str(e.value)
 
 
 def test_a_checkpoint_written_before_the_checksum_still_loads(user_files, tmp_path):
