@@ -9,6 +9,12 @@ class InputError(CompetencyError, ValueError):
     """Bad input from the user: a wrong shape, a NaN, a non-positive size."""
 
 
+class ContractError(InputError):
+    """A user's world model, policy or task broke its protocol (a wrong shape from
+    ``step``, NaN actions, a criterion of the wrong dtype); the message names the broken
+    contract in one line (`competency.testing` checks them up front)."""
+
+
 class UnknownNameError(CompetencyError, KeyError):
     """An env, variant, model or agent name that no registry holds."""
 

@@ -38,7 +38,7 @@ from competency.metrics import (
 )
 from competency.models.base import WorldModel
 from competency.outcomes import met, probability, values, variance_split
-from competency.policies.base import Policy
+from competency.policies.base import Policy, bind_policy
 from competency.rollout import MAX_ROWS, oracle_seeds, real_successes, rollout
 from competency.tasks import Task
 from competency.types import Params
@@ -171,7 +171,7 @@ def ground_truth(
     )
     ev = Evaluation(
         task.name,
-        getattr(policy, "name", type(policy).__name__),
+        bind_policy(policy).name,
         seeds,
         s0,
         o,
@@ -202,9 +202,7 @@ def score_model(
         model, policy, ev.s0, task.horizon, n_samples, seed, device=device, params=ev.params
     )
     f = probability(fc, task.success)
-    return score_probabilities(
-        ev, f, name or getattr(model, "name", model.kind), n_samples, time.perf_counter() - t0, seed
-    )
+    return score_probabilities(ev, f, name or model.name, n_samples, time.perf_counter() - t0, seed)
 
 
 def score_probabilities(

@@ -186,7 +186,7 @@ def prepare(
     else:
         for path in checkpoints:
             m = load_model(path, device=device, env_id=task.env_id)
-            kind = getattr(m, "name", m.kind)  # an ensemble's: "rvae-x5"
+            kind = m.name  # an ensemble's: "rvae-x5"
             name = kind if kind not in models else f"{kind}:{Path(path).name}"
             models[name], model_keys[name], files[name] = m, file_digest(path), Path(path)
     plan, plan_key = None, None

@@ -15,17 +15,18 @@ import numpy as np
 import torch
 
 from competency._progress import progress_bar
-from competency.errors import InputError
+from competency.errors import ContractError, InputError
 from competency.models.base import (
     WorldModel,
     action_bounds,
     check_states,
+    check_step,
     init_model_state,
     map_state_s,
 )
 from competency.models.ensemble import member_of_rows
 from competency.outcomes import Criterion, Outcome
-from competency.policies.base import Policy, check_actions, reset_policy
+from competency.policies.base import Policy, bind_policy
 from competency.types import Forecast, Params, check_params
 
 CPU_CHUNK, GPU_CHUNK = 8192, 65536
@@ -51,22 +52,22 @@ def forecast_rows(
         obs ``[K, T+1, S]`` and actions ``[K, T, A]`` as tensors on the model's device.
     """
     K, S = s0.shape
+    agent = bind_policy(policy)
     low, high = action_bounds(model, s0.device)
     obs = s0.new_empty(K, horizon + 1, S)
     actions = s0.new_empty(K, horizon, model.action_dim)
     obs[:, 0] = s0
     state, s = init_model_state(model, s0, generator), s0
     s_low, s_high = state_bounds(model)
-    carry = reset_policy(policy, s0, task or {}, generator)
+    carry = agent.reset(s0, task or {}, generator)
     for t in range(horizon):
-        carry, a = policy.act(carry, s)
-        a = check_actions(a, K, s0, "the policy", finite=t == 0)
+        carry, a = agent.act(carry, s, finite=t == 0)  # a GPU waits on nothing after step 0
         if a.shape[1] != model.action_dim:
-            raise InputError(
+            raise ContractError(
                 f"the policy gives {a.shape[1]} action dims, the model expects {model.action_dim}"
             )
         a = torch.clamp(a, low, high)
-        state, s = model.step(state, a, generator)
+        state, s = check_step(model.step(state, a, generator), K, S, f"the {model.name}")
         if s_low is not None:  # a model driven off its data cannot overflow
             s = torch.maximum(torch.minimum(s, s_high), s_low)
             state = map_state_s(state, s)
@@ -78,7 +79,10 @@ def forecast_rows(
     # whichever went bad first is to blame: NaN states make NaN actions and the other way round
     first_a = int(bad_a.int().argmax()) if bad_a.any() else horizon
     if bad_a.any() and not bad_s[:first_a].any():
-        raise InputError("the policy returned NaN or inf actions during the forecast")
+        raise ContractError(
+            f"policy {agent.name!r} returned NaN or inf actions during the forecast; the "
+            "contract is finite"
+        )
     if bad_s.any():
         raise InputError(
             f"the {model.kind} model's forecast became NaN or inf (is the model "
@@ -96,7 +100,7 @@ def state_bounds(model: WorldModel) -> tuple[torch.Tensor | None, torch.Tensor |
     normaliser): mean +- `STATE_BOUND` std of the training data, far beyond anything seen
     there, so that a trajectory extrapolating off the data stays finite instead of
     overflowing into NaN (such a trajectory meets no success criterion anyway)."""
-    norm = getattr(model, "norm", None)
+    norm = model.norm
     if norm is None:
         return None, None
     return norm.s_mean - STATE_BOUND * norm.s_std, norm.s_mean + STATE_BOUND * norm.s_std
@@ -149,19 +153,25 @@ def forecast(
         raise InputError(f"horizon must be >= 1, got {horizon}")
     if n_samples < 1:
         raise InputError(f"n_samples must be >= 1, got {n_samples}")
+    if not isinstance(model, WorldModel):
+        raise ContractError(
+            f"a {type(model).__name__} is not a WorldModel: a model subclasses "
+            "competency.models.WorldModel (see competency.testing.check_world_model)"
+        )
+    agent = bind_policy(policy)
     x0 = check_states(s0, model.state_dim)
     device = torch.device(device) if device is not None else model.device
     chunk_size = chunk_size or (GPU_CHUNK if device.type == "cuda" else CPU_CHUNK)
     if chunk_size < 1:
         raise InputError(f"chunk_size must be >= 1, got {chunk_size}")
-    E = getattr(model, "n_members", 1)
+    E = model.n_members
     chunk_size = max(E, chunk_size - chunk_size % E)  # row r of every chunk: member r mod E
     model.to(device).eval()
     B, S = x0.shape
     params = check_params(params, B, "the instances' task parameters")
     # a deterministic model under a deterministic policy makes one trajectory per instance;
     # a policy that samples (the MPC planner) needs all N even with a deterministic model
-    one = not model.stochastic and getattr(policy, "deterministic", False)
+    one = not model.stochastic and agent.deterministic
     N = 1 if one else n_samples
     rows = x0.to(device).repeat_interleave(N, 0)  # [B*N, S], instance-major
     generator = torch.Generator(device=device).manual_seed(seed)
@@ -177,7 +187,7 @@ def forecast(
         for i in range(0, B * N, chunk_size):
             chunk = {k: v[i : i + chunk_size] for k, v in task.items()}
             rows_i = rows[i : i + chunk_size]
-            o, a = forecast_rows(model, policy, rows_i, horizon, generator, chunk, advance)
+            o, a = forecast_rows(model, agent, rows_i, horizon, generator, chunk, advance)
             o, a = o.cpu().numpy(), a.cpu().numpy()
             if kept == N:  # every row kept: a plain copy
                 obs.reshape(B * N, *o.shape[1:])[i : i + len(o)] = o
@@ -196,8 +206,7 @@ def forecast(
         actions = np.broadcast_to(actions, (B, keep or n_samples, *actions.shape[2:]))
     results = {k: np.broadcast_to(v.reshape(B, N), (B, n_samples)) for k, v in results.items()}
     members = member_of_rows(B * n_samples, E).reshape(B, n_samples) if E > 1 else None
-    name = getattr(model, "name", model.kind)
-    return Forecast(obs, actions, name, params, members, results, n_samples)
+    return Forecast(obs, actions, model.name, params, members, results, n_samples)
 
 
 def _result_dtype(item: Criterion | Outcome) -> type:

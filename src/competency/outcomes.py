@@ -142,7 +142,10 @@ def _evaluated(item: Criterion | CriterionFn | Outcome, runs: Trajectories | For
         return runs.results[item]
     if runs.complete:
         return None
-    name = getattr(item, "name", getattr(item, "__name__", "this criterion"))
+    if isinstance(item, Criterion | Outcome):
+        name = item.name
+    else:  # a plain function; a callable object may have no name
+        name = getattr(item, "__name__", "this criterion")
     raise InputError(
         f"the forecast kept the trajectories of {runs.obs.shape[1]} of its {runs.n_samples} "
         f"samples and did not evaluate {name!r}: pass it in forecast(evaluate=[...])"

@@ -16,7 +16,7 @@ from competency.envs import EnvLike, as_env
 from competency.envs.run import run_batched
 from competency.errors import InputError
 from competency.outcomes import Criterion, CriterionFn, met
-from competency.policies.base import Policy, check_actions, reset_policy
+from competency.policies.base import Policy, bind_policy
 from competency.types import Params, Trajectories
 
 MAX_ROWS = 20_000
@@ -58,7 +58,7 @@ def rollout(
     seeds = np.asarray(list(seeds), dtype=np.int64)
     if len(seeds) == 0 or seeds.min() < 0 or seeds.max() >= 2**32:
         raise InputError("rollout needs at least one reset seed, each in [0, 2^32)")
-    carry = None
+    agent, carry = bind_policy(policy), None
     # the agent's own sampling (an MPC planner) is fixed by the episodes' seeds
     generator = torch.Generator(device=device).manual_seed(streams.rollout_stream(seeds))
 
@@ -67,15 +67,15 @@ def rollout(
         x = torch.as_tensor(obs, device=device)
         if t == 0:
             task = {k: torch.as_tensor(v, device=device) for k, v in task.items()}
-            carry = reset_policy(policy, x, task, generator)
-        carry, a = policy.act(carry, x)
-        return check_actions(a, len(obs), x, "the policy").cpu().numpy()
+            carry = agent.reset(x, task, generator)
+        carry, a = agent.act(carry, x)
+        return a.cpu().numpy()
 
     env = as_env(env)  # made once, for the episodes and their record
     with progress_bar("real rollouts", horizon, progress) as advance:
         data = run_batched(env, act, seeds, horizon, states, params, advance)
     # recorded as `collect` records its data, so a saved rollout loads for `validate`
-    meta = provenance(env, getattr(policy, "name", type(policy).__name__))
+    meta = provenance(env, agent.name)
     return Trajectories(data.obs, data.actions, data.lengths, meta, data.params)
 
 

@@ -25,6 +25,7 @@ import torch
 from torch import Tensor
 
 from competency.errors import InputError
+from competency.models.ensemble import Ensemble
 from competency.outcomes import Criterion, CriterionFn, uncertainty
 from competency.types import Forecast, Trajectories
 
@@ -89,8 +90,7 @@ def make_room_for_support(model: torch.nn.Module, tensors: dict[str, Tensor]) ->
 
 def _owner(model: torch.nn.Module) -> torch.nn.Module:
     """The model that holds the support: an ensemble's first member (all hold the same)."""
-    members = getattr(model, "members", None)
-    return members[0] if members is not None else model
+    return model.members[0] if isinstance(model, Ensemble) else model
 
 
 def has_support(model: torch.nn.Module) -> bool:

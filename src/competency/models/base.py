@@ -8,12 +8,17 @@ own units; each model normalises inside and predicts the normalised change of st
 ``step`` with ``generator=None`` is the model's deterministic mode (its mean prediction,
 the latent at the prior's mode; for the RVAE's still dims the likelier of staying put or
 moving, then the mean given that), which is how a planner uses any model.
+
+The protocol is `WorldModel` itself, an abstract base: its required and optional parts are
+declared there, and `competency.testing.check_world_model` checks a model against them.
 """
 
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
+from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, ClassVar, NamedTuple
@@ -25,8 +30,8 @@ from safetensors.torch import load, save
 from torch import Tensor, nn
 
 from competency._io import atomic_write, check_header, first_line, read_bytes
-from competency.errors import FileFormatError, InputError
-from competency.types import Trajectories, takes_keyword
+from competency.errors import ContractError, FileFormatError, InputError
+from competency.types import Trajectories
 from competency.version import __version__
 
 CHECKPOINT_FORMAT = 2
@@ -154,21 +159,49 @@ class ModelInfo:
         )
 
 
-class WorldModel(nn.Module):
-    """Base of the three world models: normalisation, dims, checkpoints.
+class WorldModel(nn.Module, ABC):
+    """The world-model protocol, and the base of our models: normalisation, dims, checkpoints.
 
-    Subclasses set ``kind`` and ``Config`` and implement ``init_state``, ``step`` and
-    ``loss``; they differ only inside their own files. A model made without a config gets
-    its kind's defaults, ``Config()``.
+    Required: ``kind``, ``init_state`` and ``step`` (shapes below); a model is made with a
+    `ModelInfo`, whose dims and action bounds forecasts check against. Optional parts,
+    declared here with their defaults, which a subclass overrides where it differs:
+
+    - ``stochastic`` (True): False declares that ``step`` ignores its generator, so a
+      forecast under a deterministic policy runs one trajectory per instance, not N.
+    - ``init_takes_generator``: whether ``init_state`` takes the generator (a latent drawn
+      once per trajectory). Undeclared, it is read once from ``init_state``'s signature
+      when the class is defined, so a model whose ``init_state(s0)`` takes none works; a
+      declared True that the signature contradicts is refused there.
+    - ``loss`` (none: such a model forecasts but cannot be trained) and ``fit_prior``
+      (nothing to fit).
+    - ``rollout`` (``step`` in a loop, deterministic mode): what a planner scores by.
+    - ``name`` (the kind; an ensemble's ``"rvae-x5"``), ``n_members`` (1; an `Ensemble`'s
+      E) and ``norm`` (a `Normaliser`, or None: no bounds on forecast states).
+
+    Subclasses set ``kind`` and ``Config``; our three differ only inside their own files.
+    A model made without a config gets its kind's defaults, ``Config()``.
     """
 
     kind: ClassVar[str]
     Config: ClassVar[type | None] = None
     """The kind's config dataclass (None: a model without settings, a test's exact physics)."""
     stochastic: ClassVar[bool] = True
+    init_takes_generator: ClassVar[bool] = True
     saved_defaults: ClassVar[dict[str, Any]] = {}
     """Config settings added after checkpoints of this format were first written, with the
     values that reproduce the model those checkpoints hold (their configs lack them)."""
+    norm: Normaliser | None
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        takes = _takes_generator(cls.init_state)
+        if "init_takes_generator" not in vars(cls):
+            cls.init_takes_generator = takes
+        elif cls.init_takes_generator and not takes:
+            raise ContractError(
+                f"{cls.__name__} declares init_takes_generator = True but its "
+                "init_state(s0) takes no generator"
+            )
 
     def __init__(self, info: ModelInfo, config: Any = None):
         super().__init__()
@@ -188,17 +221,36 @@ class WorldModel(nn.Module):
     def device(self) -> torch.device:
         return self.norm.s_mean.device
 
+    @property
+    def name(self) -> str:
+        """How forecasts and reports name the model: its kind, unless set."""
+        return self.__dict__.get("_name") or self.kind
+
+    @name.setter
+    def name(self, value: str) -> None:
+        self.__dict__["_name"] = value
+
+    @property
+    def n_members(self) -> int:
+        """How many models stand behind this one (an `Ensemble`'s E)."""
+        return 1
+
+    @abstractmethod
     def init_state(self, s0: Tensor, generator: torch.Generator | None = None) -> Any:
         """The model's state for starting states ``s0 [K, S]``; a model with a latent drawn
-        once per trajectory draws it here with ``generator`` (``None``: the prior's mode)."""
-        raise NotImplementedError
+        once per trajectory draws it here with ``generator`` (``None``: the prior's mode).
 
+        The state is ``s0`` itself (a tensor) or a NamedTuple whose field ``s`` is the
+        current state ``[K, S]`` (forecasts replace it by the state they keep in bounds)."""
+
+    @abstractmethod
     def step(self, state: Any, a: Tensor, generator: torch.Generator | None) -> tuple[Any, Tensor]:
-        """Advance by actions ``a [K, A]``; returns the new state and ``s_next [K, S]``.
+        """Advance by actions ``a [K, A]``; returns the new state and ``s_next [K, S]``
+        (float32, on ``a``'s device; the new state's ``s`` is ``s_next``).
 
-        Samples with ``generator``; ``None`` gives the deterministic (mean) prediction.
+        Samples with ``generator`` only (same stream, same draws); ``None`` gives the
+        deterministic (mean) prediction.
         """
-        raise NotImplementedError
 
     def rollout(self, state: Any, actions: Tensor) -> Tensor:
         """States ``[K, T, S]`` after each of the actions ``actions [K, T, A]`` from
@@ -211,8 +263,9 @@ class WorldModel(nn.Module):
     def loss(
         self, batch: Batch, anneal: float = 1.0, generator: torch.Generator | None = None
     ) -> tuple[Tensor, dict[str, float]]:
-        """Training loss on ``batch``; ``anneal`` in [0, 1] is the training progress."""
-        raise NotImplementedError
+        """Training loss on ``batch``; ``anneal`` in [0, 1] is the training progress.
+        Returns a scalar tensor and named floats to log."""
+        raise ContractError(f"the {self.kind} model declares no loss: it cannot be trained")
 
     def fit_prior(self, batch: Batch) -> None:
         """Called by `train` with the training episodes once the kept weights are in place:
@@ -293,10 +346,18 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], dict[str, Tensor]
     return header, tensors
 
 
+def _takes_generator(init_state: Any) -> bool:
+    """Whether an ``init_state`` takes a generator (read once, when a class is defined)."""
+    try:
+        return "generator" in inspect.signature(init_state).parameters
+    except (TypeError, ValueError):  # no signature to read: a builtin
+        return True
+
+
 def init_model_state(model: WorldModel, s0: Tensor, generator: torch.Generator | None) -> Any:
-    """``model.init_state(s0, generator)``, or ``init_state(s0)`` for a model written before
-    a model's state could hold a latent drawn once per trajectory."""
-    if takes_keyword(model.init_state, "generator"):
+    """``model.init_state(s0, generator)``, or ``init_state(s0)`` for a model that declares
+    ``init_takes_generator = False`` (`WorldModel`)."""
+    if model.init_takes_generator:
         return model.init_state(s0, generator)
     return model.init_state(s0)
 
@@ -323,3 +384,29 @@ def check_states(s: Any, dim: int, what: str = "starting states") -> Tensor:
     if not torch.isfinite(t).all():
         raise InputError(f"{what} contain NaN or inf")
     return t.float()
+
+
+def check_step(out: Any, K: int, S: int, source: str) -> tuple[Any, Tensor]:
+    """``(state, s_next)`` from what ``step`` returned, or a `ContractError` naming the
+    broken part in one line (``source``: which model). Cheap: nothing waits on a GPU."""
+    if type(out) not in (tuple, list) or len(out) != 2:
+        raise ContractError(
+            f"{source} WorldModel.step returned a {type(out).__name__}; the contract is "
+            "a pair (state, s_next [K, S])"
+        )
+    state, s = out
+    if not isinstance(s, Tensor):
+        raise ContractError(
+            f"{source} WorldModel.step returned s_next as a {type(s).__name__}; the contract "
+            f"is a float32 tensor [K, S] = [{K}, {S}]"
+        )
+    if s.shape != (K, S):
+        raise ContractError(
+            f"{source} WorldModel.step returned s_next of shape {list(s.shape)}; the "
+            f"contract is [K, S] = [{K}, {S}]"
+        )
+    if not s.is_floating_point():
+        raise ContractError(
+            f"{source} WorldModel.step returned s_next of dtype {s.dtype}; the contract is float32"
+        )
+    return state, s

@@ -33,6 +33,7 @@ from competency.models.base import (
     Batch,
     Normaliser,
     WorldModel,
+    init_model_state,
     map_state_s,
 )
 
@@ -61,7 +62,9 @@ class _Method(nn.Module):
         self.m = model
 
     def forward(self, method: str, *args: Any) -> Any:
-        return getattr(self.m, method)(*args)
+        if method == "init_state":
+            return init_model_state(self.m, *args)
+        return self.m.step(*args)
 
 
 def _group(x: Tensor, E: int) -> Tensor:

@@ -130,6 +130,7 @@ class MPCPolicy:
     name = "mpc"
 
     deterministic = False  # it samples candidates: forecasts need N runs of any model
+    samples = True  # from the forecast's or the rollout's stream (reset's generator)
 
     def __init__(
         self, model: WorldModel, reward: Reward, config: MPCConfig | None = None, seed: int = 0
