@@ -6,6 +6,7 @@ from competency.data import collect, load_trajectories, save_trajectories
 from competency.envs import register_envs
 from competency.errors import (
     CompetencyError,
+    ContractError,
     FileFormatError,
     InputError,
     StorageError,
@@ -37,6 +38,7 @@ __all__ = [
     "MODELS",
     "TASKS",
     "CompetencyError",
+    "ContractError",
     "Criterion",
     "DivergenceError",
     "FileFormatError",
