@@ -63,6 +63,7 @@ nav:
       - A Ray cluster: how-to/ray.md
       - A GPU: how-to/gpu.md
       - Validation: how-to/validation.md
+      - Check your model, policy or task: how-to/conformance.md
   - Reference:
       - Python API: reference/api.md
       - Command line: reference/cli.md

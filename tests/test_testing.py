@@ -289,3 +289,17 @@ def test_a_broken_task_gets_one_line_naming_the_contract():
         check_task(replace(task, reward=reward), seeds=range(2), steps=3)
     with pytest.raises(cp.ContractError, match="Task.horizon is 0"):
         check_task(replace(task, horizon=0))
+
+
+def test_the_conformance_page_runs_as_written(capsys):
+    import re
+    from pathlib import Path
+
+    page = Path(__file__).parents[1] / "docs" / "how-to" / "conformance.md"
+    blocks = re.findall(r"^```python\n(.*?)^```$", page.read_text(), flags=re.M | re.S)
+    assert len(blocks) == 3
+    namespace: dict = {"__name__": "conformance"}
+    for i, block in enumerate(blocks):
+        exec(compile(block, f"{page.name}, block {i + 1}", "exec"), namespace)
+    out = capsys.readouterr().out
+    assert "deterministic declared" in out and "criteria and outcomes" in out
