@@ -27,6 +27,7 @@ import torch
 import competency as cp
 from _flops import flop_rate, gru_cell_flops, step_flops
 from competency.forecast import forecast_rows
+from competency.policies.base import bind_policy
 from competency.presets import get_preset
 
 
@@ -96,7 +97,7 @@ def main() -> None:
 
     batched()  # warm up
     # a deterministic model under a deterministic agent steps one row per instance
-    rows = B if not model.stochastic and getattr(agent, "deterministic", False) else B * N
+    rows = B if not model.stochastic and bind_policy(agent).deterministic else B * N
     r_batched = rate(batched, rows * T)
     r_loop = rate(loop, n_loop * T, repeat=2)
     r_gru = rate(roofline, B * N * T)

@@ -730,7 +730,7 @@ def calibrate(
     return Calibration(
         task=task.name,
         agent=agent,
-        model=getattr(model, "name", type(model).__name__),
+        model=model.name,
         checkpoint_sha256=checkpoint_sha256,
         map=recal,
         certificate=cert,

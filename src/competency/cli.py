@@ -127,7 +127,7 @@ def train_cmd(
     path = m.save(out)
     state.unlink(missing_ok=True)
     _say(
-        f"trained {getattr(m, 'name', model)} for {len(result.history)} epochs in "
+        f"trained {m.name} for {len(result.history)} epochs in "
         f"{time.perf_counter() - t0:.1f} s (best validation loss {result.best_val:.4f}"
         f" at epoch {result.best_epoch}) -> {path}"
     )
