@@ -127,6 +127,7 @@ def test_still_dims_are_checked_and_a_bad_checkpoint_is_one_line(tmp_path):
     m = _contact_model(still=True)
     with safe_open(str(m.save(tmp_path / "m.pt")), framework="pt") as f:
         header = json.loads(f.metadata()["competency"])
+        header.pop("sha256")  # edited below: as if written before checkpoints had one
         tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
     header["info"]["still"] = [5]
     save_file(tensors, str(tmp_path / "bad.pt"), metadata={"competency": json.dumps(header)})
@@ -382,6 +383,7 @@ def test_checkpoint_of_another_format_version_is_refused(trained, tmp_path):
     path = trained["mlp"].save(tmp_path / "m.pt")
     with safe_open(str(path), framework="pt") as f:
         header = json.loads(f.metadata()["competency"])
+        header.pop("sha256")  # edited below: as if written before checkpoints had one
         tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
     header["format_version"] = 0
     save_file(tensors, str(tmp_path / "old.pt"), metadata={"competency": json.dumps(header)})
@@ -408,6 +410,7 @@ def test_an_rvae_checkpoint_of_competency_0_2_loads_as_the_model_it_holds(data, 
     path = old.save(tmp_path / "m.pt")
     with safe_open(str(path), framework="pt") as f:
         header = json.loads(f.metadata()["competency"])
+        header.pop("sha256")  # edited below: as if written before checkpoints had one
         tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
     for setting in then:
         del header["config"][setting]
@@ -453,6 +456,7 @@ def test_an_rvae_checkpoint_of_competency_0_6_loads_without_still_dims(tmp_path)
     path = old.save(tmp_path / "m.pt")
     with safe_open(str(path), framework="pt") as f:
         header = json.loads(f.metadata()["competency"])
+        header.pop("sha256")  # edited below: as if written before checkpoints had one
         tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
     del header["config"]["still"], header["info"]["still"]
     save_file(tensors, str(tmp_path / "old.pt"), metadata={"competency": json.dumps(header)})
@@ -476,6 +480,7 @@ def test_an_rvae_checkpoint_of_competency_0_7_loads_with_its_encoder_reading_all
     path = old.save(tmp_path / "m.pt")
     with safe_open(str(path), framework="pt") as f:
         header = json.loads(f.metadata()["competency"])
+        header.pop("sha256")  # edited below: as if written before checkpoints had one
         tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
     del header["config"]["encoder_reads"]
     save_file(tensors, str(tmp_path / "old.pt"), metadata={"competency": json.dumps(header)})

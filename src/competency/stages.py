@@ -37,7 +37,6 @@ from typing import Any, Protocol
 import numpy as np
 
 from competency._io import atomic_write, storage_error
-from competency.errors import StorageError
 from competency.version import __version__
 
 PACKAGE = Path(__file__).parent
@@ -223,10 +222,9 @@ class Stages:
             self.seconds[name] = took
         out = []
         for (name, _, _), key, record in zip(jobs, keys, records, strict=True):
-            if record is None:  # written by the backend's worker: read what it recorded
-                record = self.record(name, key)
-                if record is None:
-                    raise StorageError(f"stage {self.root / name} ran but left no artefact")
+            if record is None:  # made by the backend's worker: hash what it wrote (its key
+                # is this one but where the package's files changed between its start and ours)
+                record = {"files": {Path(name).name: file_record(self.root / name)}}
             out.append((self.root / name, self.made(key, record)))
         return out
 
