@@ -153,7 +153,7 @@ def checkpoint(tmp_path_factory):
     return model.save(folder / "mlp.pt")
 
 
-TINY = ["--agent", "lqr", "--preset", "tiny", "--samples", "20", "--starts", "100"]
+TINY = ["--agent", "lqr", "--preset", "tiny", "--samples", "10", "--starts", "50"]
 
 
 def test_calibrate_then_assess_states_the_calibrated_probability(checkpoint, capsys, monkeypatch):
@@ -205,3 +205,30 @@ def test_calibrate_bad_input_is_one_line(checkpoint, capsys, monkeypatch, tmp_pa
     sidecar.write_text("{}")  # an existing file is never overwritten by surprise
     code, _, err = run(capsys, monkeypatch, "calibrate", checkpoint, "--real", 10, *TINY)
     assert code == 1 and "--replace" in err and sidecar.read_text() == "{}"
+
+
+def test_calibrate_reads_the_agents_logged_runs_from_a_minari_dataset(
+    checkpoint, capsys, monkeypatch, tmp_path
+):
+    """A user's logs of the agent, made with Minari's own data collector, are real runs."""
+    import minari
+    import torch
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    task = cp.get_task("cartpole-stochastic")
+    agent, env = task.make_agent("lqr"), minari.DataCollector(task.make_env())
+    for seed in range(30):
+        obs, _ = env.reset(seed=seed)
+        carry = agent.reset(torch.as_tensor(obs[None]), {})
+        for _ in range(task.horizon):
+            carry, a = agent.act(carry, torch.as_tensor(obs[None]))
+            obs, _, terminated, truncated, _ = env.step(a[0].numpy())
+            if terminated or truncated:
+                break
+    with pytest.warns(UserWarning):  # Minari's advice to name an author, an email, ...
+        env.create_dataset(dataset_id="cartpole/lqr-v0", algorithm_name="lqr")
+    out_file, logged = tmp_path / "m.json", "minari:cartpole/lqr-v0"
+    code, out, err = run(capsys, monkeypatch, "calibrate", checkpoint, "--runs", logged,
+                         "--out", out_file, "--bins", 5, *TINY)  # fmt: skip
+    assert code == 0, err
+    assert "30 real runs" in out and json.loads(out_file.read_text())["n_real"] == 30

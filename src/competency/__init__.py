@@ -1,7 +1,8 @@
 """competency: how likely is an agent to succeed from this starting state, and what will
 happen on the way? Forecasts with probabilistic world models and the agent in the loop."""
 
-from competency import policies, trust
+from competency import calibration, policies, trust
+from competency.calibration import calibrate, load_calibration, real_runs, runs_needed
 from competency.data import collect, load_trajectories, save_trajectories
 from competency.envs import register_envs
 from competency.errors import (
@@ -51,9 +52,12 @@ __all__ = [
     "UnknownNameError",
     "__version__",
     "brier_score",
+    "calibrate",
+    "calibration",
     "collect",
     "forecast",
     "get_task",
+    "load_calibration",
     "load_model",
     "load_trajectories",
     "make_model",
@@ -64,8 +68,10 @@ __all__ = [
     "parse_standard",
     "policies",
     "probability",
+    "real_runs",
     "rerun_brier",
     "rollout",
+    "runs_needed",
     "save_trajectories",
     "statement",
     "statements",

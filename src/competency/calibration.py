@@ -21,10 +21,11 @@ the starts they are used for (a run's start is drawn, the agent runs, the outcom
   Weissman's bounds for their own sampling. `runs_needed` says how many held-out runs make
   the bound at most epsilon.
 - `SuccessRate`: the agent's success rate over the start distribution by prediction-powered
-  inference (Angelopoulos et al., Science 2023; PPI++ power tuning, `ppi_py`): forecasts at
-  many unlabelled starts plus the real outcomes give an interval valid whatever the model's
-  bias, printed beside the Clopper-Pearson interval of the real runs alone and the number of
-  real runs the forecasts are worth.
+  inference (Angelopoulos et al., Science 2023; PPI++'s power tuning, `ppi_py`): forecasts
+  at many unlabelled starts plus the real outcomes give an interval valid whatever the
+  model's bias (asymptotically: a CLT interval, here with Student's quantile), printed
+  beside the exact Clopper-Pearson interval of the real runs alone and the number of real
+  runs the forecasts are worth.
 
 Starts that the trust check flags (`competency.trust`) are left out of the map's fit and of
 the certificate, and counted: the calibration does not cover them.
@@ -41,6 +42,7 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.special import expit
 from scipy.stats import beta, binomtest, chi2, norm
+from scipy.stats import t as student_t
 
 from competency._io import atomic_write
 from competency.data import load_trajectories
@@ -397,8 +399,14 @@ def success_rate(
         raise InputError("the success rate needs forecasts at 2 unlabelled starts at least")
     if not 0 < confidence < 1:
         raise InputError(f"the confidence must be in (0, 1), got {confidence}")
-    alpha = 1 - confidence
-    lam = None if p_starts.std() > 0 and p_real.std() > 0 else 0.0  # no tuning on constants
+    n, M = len(o), len(p_starts)
+    # PPI++'s power tuning for a mean: lambda = Cov(Y, f) / ((1 + n / M) Var(f)), in [0, 1]
+    var_f = np.var(np.concatenate([p_real, p_starts]), ddof=1)
+    cov = np.cov(o, p_real)[0, 1] if p_real.std() > 0 and o.std() > 0 else 0.0
+    lam = float(np.clip(cov / ((1 + n / M) * var_f), 0, 1)) if var_f > 0 else 0.0
+    # the interval is a CLT one; Student's quantile at n - 1 dof in place of the normal's
+    # brings its coverage at K = 50 from 0.92-0.93 to 0.94-0.95 (docs/results/calibration.md)
+    alpha = 2 * float(norm.sf(student_t.ppf(0.5 + confidence / 2, n - 1)))
     low, high = ppi_mean_ci(o, p_real, p_starts, alpha=alpha, lam=lam)
     estimate = ppi_mean_pointestimate(o, p_real, p_starts, lam=lam)
     c_low, c_high = ppi_mean_ci(o, p_real, p_starts, alpha=alpha, lam=0.0)
@@ -444,7 +452,14 @@ class Calibration:
     version: str = field(default=__version__)
 
     def applies_to(self, task: str, agent: str) -> bool:
+        """Whether it calibrates this task's agent."""
         return task == self.task and agent == self.agent
+
+    def probability(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``[B]`` calibrated probabilities of the model's ``p [B]``, and their interval's
+        lower and upper ends at the certificate's confidence."""
+        low, high = self.map.interval(p, self.certificate.confidence)
+        return self.map(p), low, high
 
     def save(self, path: str | Path) -> Path:
         """Write it as JSON (atomically)."""
@@ -565,8 +580,7 @@ def calibrated_text(cal: Calibration, p: float, flagged: bool = False) -> str:
     runs = f"{cal.n_real} real runs"
     if flagged:
         return f"calibration on {runs} does not cover this start (low trust); model alone {p:.0%}"
-    g = float(cal.map(np.array([p]))[0])
-    low, high = (float(x[0]) for x in cal.map.interval(np.array([p]), cal.certificate.confidence))
+    g, low, high = (float(x[0]) for x in cal.probability(np.array([p])))
     level = f"{100 * cal.certificate.confidence:.0f}%"
     return (
         f"calibrated: {100 * g:.0f}% ({level} interval {100 * low:.0f}-{100 * high:.0f}%, on "

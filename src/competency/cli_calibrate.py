@@ -106,6 +106,11 @@ def calibrate_cmd(
         raise InputError("give --real K (runs to make now) or --runs FILE (logged runs), one")
     if real is not None and real < 1:
         raise InputError(f"--real needs at least one run, got {real}")
+    if real is not None and bins > round(holdout * real):
+        raise InputError(
+            f"{bins} bins for {round(holdout * real)} held-out real runs: give fewer bins "
+            "(--bins) or more runs"
+        )
     if save_runs is not None and runs is not None:
         raise InputError("--save-runs keeps runs made with --real; --runs are yours already")
     inputs.seed_everything(seed)
