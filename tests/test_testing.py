@@ -188,6 +188,23 @@ def test_a_model_missing_step_or_not_a_world_model_is_refused():
         cp.forecast(torch.nn.Linear(4, 4), policy, np.zeros((2, 4)), 3, 1)
 
 
+def test_a_model_whose_state_is_not_a_tensor_or_a_named_tuple_gets_one_line():
+    class Pair(WrongShape):
+        def init_state(self, s0, generator=None):
+            return (s0, s0)
+
+        def step(self, state, a, generator=None):
+            return (state[0], state[0]), state[0]
+
+    contract = "WorldModel state is a tuple; the contract is a tensor s"
+    with pytest.raises(cp.ContractError, match=contract) as e:
+        check_world_model(Pair())
+    _one_line(e)
+    policy = cp.policies.from_callable(lambda o: np.zeros((len(o), 1)))
+    with pytest.raises(cp.ContractError, match=contract):
+        cp.forecast(Pair(), policy, np.zeros((2, 4)), 3, 1)
+
+
 def test_a_model_whose_step_raises_gets_one_line_naming_the_call():
     class Raises(WrongShape):
         def step(self, state, a, generator=None):

@@ -38,6 +38,7 @@ from competency.models.base import (
     check_states,
     check_step,
     init_model_state,
+    map_state_s,
 )
 from competency.outcomes import Criterion, Outcome, parse_standard
 from competency.policies.base import BoundPolicy, bind_policy, from_callable
@@ -161,14 +162,9 @@ def _forecast(
                     "finite states; the contract is finite"
                 )
             current = state
-            if not isinstance(state, Tensor):  # a NamedTuple with the current state s
-                try:
-                    current, state = state.s, state._replace(s=s)
-                except (AttributeError, TypeError, ValueError):
-                    raise ContractError(
-                        f"{who} WorldModel state is a {type(state).__name__}; the contract is "
-                        "a tensor s [K, S] or a NamedTuple with a field s [K, S]"
-                    ) from None
+            state = map_state_s(state, s)  # what a forecast does to keep states in bounds
+            if not isinstance(current, Tensor):  # a NamedTuple with the current state s
+                current = current.s
             if not isinstance(current, Tensor) or not _equal(current, s):
                 raise ContractError(
                     f"{who} WorldModel.step returned a state whose s is not its s_next; the "

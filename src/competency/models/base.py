@@ -366,7 +366,13 @@ def map_state_s(state: Any, s: Tensor) -> Any:
     """The model state with its current state ``s`` replaced (a bare tensor state is ``s``)."""
     if isinstance(state, Tensor):
         return s
-    return state._replace(s=s)
+    try:
+        return state._replace(s=s)
+    except (AttributeError, TypeError, ValueError):  # not a NamedTuple with a field s
+        raise ContractError(
+            f"a WorldModel state is a {type(state).__name__}; the contract is a tensor s "
+            "[K, S] or a NamedTuple with a field s [K, S]"
+        ) from None
 
 
 def action_bounds(model: WorldModel, device: torch.device) -> tuple[Tensor, Tensor]:
