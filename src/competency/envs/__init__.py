@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
@@ -85,6 +85,21 @@ class BatchedEnv(Protocol):
     def task_params(self) -> dict[str, np.ndarray]: ...
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+@runtime_checkable
+class Vectorised(Protocol):
+    """An env with a native vectorised twin (ours), which `make_batched` steps in place of
+    copies of the env."""
+
+    def batched(self, num_envs: int) -> BatchedEnv: ...
+
+
+@runtime_checkable
+class Configured(Protocol):
+    """An env that states the settings that recreate it (ours; `env_config`)."""
+
+    def config(self) -> dict[str, Any]: ...
 
 
 def _box_dims(env: gym.Env) -> tuple[int, int]:
@@ -198,7 +213,7 @@ def make_batched(env: EnvLike, num_envs: int) -> BatchedEnv:
     if num_envs < 1:
         raise InputError(f"need at least one episode, got {num_envs}")
     instance = as_env(env)
-    if hasattr(instance.unwrapped, "batched"):
+    if isinstance(instance.unwrapped, Vectorised):
         return instance.unwrapped.batched(num_envs)
     if isinstance(env, str):
         factory: Callable[[], gym.Env] = lambda: gym.make(env)  # noqa: E731
@@ -232,4 +247,4 @@ def env_id(env: EnvLike) -> str:
 def env_config(env: EnvLike) -> dict[str, Any]:
     """The env's recreating configuration where it offers one (ours do), else ``{}``."""
     unwrapped = as_env(env).unwrapped
-    return unwrapped.config() if hasattr(unwrapped, "config") else {}
+    return unwrapped.config() if isinstance(unwrapped, Configured) else {}
