@@ -56,14 +56,44 @@ def collect(
     minari: Annotated[
         str | None, typer.Option(help="Write a local Minari dataset of this id instead.")
     ] = None,
+    agent: Annotated[
+        str | None,
+        typer.Option(
+            help="Collect with this agent of the task in the loop (default: random actions); "
+            "a planning agent's model is trained on random-action data first."
+        ),
+    ] = None,
+    noise: Annotated[
+        float | None,
+        typer.Option(help="With --agent: exploration noise std, x half the action range."),
+    ] = None,
     seed: opt.Seed = 0,
 ) -> None:
-    """Collect random-action episodes (task-independent training data)."""
+    """Collect random-action episodes (task-independent training data), or episodes of an
+    agent with exploration noise (--agent, --noise)."""
     inputs.seed_everything(seed)
     the_task, p = inputs.task(variant, task), get_preset(preset)
     episodes = p.n_episodes if episodes is None else episodes
     horizon = p.collect_horizon if horizon is None else horizon
+    if noise is not None and agent is None:
+        raise InputError("--noise is the exploration noise of an agent's actions: give --agent")
+    if noise is not None and not noise >= 0:
+        raise InputError(f"--noise must be a std >= 0, got {noise}")
     t0 = time.perf_counter()
+    if agent is not None:
+        if minari is not None:
+            raise InputError("--minari writes random-action episodes: leave out --agent")
+        with store(None, _say) as cache:
+            setup = prepare(the_task, p, cache, seed, given=Given(agent, []))
+        data = collect_data(the_task.make_env(), episodes, horizon, seed, the_task.name,
+                            policy=setup.policy, noise=noise or 0.0)  # fmt: skip
+        save_trajectories(data, out)
+        _say(
+            f"collected {data.n_episodes} episodes x {data.horizon} steps of {the_task.name} "
+            f"with agent {setup.agent} (noise {noise or 0:g}) in "
+            f"{time.perf_counter() - t0:.1f} s -> {out}"
+        )
+        return
     if minari is not None:
         folder = collect_minari(the_task.make_env(), minari, episodes, horizon, seed)
         _say(f"collected {episodes} episodes of {the_task.name} in "

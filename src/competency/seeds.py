@@ -15,6 +15,8 @@ COLLECT_RESETS = 0xC011EC7
 """Salt of the reset seeds of random-action collection (`episode_seeds`)."""
 COLLECT_ACTIONS = 0xAC7
 """Salt of the uniform random actions of collection (`action_rng`)."""
+COLLECT_EXPLORE = 0xE7A
+"""Salt of the exploration noise of collection with an agent in the loop (`exploration_rng`)."""
 ROLLOUT_AGENT = 0xA6E
 """Salt of an agent's own sampling (the MPC planner's) in real rollouts (`rollout_stream`)."""
 RERUNS = 0x0AC1E
@@ -41,6 +43,12 @@ def episode_seeds(seed: int, n: int) -> np.ndarray:
 def action_rng(seed: int) -> np.random.Generator:
     """The stream of collection's uniform random actions."""
     return np.random.default_rng([seed, COLLECT_ACTIONS])
+
+
+def exploration_rng(seed: int) -> np.random.Generator:
+    """The stream of collection's exploration noise on an agent's actions (and the seed of
+    the agent's own sampling there)."""
+    return np.random.default_rng([seed, COLLECT_EXPLORE])
 
 
 def instance_seeds(seed: int, n: int) -> np.ndarray:

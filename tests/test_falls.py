@@ -1,0 +1,195 @@
+"""Robots that fall (issue 33): data collected with the agent in the loop, mixtures with
+random actions, and the suite's terminating MuJoCo rows."""
+
+import hashlib
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import competency as cp
+from competency.errors import InputError
+from competency.tasks import get_task
+
+
+def _digest(data):
+    return hashlib.sha256(
+        data.obs.tobytes() + data.actions.tobytes() + data.lengths.tobytes()
+    ).hexdigest()
+
+
+# the digests of competency 0.10.0's random-action collection, before `policy=` existed
+RANDOM_DATA = {
+    "cartpole-stochastic": "1f899696a3b6a624609da09e59e6e09fed8c6e720889a1c461b171497a1768d0",
+    "pusher-stochastic": "ba3d3b02a1f5dbcbf9d6b37928af0440ff4bb858a1b7fbddc948a2f1276cbed2",
+}
+
+
+@pytest.mark.parametrize("variant", sorted(RANDOM_DATA))
+def test_random_action_data_is_as_before_byte_for_byte(variant):
+    task = get_task(variant)
+    data = cp.collect(task.make_env(), 6, 12, 3, variant)
+    assert _digest(data) == RANDOM_DATA[variant]
+    assert data.meta["policy"] == "uniform-random" and "agent" not in data.meta
+
+
+class Law:
+    """A deterministic linear law on InvertedPendulum-v5 (that of the suite's invpend row)."""
+
+    name = "law"
+
+    def reset(self, s0, task=None):
+        return None
+
+    def act(self, carry, obs):
+        gains = torch.tensor([1.9, 24.8, 0.64, 2.3], dtype=obs.dtype)
+        return carry, (obs @ gains)[:, None]
+
+
+ENV = "InvertedPendulum-v5"
+
+
+def _law(obs):
+    return np.clip(obs @ np.array([1.9, 24.8, 0.64, 2.3]), -3, 3)[..., None]
+
+
+def test_agent_data_without_noise_takes_the_agents_actions():
+    data = cp.collect(ENV, 8, 20, seed=1, policy=Law())
+    real = np.arange(20)[None, :] < data.lengths[:, None]  # [E, T]
+    expected = _law(data.obs[:, :-1].astype(np.float64))
+    assert np.allclose(data.actions[real], expected[real], atol=1e-4)
+    assert data.meta["agent"] == "law" and data.meta["noise"] == 0 and data.meta["mix"] == 0
+
+
+def test_exploration_noise_is_its_std_of_half_the_action_range():
+    data = cp.collect(ENV, 40, 20, seed=2, policy=Law(), noise=0.1)
+    real = (np.arange(20)[None, :] < data.lengths[:, None]) & (np.abs(data.actions) < 2.9)[..., 0]
+    gap = data.actions[..., 0] - _law(data.obs[:, :-1].astype(np.float64))[..., 0]
+    assert 0.25 < gap[real].std() < 0.35  # 0.1 x half of [-3, 3]
+    again = cp.collect(ENV, 40, 20, seed=2, policy=Law(), noise=0.1)
+    assert _digest(again) == _digest(data)  # same seed, same data
+
+
+def test_the_agent_covers_what_random_actions_do_not():
+    """InvertedPendulum-v5 falls within a few random steps; the agent's episodes last."""
+    random = cp.collect(ENV, 30, 40, seed=0)
+    agent = cp.collect(ENV, 30, 40, seed=0, policy=Law(), noise=0.1)
+    assert random.lengths.mean() < 15 and agent.lengths.mean() > 35
+
+
+def test_a_mix_puts_random_episodes_first():
+    data = cp.collect(ENV, 10, 20, seed=0, policy=Law(), mix=0.3)
+    first = data.actions[:3, 0, 0]
+    law = _law(data.obs[:, 0].astype(np.float64))[:, 0]
+    assert not np.allclose(first, law[:3], atol=1e-3)  # random
+    assert np.allclose(data.actions[3:, 0, 0], law[3:], atol=1e-4)  # the agent's
+    assert data.meta["mix"] == 0.3 and len(data.lengths) == 10
+    all_random = cp.collect(ENV, 10, 20, seed=0, policy=Law(), mix=1.0)
+    assert np.all(np.abs(all_random.actions[:, 0, 0] - law) > 0)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"policy": Law(), "noise": -0.1},
+        {"policy": Law(), "noise": float("nan")},
+        {"policy": Law(), "mix": 1.5},
+        {"noise": 0.1},
+        {"policy": object()},
+    ],
+)
+def test_bad_collection_settings_are_one_line_errors(kwargs):
+    with pytest.raises(InputError) as e:
+        cp.collect(ENV, 4, 5, **kwargs)
+    assert "\n" not in str(e.value)
+
+
+def _cli(*args, tmp_path):
+    return subprocess.run(
+        [sys.executable, "-m", "competency.cli", "collect", *args],
+        capture_output=True, text=True, cwd=tmp_path, timeout=300,
+    )  # fmt: skip
+
+
+def test_cli_collects_with_an_agent_and_noise(tmp_path):
+    out = tmp_path / "agent.npz"
+    args = ["--variant", "cartpole-deterministic", "--preset", "tiny", "--agent", "lqr"]
+    done = _cli(*args, "--noise", "0.2", "--out", str(out), tmp_path=tmp_path)
+    assert done.returncode == 0, done.stderr
+    data = cp.load_trajectories(out)
+    assert data.meta["agent"] and data.meta["noise"] == 0.2 and data.n_episodes > 1
+    for bad in (["--agent", "nobody"], ["--agent", "lqr", "--noise", "-1"], ["--noise", "0.1"]):
+        done = _cli("--variant", "cartpole-deterministic", "--preset", "tiny", *bad,
+                    "--out", str(tmp_path / "x.npz"), tmp_path=tmp_path)  # fmt: skip
+        assert done.returncode != 0
+        assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1
+
+
+@pytest.fixture(scope="module")
+def suite(load_benchmark):
+    return load_benchmark("models")
+
+
+@pytest.mark.parametrize("env_id", ["Hopper-v5", "Walker2d-v5"])
+def test_the_healthy_ranges_are_the_envs_own(suite, env_id):
+    env = gym.make(env_id).unwrapped
+    (low, high), angle = suite.HEALTHY[env_id]
+    assert tuple(env._healthy_z_range) == (low, high)
+    assert tuple(env._healthy_angle_range) == (-angle, angle)
+
+
+@pytest.mark.parametrize("name", ["idpend", "hopper"])
+def test_a_falling_rows_criterion_is_its_envs_own_end(suite, name):
+    """A real run succeeds exactly where the env did not end its episode early."""
+    row = suite.ROWS[name]
+    real = cp.rollout(row.make_env, row.policy(), np.arange(40) + suite.INSTANCE_OFFSET, 40)
+    ok = cp.met(row.success, real)
+    assert np.array_equal(ok, real.lengths == 40)
+    assert 0 < ok.mean() <= 1
+
+
+@pytest.fixture(scope="module")
+def short_episodes():
+    """InvertedPendulum-v5 under random actions: episodes of 1 to a dozen steps, padded."""
+    data = cp.collect(gym.make(ENV, reset_noise_scale=0.2), 64, 12, seed=0)
+    assert (data.lengths == 1).any() and (data.lengths < 12).mean() > 0.8
+    return data
+
+
+@pytest.mark.parametrize("kind", ["rvae", "rnn", "mlp"])
+@pytest.mark.parametrize("training", [False, True])
+def test_a_loss_ignores_what_lies_past_an_episodes_end(short_episodes, kind, training):
+    """Whatever the padding holds, the loss is the same: nothing past the end is trained on
+    (before issue 33 the RVAE's q(c | odd steps) of a one-step episode read the padding)."""
+    from competency.models.train import _to_batch
+
+    data = short_episodes
+    model = cp.make_model(kind, data, seed=0).train(training)
+    batch = _to_batch(data, torch.device("cpu"))
+    T = data.horizon
+    rng = np.random.default_rng(0)
+    obs, actions = data.obs.copy(), data.actions.copy()
+    past_obs = np.arange(T + 1)[None, :] > data.lengths[:, None]  # [E, T+1]
+    past_act = np.arange(T)[None, :] >= data.lengths[:, None]  # [E, T]
+    obs[past_obs] = rng.normal(0, 3, obs[past_obs].shape)
+    actions[past_act] = rng.uniform(-3, 3, actions[past_act].shape)
+    other = batch._replace(obs=torch.as_tensor(obs), actions=torch.as_tensor(actions))
+    losses = [model.loss(b, 1.0, torch.Generator().manual_seed(0))[0].item() for b in (batch, other)]
+    assert losses[0] == pytest.approx(losses[1], rel=1e-5, abs=1e-6)
+
+
+def test_the_rvae_keeps_no_episode_prior_from_padding(short_episodes):
+    """A one-step episode's empty part has q(c) = N(0, I), and the prior keeps only parts
+    that hold a step."""
+    from competency.models.train import _to_batch
+
+    model = cp.make_model("rvae", short_episodes, seed=0).eval()
+    batch = _to_batch(short_episodes, torch.device("cpu"))
+    x, xd, steps = model._inputs(batch)
+    first, second = model._episode_posteriors(model._features(x, xd)[0], steps)
+    one = steps == 1
+    assert torch.all(second[0][one] == 0) and torch.all(second[1][one] == 0)
+    assert not torch.all(first[0][one] == 0)
