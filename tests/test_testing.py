@@ -35,7 +35,16 @@ def test_every_registered_model_kind_passes_the_kit(kind, trained, data):
 def test_an_ensemble_passes_the_kit(data, tiny):
     ens = cp.make_model("mlp", data, tiny.model_config("mlp"), ensemble=2)
     assert ens.n_members == 2 and ens.name == "mlp-x2"
-    assert "state passed in and out" in check_world_model(ens)
+    assert "state passed in and out" in check_world_model(ens, data=data)
+
+
+def test_the_kit_leaves_the_model_as_it_was(trained, data):
+    model = trained["rvae"]
+    before, mode = {k: v.clone() for k, v in model.state_dict().items()}, model.training
+    check_world_model(model, data=data)  # loss and fit_prior run on a copy
+    after = model.state_dict()
+    assert before.keys() == after.keys() and model.training == mode
+    assert all(torch.equal(before[k], after[k]) for k in before)
 
 
 def test_the_kit_passes_a_user_model_whose_init_state_takes_no_generator(true_model):

@@ -20,6 +20,7 @@ in `competency.models.WorldModel`, `competency.policies.Policy` and `competency.
 
 from __future__ import annotations
 
+import copy
 import math
 import warnings
 from collections.abc import Callable, Sequence
@@ -40,6 +41,7 @@ from competency.models.base import (
     init_model_state,
     map_state_s,
 )
+from competency.models.ensemble import Ensemble
 from competency.outcomes import Criterion, Outcome, parse_standard
 from competency.policies.base import BoundPolicy, bind_policy, from_callable
 from competency.rollout import rollout
@@ -82,7 +84,8 @@ def check_world_model(
         model: the model, trained or not.
         s0: ``[K, S]`` starting states to step from (default: K = 8 states drawn around
             the mean of the model's normaliser, or zeros without one).
-        data: training episodes; given, ``loss`` and ``fit_prior`` are checked on a few.
+        data: training episodes; given, ``loss`` and ``fit_prior`` are checked on a few,
+            on a copy of the model (an ensemble's: of its first member).
         seed: the generators' seed.
         steps: steps of each short forecast.
 
@@ -250,7 +253,8 @@ def _check_loss(model: WorldModel, who: str, data: Trajectories, seed: int) -> t
         torch.as_tensor(mask, device=model.device),
     )
     g = torch.Generator(device=model.device).manual_seed(seed)
-    model.train()
+    # on a copy: a loss in training mode and fit_prior may change what they run on
+    model = copy.deepcopy(model.members[0] if isinstance(model, Ensemble) else model).train()
     out = _call(f"{who} WorldModel.loss", model.loss, batch, 1.0, g)
     if type(out) not in (tuple, list) or len(out) != 2:
         raise ContractError(
@@ -277,7 +281,6 @@ def _check_loss(model: WorldModel, who: str, data: Trajectories, seed: int) -> t
         raise ContractError(
             f"{who} WorldModel.loss returned metrics that are not a dict of name -> float"
         )
-    model.zero_grad(set_to_none=True)
     model.eval()
     with torch.no_grad():
         _call(f"{who} WorldModel.fit_prior", model.fit_prior, batch)
@@ -363,7 +366,8 @@ def _act(
     """``[steps, K, A]`` actions of ``agent`` acting ``steps`` times on ``s0`` from one
     reset, the carry passed on; each act's input checked to be left as it was."""
     who = f"policy {agent.name!r}:"
-    with torch.random.fork_rng(devices=[]), torch.no_grad():
+    cuda = [s0.device] if s0.device.type == "cuda" else []
+    with torch.random.fork_rng(devices=cuda), torch.no_grad():
         torch.manual_seed(global_seed)
         g = torch.Generator(device=s0.device).manual_seed(seed)
         carry = _call(f"{who} Policy.reset", agent.reset, s0.clone(), dict(task), g)
