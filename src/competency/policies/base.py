@@ -49,8 +49,12 @@ class Policy(Protocol):
         ...
 
 
-POLICY_PARTS: dict[str, type] = {"name": str, "deterministic": bool, "samples": bool}
-"""The optional parts of a `Policy` and their types."""
+POLICY_PARTS: dict[str, tuple[type, ...]] = {
+    "name": (str,),
+    "deterministic": (bool, np.bool_),
+    "samples": (bool, np.bool_),
+}
+"""The optional parts of a `Policy` and the types each may have (None: undeclared)."""
 
 
 @dataclass(frozen=True)
@@ -93,13 +97,14 @@ def bind_policy(policy: Any) -> BoundPolicy:
             f"a {type(policy).__name__} is not a Policy: the contract is reset(s0, task) -> "
             "carry and act(carry, obs) -> (carry, actions)"
         )
-    # the one place a policy's optional parts are read: each is declared in POLICY_PARTS
-    declared = {k: getattr(policy, k) for k in POLICY_PARTS if hasattr(policy, k)}
-    for part, kind in POLICY_PARTS.items():
-        if part in declared and not isinstance(declared[part], kind):
+    # the one place a policy's optional parts are read, each named in POLICY_PARTS
+    parts = {k: getattr(policy, k, None) for k in POLICY_PARTS}
+    declared = {k: v for k, v in parts.items() if v is not None}
+    for part, value in declared.items():
+        if not isinstance(value, POLICY_PARTS[part]):
             raise ContractError(
-                f"{type(policy).__name__}.{part} is a {type(declared[part]).__name__}; the "
-                f"contract is a {kind.__name__}"
+                f"{type(policy).__name__}.{part} is a {type(value).__name__}; the contract "
+                f"is a {POLICY_PARTS[part][0].__name__}"
             )
     takes = _takes_generator(policy.reset)
     if declared.get("samples") and not takes:
@@ -110,8 +115,8 @@ def bind_policy(policy: Any) -> BoundPolicy:
     return BoundPolicy(
         policy,
         name=declared.get("name") or type(policy).__name__,
-        deterministic=declared.get("deterministic", False),
-        samples=declared.get("samples", takes),
+        deterministic=bool(declared.get("deterministic", False)),
+        samples=bool(declared.get("samples", takes)),
     )
 
 
@@ -189,9 +194,12 @@ class SB3Model(Protocol):
     """What `SB3Policy` needs of a Stable-Baselines3 model."""
 
     def predict(
-        self, observation: Any, state: Any = None, episode_start: Any = None,
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
         deterministic: bool = False,
-    ) -> tuple[Any, Any]: ...  # fmt: skip
+    ) -> tuple[Any, Any]: ...
 
 
 class SB3Policy:
