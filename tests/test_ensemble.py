@@ -111,6 +111,7 @@ def test_an_ensemble_checkpoint_round_trips_and_a_bad_one_is_refused(
 
     with safe_open(str(path), framework="pt") as f:
         header = json.loads(f.metadata()["competency"])
+    header.pop("sha256")  # edited below: as if written before checkpoints had one
     for bad in (0, "three", 4):
         save_file(
             tensors,
