@@ -26,8 +26,8 @@ import torch
 
 import competency as cp
 from _flops import flop_rate, gru_cell_flops, step_flops
+from competency.agent import bind_policy
 from competency.forecast import forecast_rows
-from competency.policies.base import bind_policy
 from competency.presets import get_preset
 
 

@@ -20,6 +20,7 @@ import torch
 from sklearn.calibration import calibration_curve
 
 from competency import seeds as streams
+from competency.agent import Policy, bind_policy
 from competency.errors import InputError
 from competency.forecast import forecast
 from competency.metrics import (
@@ -38,7 +39,6 @@ from competency.metrics import (
 )
 from competency.models.base import WorldModel
 from competency.outcomes import met, probability, values, variance_split
-from competency.policies.base import Policy, bind_policy
 from competency.rollout import MAX_ROWS, oracle_seeds, real_successes, rollout
 from competency.tasks import Task
 from competency.types import Params

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from competency._progress import progress_bar
+from competency.agent import Policy, bind_policy
 from competency.errors import ContractError, InputError
 from competency.models.base import (
     WorldModel,
@@ -26,7 +27,6 @@ from competency.models.base import (
 )
 from competency.models.ensemble import member_of_rows
 from competency.outcomes import Criterion, Outcome
-from competency.policies.base import Policy, bind_policy
 from competency.types import Forecast, Params, check_params
 
 CPU_CHUNK, GPU_CHUNK = 8192, 65536

@@ -11,12 +11,12 @@ import torch
 
 from competency import seeds as streams
 from competency._progress import progress_bar
+from competency.agent import Policy, bind_policy
 from competency.data.collect import provenance
 from competency.envs import EnvLike, as_env
 from competency.envs.run import run_batched
 from competency.errors import InputError
 from competency.outcomes import Criterion, CriterionFn, met
-from competency.policies.base import Policy, bind_policy
 from competency.types import Params, Trajectories
 
 MAX_ROWS = 20_000

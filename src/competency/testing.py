@@ -32,6 +32,7 @@ import torch
 from torch import Tensor
 
 from competency._io import first_line
+from competency.agent import BoundPolicy, bind_policy
 from competency.errors import CompetencyError, ContractError
 from competency.models.base import (
     Batch,
@@ -43,7 +44,7 @@ from competency.models.base import (
 )
 from competency.models.ensemble import Ensemble
 from competency.outcomes import Criterion, Outcome, parse_standard
-from competency.policies.base import BoundPolicy, bind_policy, from_callable
+from competency.policies.base import from_callable
 from competency.rollout import rollout
 from competency.tasks import PLANNING_AGENTS, Task
 from competency.types import Params, Trajectories, align_params, check_params, task_only

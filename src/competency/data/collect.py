@@ -10,11 +10,12 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from competency.agent import BoundPolicy, bind_policy
 from competency.envs import EnvLike, as_env, env_config, env_id
 from competency.envs.run import run_batched
 from competency.errors import InputError
 from competency.seeds import action_rng, episode_seeds, exploration_rng
-from competency.types import Params, Trajectories, takes_keyword, task_only
+from competency.types import Params, Trajectories, task_only
 from competency.version import __version__
 
 
@@ -67,12 +68,7 @@ def collect(
         raise InputError(f"mix, the share of random-action episodes, must lie in [0, 1], got {mix}")
     if policy is None and (noise or mix):
         raise InputError("noise and mix are for an agent's episodes: give the policy too")
-    if policy is not None and not (callable(getattr(policy, "reset", None))
-                                   and callable(getattr(policy, "act", None))):  # fmt: skip
-        raise InputError(
-            f"a {type(policy).__name__} is not a Policy: the contract is reset(s0, task) -> "
-            "carry and act(carry, obs) -> (carry, actions)"
-        )
+    agent = None if policy is None else bind_policy(policy)  # not a Policy: one line
     env = as_env(env)  # made once: an id would otherwise be made again by every helper
     space = env.action_space
     seeds = episode_seeds(seed, n_episodes)
@@ -85,9 +81,9 @@ def collect(
     if n_random:  # the random episodes' actions come from the same stream as random data's
         parts.append(run_batched(env, _uniform(space, action_rng(seed)), seeds[:n_random], horizon))
     if n_random < n_episodes:
-        act = _noisy_agent(policy, space, noise, exploration_rng(seed))
+        act = _noisy_agent(agent, space, noise, exploration_rng(seed))
         parts.append(run_batched(env, act, seeds[n_random:], horizon))
-    name = getattr(policy, "name", None) or type(policy).__name__
+    name = agent.name
     meta = {
         **provenance(env, f"{name} + noise {noise:g}" + (f", {mix:g} random" if mix else "")),
         "variant": variant,
@@ -114,7 +110,9 @@ def _uniform(space: gym.spaces.Box, rng: np.random.Generator) -> Any:
     return act
 
 
-def _noisy_agent(policy: Any, space: gym.spaces.Box, noise: float, rng: np.random.Generator):
+def _noisy_agent(
+    policy: BoundPolicy, space: gym.spaces.Box, noise: float, rng: np.random.Generator
+):
     """``act(t, obs, params)`` of ``policy`` in the loop with Gaussian noise of std
     ``noise`` x half the action range (drawn from ``rng``; the agent's own sampling from a
     torch stream of the same seed)."""
@@ -127,10 +125,7 @@ def _noisy_agent(policy: Any, space: gym.spaces.Box, noise: float, rng: np.rando
         x = torch.as_tensor(obs)
         if t == 0:
             task = {k: torch.as_tensor(v) for k, v in task_only(params).items()}
-            if takes_keyword(policy.reset, "generator"):
-                carry = policy.reset(x, task, generator=generator)
-            else:
-                carry = policy.reset(x, task)
+            carry = policy.reset(x, task, generator)
         carry, a = policy.act(carry, x)
         a = torch.as_tensor(a).detach().cpu().numpy().astype(np.float64).reshape(len(obs), -1)
         if not np.all(np.isfinite(a)):
