@@ -47,17 +47,6 @@ def check_params(params: Params | None, K: int, what: str = "task parameters") -
     return out
 
 
-def takes_keyword(fn: Any, name: str) -> bool:
-    """Whether ``fn`` has a parameter ``name`` (a policy's ``reset`` that takes a sampling
-    stream, a model's ``init_state`` that draws a latent); False where it has no signature."""
-    import inspect
-
-    try:
-        return name in inspect.signature(fn).parameters
-    except (TypeError, ValueError):
-        return False
-
-
 def missing_params(fn: Any, params: Params) -> list[str]:
     """Names that ``fn(obs, actions, **params)`` requires beyond its first two arguments and
     ``params`` lacks (a Pusher criterion called without the runs' targets)."""
