@@ -184,6 +184,10 @@ def test_calibrate_bad_input_is_one_line(checkpoint, capsys, monkeypatch, tmp_pa
     np.savez(nan_runs, s0=np.zeros((5, 4)), outcomes=np.array([1, 0, np.nan, 1, 0]))
     pendulum = tmp_path / "pendulum.npz"
     cp.save_trajectories(cp.collect("Pendulum-v1", 3, 5, seed=0), pendulum)
+    deterministic = tmp_path / "deterministic.npz"  # CartPole's env, but not this task's
+    task = cp.get_task("cartpole-deterministic")
+    made = cp.rollout(task.make_env(), task.make_agent("lqr"), range(4), task.horizon)
+    cp.save_trajectories(made, deterministic)
     damaged = tmp_path / "damaged.npz"
     damaged.write_bytes(b"PK\x03\x04 not a zip")
     out_file = ["--out", tmp_path / "c.json"]
@@ -193,6 +197,7 @@ def test_calibrate_bad_input_is_one_line(checkpoint, capsys, monkeypatch, tmp_pa
         (["--runs", nan_runs, *out_file], "0 or 1"),
         (["--runs", pendulum, *out_file], "Pendulum-v1"),
         (["--runs", damaged, *out_file], "damaged"),
+        (["--runs", deterministic, *out_file], "runs of another task: their env has action_noise"),
         (["--real", 10, "--bins", 20, *out_file], "bins"),
         (["--real", 10, "--confidence", 1.5], "--confidence"),
     ]
@@ -203,7 +208,7 @@ def test_calibrate_bad_input_is_one_line(checkpoint, capsys, monkeypatch, tmp_pa
         assert message in lines[0], (extra, lines[0])
     sidecar = cal.sidecar(checkpoint)
     sidecar.write_text("{}")  # an existing file is never overwritten by surprise
-    code, _, err = run(capsys, monkeypatch, "calibrate", checkpoint, "--real", 10, *TINY)
+    code, _, err = run(capsys, monkeypatch, "calibrate", checkpoint, "--real", 40, *TINY)
     assert code == 1 and "--replace" in err and sidecar.read_text() == "{}"
 
 

@@ -47,6 +47,7 @@ from scipy.stats import t as student_t
 from competency._io import atomic_write
 from competency.data import load_trajectories
 from competency.data.minari import is_minari, load_data
+from competency.envs import env_config
 from competency.errors import FileFormatError, InputError
 from competency.forecast import forecast
 from competency.models import WorldModel
@@ -638,6 +639,20 @@ def real_runs(task: Task, policy: Policy, n: int, seed: int = 0, device: str = "
     return runs_of(task, runs)
 
 
+def _config(config: object) -> dict[str, str] | None:
+    """An env's config, each entry as canonical JSON (tuples and lists alike, nested dicts
+    flattened to ``a.b``); None where unknown."""
+    if not isinstance(config, dict):
+        return None
+    flat: dict[str, str] = {}
+    for key, value in config.items():
+        if isinstance(value, dict):
+            flat.update({f"{key}.{k}": v for k, v in (_config(value) or {}).items()})
+        else:
+            flat[key] = json.dumps(value, default=str)
+    return flat
+
+
 def runs_of(task: Task, runs: Trajectories, source: str = "the runs") -> RealRuns:
     """`RealRuns` of logged trajectories of the agent (`cp.rollout`'s, saved or not), scored
     on ``task``'s success criterion; refused where their horizon is not the task's."""
@@ -648,6 +663,11 @@ def runs_of(task: Task, runs: Trajectories, source: str = "the runs") -> RealRun
         )
     if not np.isfinite(runs.obs).all():
         raise InputError(f"{source} hold NaN or infinite states")
+    made_in, runs_in = _config(env_config(task.make_env())), _config(runs.meta.get("env_config"))
+    if runs_in is not None and runs_in != made_in:
+        keys = sorted(k for k in set(made_in) | set(runs_in) if made_in.get(k) != runs_in.get(k))
+        differ = [f"{k} {runs_in.get(k)} (the task: {made_in.get(k)})" for k in keys]
+        raise InputError(f"{source} are runs of another task: their env has {'; '.join(differ)}")
     return RealRuns(runs.obs[:, 0], dict(runs.params), met(task.success, runs).astype(float))
 
 
