@@ -21,7 +21,7 @@ import json
 from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -157,6 +157,14 @@ class ModelInfo:
             variant=m.get("variant"),
             still=tuple(int(i) for i in np.flatnonzero(share >= STILL_SHARE)),
         )
+
+
+@runtime_checkable
+class WarmedUp(Protocol):
+    """An optional part of a model's config: a loss that anneals over the first ``warmup``
+    share of training (a KL warm-up), during which `train` keeps no model as its best."""
+
+    warmup: float
 
 
 class WorldModel(nn.Module, ABC):

@@ -25,7 +25,7 @@ from rich.progress import (
 
 from competency._io import atomic_write, first_line, read_bytes
 from competency.errors import CompetencyError, FileFormatError, InputError
-from competency.models.base import Batch, WorldModel
+from competency.models.base import Batch, WarmedUp, WorldModel
 from competency.models.ensemble import Ensemble
 from competency.seeds import bootstrap_rng, member_seed
 from competency.trust import attach_support, make_room_for_support
@@ -255,7 +255,7 @@ def _train(
             * (1 + math.cos(math.pi * min(k, total_steps) / total_steps))
         ),
     )
-    warmup = getattr(model.config, "warmup", 0.0)
+    warmup = model.config.warmup if isinstance(model.config, WarmedUp) else 0.0
     result = TrainResult()
     best_state = copy.deepcopy(model.state_dict())
     stale, start = 0, 0
