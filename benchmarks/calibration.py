@@ -215,15 +215,43 @@ def markdown(result: dict[str, Any]) -> str:
     """The tables of `docs/results/calibration.md`."""
     n, level = result["repeats"], result["confidence"]
     floor = level - 2 * _se(level, n)
+    below = [
+        f"{r['name']} {r['model']} K = {K} {k} {e[f'{k}_coverage']:.3f}"
+        for r in result["rows"]
+        for K, e in r["by_k"].items()
+        for k in ("ppi", "cp", "certificate")
+        if e[f"{k}_coverage"] < floor
+    ]
+    worse = [
+        f"{r['name']} {r['model']} K = {K}"
+        for r in result["rows"]
+        for K, e in r["by_k"].items()
+        if e["brier_diff"][1] > 0
+    ]
     lines = [
         "# Calibration on real runs: coverage, widths, Brier before and after",
         "",
         f"`{result['command']}`",
         "",
+        f"- coverage below nominal minus two Monte Carlo standard errors: "
+        f"{'; '.join(below) or 'none'}",
+        f"- calibrated Brier measurably worse than the model's: {'; '.join(worse) or 'none'}",
         f"- date: {result['date']}; {result['seconds']:.0f} s on {result['machine']}",
         f"- {n} repeats per row and K; nominal {level:.0%}; a coverage passes at or above "
         f"nominal minus two Monte Carlo standard errors ({floor:.3f})",
         "- sources: " + "; ".join(sorted({r["source"] for r in result["rows"]})),
+        *[
+            f"- {r['name']} at K = {K}: calibrated Brier - oracle "
+            f"{e['brier_after'] - r['oracle']:+.4f}"
+            + (
+                f", the best monotone map's {r['best_monotone'] - r['oracle']:+.4f}"
+                if "best_monotone" in r
+                else ""
+            )  # fmt: skip
+            for r in result["rows"]
+            for K, e in r["by_k"].items()
+            if r["name"] == "pusher-partially-observable" and K == max(r["by_k"], key=int)
+        ],
         "",
         "Coverage: the share of repeats whose interval holds the row's true success rate "
         "(PPI: prediction-powered, from K runs and the model's forecasts at every start; CP: "
