@@ -19,6 +19,8 @@ else from ``unwrapped.state``, passed through the env's `gymnasium.ObservationWr
 
 from __future__ import annotations
 
+from typing import Any, Protocol, runtime_checkable
+
 import gymnasium as gym
 import numpy as np
 
@@ -31,6 +33,30 @@ MUJOCO, CLASSIC = "mujoco", "classic"
 """The two ways of restoring a simulator (`mechanism`)."""
 
 
+@runtime_checkable
+class MujocoSim(Protocol):
+    """What a restore uses of a Gymnasium MuJoCo env: ``data.qpos``, ``data.qvel`` and
+    ``set_state(qpos, qvel)``."""
+
+    data: Any
+
+    def set_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None: ...
+
+
+@runtime_checkable
+class ClassicSim(Protocol):
+    """What a restore uses of a classic-control env: its ``state`` array."""
+
+    state: Any
+
+
+@runtime_checkable
+class Observes(Protocol):
+    """An env that computes its observation from its simulator (MuJoCo's ``_get_obs``)."""
+
+    def _get_obs(self) -> np.ndarray: ...
+
+
 def _name(env: gym.Env) -> str:
     return env.spec.id if env.spec is not None else type(env.unwrapped).__name__
 
@@ -39,12 +65,16 @@ def mechanism(env: gym.Env) -> str | None:
     """How ``env`` (reset at least once) can be restored: `MUJOCO`, `CLASSIC`, or None
     where it cannot."""
     u = env.unwrapped
-    data = getattr(u, "data", None)
-    if callable(getattr(u, "set_state", None)) and hasattr(data, "qpos") and hasattr(data, "qvel"):
+    if (
+        isinstance(u, MujocoSim)
+        and callable(u.set_state)
+        and hasattr(u.data, "qpos")
+        and hasattr(u.data, "qvel")
+    ):
         return MUJOCO
-    state = getattr(u, "state", None)
-    if state is not None and np.asarray(state).dtype.kind in "fiu":
-        return CLASSIC
+    if isinstance(u, ClassicSim) and u.state is not None:
+        if np.asarray(u.state).dtype.kind in "fiu":
+            return CLASSIC
     return None
 
 
@@ -70,8 +100,7 @@ def observe(env: gym.Env) -> np.ndarray:
     """``[S]`` the observation of the simulator state of ``env`` as it is now, as its
     wrappers would return it."""
     u = env.unwrapped
-    get_obs = getattr(u, "_get_obs", None)
-    obs = get_obs() if callable(get_obs) else np.array(u.state)
+    obs = u._get_obs() if isinstance(u, Observes) and callable(u._get_obs) else np.array(u.state)
     chain = []
     while isinstance(env, gym.Wrapper):
         chain.append(env)
