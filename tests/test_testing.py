@@ -141,6 +141,22 @@ class SaysDeterministic(GlobalNoise):
         return s, s
 
 
+def test_a_model_without_a_normaliser_passes_the_kit_and_forecasts_unbounded():
+    class Bare(WrongShape):
+        def __init__(self):
+            super().__init__()
+            self.norm = None
+
+        def step(self, state, a, generator=None):
+            return state + a, state + a
+
+    model = Bare()
+    assert model.device == torch.device("cpu") and check_world_model(model)
+    policy = cp.policies.from_callable(lambda o: np.ones((len(o), 1)))
+    fc = cp.forecast(model, policy, np.zeros((2, 4)), 30, 1)
+    assert fc.obs[0, 0, -1, 0] == 30  # no bounds to keep it within
+
+
 def test_a_model_with_the_wrong_state_shape_gets_one_line_from_the_kit_and_the_forecast():
     s0 = np.zeros((8, 4), np.float32)
     expected = "WorldModel.step returned s_next of shape [8, 3]; the contract is [K, S] = [8, 4]"

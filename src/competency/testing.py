@@ -84,7 +84,7 @@ def check_world_model(
     Args:
         model: the model, trained or not.
         s0: ``[K, S]`` starting states to step from (default: K = 8 states drawn around
-            the mean of the model's normaliser, or zeros without one).
+            the mean of the model's normaliser, or standard normal ones without one).
         data: training episodes; given, ``loss`` and ``fit_prior`` are checked on a few,
             on a copy of the model (an ensemble's: of its first member).
         seed: the generators' seed.

@@ -227,7 +227,10 @@ class WorldModel(nn.Module, ABC):
 
     @property
     def device(self) -> torch.device:
-        return self.norm.s_mean.device
+        if self.norm is not None:
+            return self.norm.s_mean.device
+        tensors = [*self.parameters(), *self.buffers()]
+        return tensors[0].device if tensors else torch.device("cpu")
 
     @property
     def name(self) -> str:
