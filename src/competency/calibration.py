@@ -56,7 +56,7 @@ from competency.policies import Policy
 from competency.rollout import rollout
 from competency.seeds import calibration_seeds
 from competency.tasks import Task
-from competency.trust import SAMPLES, trust
+from competency.trust import SAMPLES, flagged
 from competency.types import Trajectories
 from competency.version import __version__
 
@@ -753,7 +753,7 @@ def calibrate(
         keep = min(n_samples, SAMPLES)
         fc = forecast(model, policy, s0, task.horizon, n_samples, seed, device=device,
                       params=params, evaluate=[task.success], keep=keep)  # fmt: skip
-        return probability(fc, task.success), trust(model, fc, task.dt, task.success).low
+        return probability(fc, task.success), flagged(model, fc, task.dt, task.success)
 
     p_real, flag_real = probabilities(runs.s0, runs.params)
     p_starts, flag_starts = probabilities(s_starts, p_params)

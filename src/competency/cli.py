@@ -18,6 +18,7 @@ from competency import _cli_options as opt
 from competency import calibration, inputs, outcomes, report, trust
 from competency import validate as validation
 from competency.cli_calibrate import calibrate_cmd, checkpoint_sha256
+from competency.cli_map import map_cmd
 from competency.data import collect as collect_data
 from competency.data import load_trajectories, save_trajectories
 from competency.data.minari import collect_minari, load_data
@@ -217,6 +218,7 @@ def _calibration_of(model: Path, task: str, agent: str) -> calibration.Calibrati
 
 
 app.command("calibrate")(calibrate_cmd)
+app.command("map")(map_cmd)
 
 
 @app.command()

@@ -54,6 +54,8 @@ class Task:
         summary: one line for help texts.
         standards: what the reports score the self-confidence of one instance's outcomes
             against (`competency.outcomes.parse_standard`, FaMSeC's outcome assessment).
+        state_names: each state dimension's name and unit, for maps and their rules
+            (``s[i]`` where missing).
     """
 
     name: str
@@ -71,6 +73,7 @@ class Task:
     planner_sigma: float = DEFAULT_SIGMA
     summary: str = ""
     standards: tuple[str, ...] = ()
+    state_names: tuple[str, ...] = ()
 
     def make_env(self) -> gym.Env:
         """A fresh env of this variant."""
@@ -224,6 +227,12 @@ def _cartpole_task(name: str, action_noise: tuple[float, float], summary: str) -
         reward=UprightReward(p),
         summary=summary,
         standards=(f"time_upright>={0.75 * seconds:g}",),
+        state_names=(
+            "cart position (m)",
+            "cart velocity (m/s)",
+            "pole angle (rad)",
+            "pole angular velocity (rad/s)",
+        ),  # fmt: skip
     )
 
 
@@ -310,6 +319,20 @@ def _pusher_task(
         planner_sigma=0.3,  # gentler candidates for the gear-200 arm (docs/tasks.md, Agents)
         summary=summary,
         standards=(f"time_to_target<={seconds / 2:g}",),
+        state_names=(
+            "fingertip x (m)",
+            "fingertip y (m)",
+            "cos upper arm",
+            "sin upper arm",
+            "upper arm rate (rad/s)",
+            "cos lower arm",
+            "sin lower arm",
+            "lower arm rate (rad/s)",
+            "ball x (m)",
+            "ball y (m)",
+            "ball x velocity (m/s)",
+            "ball y velocity (m/s)",
+        ),  # fmt: skip
     )
 
 

@@ -112,6 +112,19 @@ def warning_for(
     return trust(model, fc, dt, criterion).warning(b)
 
 
+def flagged(
+    model: torch.nn.Module,
+    fc: Forecast,
+    dt: float,
+    criterion: Criterion | CriterionFn | None = None,
+) -> np.ndarray:
+    """``[B]`` `Trust.low` of every instance of ``fc``; all False where there is nothing to
+    check (no support kept and no ensemble to disagree)."""
+    if not has_support(model) and (criterion is None or fc.members is None):
+        return np.zeros(fc.obs.shape[0], bool)
+    return trust(model, fc, dt, criterion).low
+
+
 @dataclass(frozen=True)
 class Trust:
     """How far each instance's forecasts leave the training data, and how far an
