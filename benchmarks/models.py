@@ -32,10 +32,20 @@ The data, the instances and their ground truth are fixed (seed 0); ``--seeds`` v
 models' initial weights, training and forecast sampling, and the tables give each seed's
 numbers and the spread across seeds.
 
+The rows ``idpend``, ``hopper``, ``hopper-noise`` and ``walker`` are robots that fall
+(issue 33): MuJoCo envs whose episodes end where they fall, a few steps into random actions
+(InvertedDoublePendulum's average 6 steps, Hopper's and Walker2d's about 22), and whose
+success is not falling by the env's own rule; `Row.ends` holds that rule, and the trust
+check is also made on the forecasts held where the env would end them (`ended`).
+``--data agent:NOISE[:MIX]`` trains every model on episodes of the row's own agent with
+exploration noise (`competency.collect` with ``policy=``), a share MIX of them random
+actions, instead of random actions alone. Every model's trust warning is checked against
+the instances it misses (`trust_check`).
+
 Run ``python benchmarks/models.py`` (all rows, rvae, mlp and rnn, seed 0): about half an
-hour on a 2-core CPU, most of it training (each further training seed adds most of that
-again); ``--size tiny`` runs in seconds. Writes a Markdown table
-to ``--out`` and, with ``--json``, every number including the per-instance probabilities.
+hour on a 2-core CPU for the first seven rows, most of it training (each further training
+seed adds most of that again); ``--size tiny`` runs in seconds. Writes a Markdown table to
+``--out`` and, with ``--json``, every number including the per-instance probabilities.
 ``--quick DIR`` adds the same scores for the variants of ``competency reproduce --preset
 quick --out DIR`` (each variant's ground truth and forecasts, `competency.experiment.stored_run`).
 """
@@ -72,6 +82,7 @@ from competency.evaluate import (
 )
 from competency.models import ENSEMBLE_NAME
 from competency.report import paired_label
+from competency.trust import trust
 
 INSTANCE_OFFSET = 1_000_000
 """Instance ``i`` is the reset seed ``INSTANCE_OFFSET + i`` (as `ground_truth` with seed 0)."""
@@ -241,6 +252,32 @@ def swing_up(obs: Tensor) -> Tensor:
     return torch.where(c > 0.8, pd, 0.1 * (15 - energy) * w)[:, None]
 
 
+DOUBLE_GAINS = (0.213, 1.813, 5.569, 0.315, 0.902, 0.848)
+"""InvertedDoublePendulum: the discrete LQR gains on ``[x, theta1, theta2, x_dot,
+theta1_dot, theta2_dot]`` for InvertedDoublePendulum-v5 linearised about upright by central
+differences of its own step (5 RK4 substeps of 0.01 s), Q = diag(1, 10, 10, 0.1, 0.1, 0.1),
+R = 1: it holds both poles up without noise, and how far a start leans and how the noise
+falls decide whether they stay up."""
+
+
+def double_balance(obs: Tensor) -> Tensor:
+    """InvertedDoublePendulum: LQR state feedback ``[K, 9] -> [K, 1]`` (`DOUBLE_GAINS`;
+    ``obs``: x, sin and cos of both hinge angles, the three velocities, a constraint
+    force)."""
+    theta1, theta2 = torch.atan2(obs[:, 1], obs[:, 3]), torch.atan2(obs[:, 2], obs[:, 4])
+    x = torch.stack([obs[:, 0], theta1, theta2, obs[:, 5], obs[:, 6], obs[:, 7]], -1)
+    return -(x @ torch.tensor(DOUBLE_GAINS, dtype=obs.dtype, device=obs.device))[:, None]
+
+
+def stand(obs: Tensor, joints: int, kp: float, kd: float) -> Tensor:
+    """Hopper, Walker2d: hold every joint at its rest angle 0 by a soft PD law, ``[K, S] ->
+    [K, joints]`` (``obs``: the torso's height and pitch, the joint angles, then the
+    velocities, the joints' last). Nothing balances the torso but the stiffness of the
+    legs, so how far a start leans and how the noise falls decide whether it stays up."""
+    q, q_dot = obs[:, 2 : 2 + joints], obs[:, -joints:]
+    return -kp * q - kd * q_dot
+
+
 # ---------------------------------------------------------------------------------------
 # Criteria (numpy, ``obs [..., T+1, S]`` -> ``bool [...]``)
 
@@ -277,6 +314,45 @@ def upright_at_end(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
     return (obs[..., -10:, 0] >= np.cos(0.3)).all(-1)
 
 
+TIP_LIMIT = 1.0
+"""InvertedDoublePendulum-v5 ends an episode where its tip's height falls to 1 m or below
+(both poles 0.6 m: 1.2 m upright)."""
+
+
+def tip_down(obs: np.ndarray) -> np.ndarray:
+    """InvertedDoublePendulum: ``[...]`` True where a state ``obs [..., S]`` ends the
+    episode, its tip at `TIP_LIMIT` or below (the env's own rule)."""
+    c1, s1, c2, s2 = obs[..., 3], obs[..., 1], obs[..., 4], obs[..., 2]
+    return 0.6 * c1 + 0.6 * (c1 * c2 - s1 * s2) <= TIP_LIMIT
+
+
+def tip_up(obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """InvertedDoublePendulum: the tip stays above `TIP_LIMIT` at every step (a real
+    episode that ended is padded with its fallen state)."""
+    return ~tip_down(obs).any(-1)
+
+
+HEALTHY = {"Hopper-v5": ((0.7, math.inf), 0.2), "Walker2d-v5": ((0.8, 2.0), 1.0)}
+"""Gymnasium's own healthy ranges (their defaults, checked against the envs by the tests):
+the torso's height within ``(low, high)`` and its pitch within ``+-angle``; outside them the
+env ends the episode (Hopper also bounds every other state by 100, which its clipped
+velocities and its joints never reach upright)."""
+
+
+def unhealthy(obs: np.ndarray, env_id: str) -> np.ndarray:
+    """Hopper, Walker2d: ``[...]`` True where a state ``obs [..., S]`` ends the episode
+    (`HEALTHY`; ``obs[..., 0]`` the torso's height, ``obs[..., 1]`` its pitch)."""
+    (low, high), angle = HEALTHY[env_id]
+    z, pitch = obs[..., 0], obs[..., 1]
+    return ~((z > low) & (z < high) & (np.abs(pitch) < angle))
+
+
+def healthy(obs: np.ndarray, actions: np.ndarray, env_id: str) -> np.ndarray:
+    """Hopper, Walker2d: healthy at every step (a real episode that ended is padded with
+    its fallen state)."""
+    return ~unhealthy(obs, env_id).any(-1)
+
+
 # ---------------------------------------------------------------------------------------
 # Rows
 
@@ -303,6 +379,9 @@ class Row:
     """The wrapper adding the hidden per-episode factor, if any."""
     factor_range: tuple[float, float] = (0.0, 0.0)
     """The factor's U(low, high)."""
+    ends: Callable[[np.ndarray], np.ndarray] | None = None
+    """The env's own rule for ending an episode, ``obs [..., S] -> bool [...]``, where it
+    ends one before the horizon (`ended` holds a forecast there, as a real run is padded)."""
     env_kwargs: tuple[tuple[str, Any], ...] = ()
     """Documented Gymnasium arguments of the env, as ``(name, value)`` pairs, passed to
     ``gym.make``: they hold for the random-action data, the real runs and the forecasts'
@@ -340,6 +419,18 @@ UPRIGHT = cp.Criterion(
     "upright", upright_at_end, "the pendulum is within 0.3 rad of upright over the last 10 steps"
 )
 
+TIP_UP = cp.Criterion("up", tip_up, "the tip stays above 1 m (the env's own end) throughout")
+HOPPER_UP = cp.Criterion(
+    "healthy",
+    partial(healthy, env_id="Hopper-v5"),
+    "the hopper stays healthy (height > 0.7, |pitch| < 0.2: the env's own end) throughout",
+)
+WALKER_UP = cp.Criterion(
+    "healthy",
+    partial(healthy, env_id="Walker2d-v5"),
+    "the walker stays healthy (height in (0.8, 2), |pitch| < 1: the env's own end) throughout",
+)
+
 START_SPREAD = (("reset_noise_scale", 0.2),)
 """InvertedPendulum's starts: every joint position and velocity ~ U(-0.2, 0.2) (Gymnasium's
 ``reset_noise_scale``, 0.01 by default, where all starts are nearly one): the pole starts
@@ -350,6 +441,14 @@ The random-action data of those rows starts from the same distribution."""
 # (no model), so that between 20% and 80% of the episodes succeed and at least a quarter of
 # the starts are uncertain; the Rows table of every run shows both. A hidden factor's range
 # was picked so that success clearly depends on it (its "factor low / high" column).
+# The falling rows' sweep (2026-12-22, 40 starts x 10 re-runs each): idpend's LQR held every
+# start up at noise 0.1 and the default start spread (0.1); at 0.2 and 0.3 spread 65% succeed,
+# 62% uncertain (noise 0.3: 13%). Hopper's PD law at 0.2 spread: noise 0.4 42% (75%
+# uncertain), 0.6 26%; at 0.1 spread noise 0.4 62% but nearly every start alike (oracle 0.203,
+# base rate 0.234). hopper-noise: a hidden strength U(0.2, 1) barely mattered (55% / 68%
+# below / above its median); a hidden action noise U(0, 0.5) 81% / 49%, U(0, 0.8) 73% / 26%.
+# Walker2d stands on two feet through noise 0.5 at 0.3 spread (95%) and through a hidden
+# strength down to 0.1; at 0.4 spread noise 0.8 over 80 steps 74% succeed, 30% uncertain.
 ROWS: dict[str, Row] = {
     r.name: r
     for r in [
@@ -423,6 +522,54 @@ ROWS: dict[str, Row] = {
             horizon=60,
             hidden=HiddenStrength,
             factor_range=(0.1, 1.0),
+        ),
+        # robots that fall (issue 33): their episodes end where they fall, a few steps
+        # into random actions, and success is not falling, by the env's own rule
+        Row(
+            name="idpend",
+            env_id="InvertedDoublePendulum-v5",
+            controller="LQR about upright, noise std 0.2 (of +-1)",
+            law=double_balance,
+            noise=0.2,
+            success=TIP_UP,
+            horizon=60,
+            ends=tip_down,
+            env_kwargs=(("reset_noise_scale", 0.3),),
+        ),
+        Row(
+            name="hopper",
+            env_id="Hopper-v5",
+            controller="PD hold of the joints (kp 1, kd 0.1), noise std 0.4 (of +-1)",
+            law=partial(stand, joints=3, kp=1.0, kd=0.1),
+            noise=0.4,
+            success=HOPPER_UP,
+            horizon=60,
+            ends=partial(unhealthy, env_id="Hopper-v5"),
+            env_kwargs=(("reset_noise_scale", 0.2),),
+        ),
+        Row(
+            name="hopper-noise",
+            env_id="Hopper-v5",
+            controller="PD hold of the joints (kp 1, kd 0.1), noise std 0.1 (of +-1)",
+            law=partial(stand, joints=3, kp=1.0, kd=0.1),
+            noise=0.1,
+            success=HOPPER_UP,
+            horizon=60,
+            hidden=HiddenActionNoise,
+            factor_range=(0.0, 0.8),
+            ends=partial(unhealthy, env_id="Hopper-v5"),
+            env_kwargs=(("reset_noise_scale", 0.2),),
+        ),
+        Row(
+            name="walker",
+            env_id="Walker2d-v5",
+            controller="PD hold of the joints (kp 1, kd 0.1), noise std 0.8 (of +-1)",
+            law=partial(stand, joints=6, kp=1.0, kd=0.1),
+            noise=0.8,
+            success=WALKER_UP,
+            horizon=80,
+            ends=partial(unhealthy, env_id="Walker2d-v5"),
+            env_kwargs=(("reset_noise_scale", 0.4),),
         ),
     ]
 }
@@ -583,18 +730,120 @@ def factor_check(
     }
 
 
+@dataclass(frozen=True)
+class DataSpec:
+    """What the training data of every row is (``--data``): random actions, or the row's
+    agent in the loop with exploration noise and a share of random-action episodes."""
+
+    agent: bool = False
+    """Collect with the row's agent (its own action noise included) in the loop."""
+    noise: float = 0.0
+    """The exploration noise's std on the agent's actions, x half the action range."""
+    mix: float = 0.0
+    """The share of the episodes that take random actions instead."""
+
+    @classmethod
+    def parse(cls, text: str) -> DataSpec:
+        """``random``, or ``agent:NOISE`` / ``agent:NOISE:MIX`` (``agent:0.3:0.5``: the
+        agent with noise 0.3 in half the episodes, random actions in the other half)."""
+        parts = text.split(":")
+        try:
+            if parts == ["random"]:
+                return cls()
+            if parts[0] == "agent" and len(parts) in (2, 3):
+                values = [float(p) for p in parts[1:]] + [0.0]
+                spec = cls(True, values[0], values[1])
+                if spec.noise >= 0 and 0 <= spec.mix <= 1:
+                    return spec
+        except ValueError:
+            pass
+        raise SystemExit(f"--data must be random or agent:NOISE[:MIX], got {text!r}")
+
+    def text(self) -> str:
+        if not self.agent:
+            return "random actions"
+        mixed = f", {self.mix:.0%} of the episodes random actions" if self.mix else ""
+        return f"the row's agent with exploration noise {self.noise:g} (x half range){mixed}"
+
+    def collect(self, row: Row, sizes: Sizes) -> cp.Trajectories:
+        """The row's training data (seed 0)."""
+        if not self.agent:
+            return cp.collect(row.make_env, sizes.episodes, sizes.collect_horizon, seed=0)
+        return cp.collect(
+            row.make_env, sizes.episodes, sizes.collect_horizon, seed=0, policy=row.policy(),
+            noise=self.noise, mix=self.mix,
+        )  # fmt: skip
+
+
+MISS = 0.3
+"""A forecast misses where its probability is more than this from the re-runs' frequency
+(as `benchmarks/trust.py` counts a miss)."""
+
+
+def trust_check(
+    model: torch.nn.Module, fc: cp.Forecast, row: Row, f: np.ndarray, q: np.ndarray
+) -> dict[str, Any]:
+    """The trust warning on one model's forecasts: how many instances miss (``|f - q| >
+    MISS``, ``q [B]`` the re-runs' frequency), the AUROC of `competency.trust.trust`'s
+    score for picking them out (None where none or all miss), the share of instances the
+    low-trust warning flags, and how many of the flagged miss."""
+    from sklearn.metrics import roc_auc_score
+
+    dt = row.make_env().unwrapped.dt
+    miss = np.abs(f - q) > MISS
+    out: dict[str, Any] = {"misses": int(miss.sum())}
+    forecasts = {"": fc}
+    if row.ends is not None:
+        forecasts["_ended"] = held = ended(fc, row.ends)
+        # the row's criterion is its env's end, so holding the states changes no outcome
+        assert np.array_equal(cp.probability(held, row.success), f)
+    for suffix, each in forecasts.items():
+        t = trust(model, each, dt, row.success)
+        auroc = float(roc_auc_score(miss, t.score)) if 0 < miss.sum() < len(miss) else None
+        out.update(
+            {
+                f"trust_auroc{suffix}": auroc,
+                f"warned{suffix}": float(t.low.mean()),
+                f"warned_misses{suffix}": int((t.low & miss).sum()),
+                f"trust_score{suffix}": t.score,
+            }
+        )
+    return out
+
+
+def ended(fc: cp.Forecast, ends: Callable[[np.ndarray], np.ndarray]) -> cp.Forecast:
+    """``fc`` with each trajectory held from the first state at which the env's rule
+    ``ends`` would end the episode: that state repeated, zero actions, as `competency.rollout`
+    pads a real episode that ended (the forecast stops where the env would)."""
+    B, N, T1, S = fc.obs.shape
+    done = ends(fc.obs)  # [B, N, T+1]
+    first = np.where(done.any(-1), done.argmax(-1), T1)  # [B, N] the state it ends at
+    t = np.arange(T1)
+    last = np.minimum(first, T1 - 1)[..., None, None]  # [B, N, 1, 1]
+    held = np.take_along_axis(fc.obs, np.broadcast_to(last, (B, N, 1, S)), 2)  # [B, N, 1, S]
+    obs = np.where((t > first[..., None])[..., None], held, fc.obs)
+    actions = np.where((t[:-1] >= first[..., None])[..., None], 0.0, fc.actions)
+    return replace(fc, obs=obs.astype(fc.obs.dtype), actions=actions.astype(fc.actions.dtype))
+
+
 def run_row(
-    row: Row, sizes: Sizes, kinds: Sequence[str], seeds: Sequence[int], max_envs: int
+    row: Row,
+    sizes: Sizes,
+    kinds: Sequence[str],
+    seeds: Sequence[int],
+    max_envs: int,
+    spec: DataSpec = DataSpec(),
 ) -> dict[str, Any]:
     """Everything of one row: data, ground truth, and every model of every seed scored."""
     t_row = time.perf_counter()
     timing: dict[str, float] = {}
     t0 = time.perf_counter()
-    data = cp.collect(row.make_env, sizes.episodes, sizes.collect_horizon, seed=0)
+    data = spec.collect(row, sizes)
     timing["collect"] = time.perf_counter() - t0
     log(
-        f"[{row.name}] collected {sizes.episodes} x {sizes.collect_horizon} random steps "
-        f"(mean episode {data.lengths.mean():.0f} steps): {timing['collect']:.1f} s"
+        f"[{row.name}] collected {sizes.episodes} x {sizes.collect_horizon} steps of "
+        f"{spec.text()} (mean episode {data.lengths.mean():.0f} steps): "
+        f"{timing['collect']:.1f} s"
     )
     t0 = time.perf_counter()
     truth = ground_truth(row, sizes, max_envs)
@@ -623,6 +872,7 @@ def run_row(
             t_forecast = time.perf_counter() - t0
             probabilities[kind] = f
             s = scores(f, o, k, R)
+            s.update(trust_check(model, fc, row, f, k / R))
             s.update(
                 train_seconds=t_train,
                 forecast_seconds=t_forecast,
@@ -651,6 +901,8 @@ def run_row(
         "controller": row.controller,
         "criterion": row.success.description,
         "horizon": row.horizon,
+        "data": asdict(spec),
+        "mean_episode": float(data.lengths.mean()),
         **summary,
         "factor_check": truth.get("factor_check"),
         "instance_seeds": truth["seeds"],
@@ -770,8 +1022,9 @@ def markdown(result: dict[str, Any]) -> str:
         f"- date: {result['date']}",
         f"- machine: {m['cpu_count']} CPUs, {m['torch_threads']} torch threads, "
         f"{m['platform']}, torch {m['torch']}, competency {m['competency']}",
-        f"- data: {sz['episodes']} random-action episodes x {sz['collect_horizon']} steps per "
-        f"row (seed 0); models {', '.join(kinds)} with default configs, {sz['epochs']} epochs; "
+        f"- data: {sz['episodes']} episodes x {sz['collect_horizon']} steps per row of "
+        f"{DataSpec(**result.get('data', {})).text()} "
+        f"(seed 0); models {', '.join(kinds)} with default configs, {sz['epochs']} epochs; "
         f"training seeds {', '.join(map(str, result['seeds']))}",
         f"- evaluation: {sz['instances']} instances (reset seeds {INSTANCE_OFFSET}+i), "
         f"1 scored real run and R = {sz['reruns']} re-runs each, N = {sz['samples']} forecasts",
@@ -830,6 +1083,45 @@ def markdown(result: dict[str, Any]) -> str:
                     + [f"{s['train_seconds']:.0f}", f"{s['forecast_seconds']:.1f}"]
                 )
     lines += _table(header, body)
+    trusted = [
+        (r, run, kind, run["scores"][kind])
+        for r in result["rows"]
+        for run in r["runs"]
+        for kind in kinds
+        if "misses" in run["scores"].get(kind, {})
+    ]
+    if trusted:
+        lines += [
+            "",
+            "## Trust",
+            "",
+            f"Misses: instances whose forecast probability is more than {MISS} from the "
+            "re-runs' frequency; AUROC: of the trust score (`competency.trust.trust`) for "
+            "picking them out (- where none miss); warned: the share of instances the "
+            "low-trust warning flags, and how many of those miss. Held at the end: the same "
+            "forecasts held from the state at which the env would end the episode (`ended`), "
+            "as a real run is padded (the outcomes are the same; rows whose env ends none "
+            "show -).",
+            "",
+        ]
+        header = ["row", "seed", "model", "misses", "trust AUROC", "warned", "warned misses"]
+        header += ["held: AUROC", "held: warned", "held: warned misses"]
+
+        def cells(s: dict[str, Any], suffix: str) -> list[str]:
+            if f"warned{suffix}" not in s:
+                return ["-", "-", "-"]
+            auroc = s[f"trust_auroc{suffix}"]
+            return ["-" if auroc is None else f"{auroc:.3f}", f"{s[f'warned{suffix}']:.0%}"] + [
+                str(s[f"warned_misses{suffix}"])
+            ]
+
+        body = [
+            [r["name"], str(run["seed"]), kind, str(s["misses"])]
+            + cells(s, "")
+            + cells(s, "_ended")
+            for r, run, kind, s in trusted
+        ]
+        lines += _table(header, body)
     diffs = pairs(kinds)
     if diffs:
         lines += [
@@ -976,7 +1268,9 @@ def targets(rows: Sequence[dict[str, Any]], variants: Sequence[dict[str, Any]]) 
             f"Gap: the RVAE's Brier against the re-runs minus the best baseline's (the MLP, "
             f"the RNN; not an ensemble of RVAEs). Target without a hidden factor: gap <= "
             f"{TOLERANCE}; with one: gap < 0 and the paired interval of RVAE - MLP entirely "
-            "below 0.",
+            "below 0. Of base - oracle: (base rate - RVAE) / (base rate - oracle), the share "
+            f"of the constant forecast's excess over the oracle the RVAE removes (issue 33 "
+            f"asks >= {BASE_SHARE} on the falling rows).",
             "",
         ]
     body = []
@@ -987,7 +1281,7 @@ def targets(rows: Sequence[dict[str, Any]], variants: Sequence[dict[str, Any]]) 
             mlp = run["paired"].get("rvae-mlp")
             body.append(
                 [r["name"], str(run["seed"]), "yes" if hidden else "no", gap]
-                + [_interval(mlp) if mlp else "-", ok]
+                + [_interval(mlp) if mlp else "-", ok, base_share(r, run["scores"])]
             )
     for v in variants:
         hidden = v["name"] in HIDDEN_VARIANTS
@@ -995,9 +1289,28 @@ def targets(rows: Sequence[dict[str, Any]], variants: Sequence[dict[str, Any]]) 
         ok = oracle_verdict(v, ok)
         mlp = v["paired"].get("rvae-mlp")
         name = f"{v['name']} (N = {v['samples']})"
-        body.append([name, "0", "yes" if hidden else "no", gap, _interval(mlp) if mlp else "-", ok])
+        body.append(
+            [name, "0", "yes" if hidden else "no", gap, _interval(mlp) if mlp else "-", ok]
+            + [base_share(v, v["scores"])]
+        )
     header = ["row", "seed", "hidden factor", "gap", "RVAE - MLP [95%]", "target met"]
-    return lines + _table(header, body)
+    return lines + _table([*header, "of base - oracle"], body)
+
+
+BASE_SHARE = 0.5
+"""Issue 33's bar on the falling rows: the RVAE closes at least half the gap between the
+constant base-rate forecast and the oracle, (base - RVAE) / (base - oracle) >= 0.5."""
+
+
+def base_share(row: dict[str, Any], scores: dict[str, Any]) -> str:
+    """How much of the gap from the base rate's Brier to the oracle's the RVAE closes
+    (`BASE_SHARE`): 1 at the oracle, 0 no better than a constant, below 0 worse."""
+    if "rvae" not in scores or row["base_rate_brier"] - row["oracle"] <= 1e-9:
+        return "-"
+    share = (row["base_rate_brier"] - scores["rvae"]["brier_reruns"]) / (
+        row["base_rate_brier"] - row["oracle"]
+    )
+    return f"{share:.2f}"
 
 
 def merge(paths: Sequence[Path]) -> dict[str, Any]:
@@ -1016,6 +1329,8 @@ def merge(paths: Sequence[Path]) -> dict[str, Any]:
     for other in runs[1:]:
         if other["sizes"] != first["sizes"]:
             raise SystemExit("--merge needs runs at the same sizes")
+        if other.get("data", {}) != first.get("data", {}):
+            raise SystemExit("--merge needs runs on the same --data")
     rows: dict[str, dict[str, Any]] = {}
     for row in (row for r in runs for row in r["rows"]):
         same = rows.get(row["name"])
@@ -1093,6 +1408,12 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
         ("samples", "N, forecasts per instance"),
     ]:
         ap.add_argument(f"--{field}", type=int, help=f"{what} (default: from --size)")
+    ap.add_argument(
+        "--data",
+        default="random",
+        help="training data: random, or agent:NOISE[:MIX] (the row's agent with exploration "
+        "noise NOISE x half the action range, a share MIX of the episodes random actions)",
+    )
     ap.add_argument("--max-envs", type=int, default=MAX_ENVS, help="real env copies at once")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     ap.add_argument("--out", type=Path, default=Path("docs/results/models.md"))
@@ -1138,6 +1459,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         f: getattr(args, f) for f in Sizes.__dataclass_fields__ if getattr(args, f) is not None
     }
     sizes = replace(SIZES[args.size], **overrides)
+    spec = DataSpec.parse(args.data)
     if sizes.reruns < 2:
         raise SystemExit("--reruns must be at least 2 (the oracle needs two re-runs)")
     command = "python benchmarks/models.py" + "".join(
@@ -1155,6 +1477,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             "competency": cp.__version__,
         },
         "sizes": asdict(sizes),
+        "data": asdict(spec),
         "models": kinds,
         "seeds": seeds,
         "rows": [],
@@ -1182,7 +1505,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         result["command"] += f" ; {command}"
     else:
         for name in rows:
-            result["rows"].append(run_row(ROWS[name], sizes, kinds, seeds, args.max_envs))
+            row = run_row(ROWS[name], sizes, kinds, seeds, args.max_envs, spec)
+            result["rows"].append(row)
     if quick is not None:
         result["quick"] = {**quick, "command": command}
     if not args.merge:

@@ -141,7 +141,7 @@ def test_the_healthy_ranges_are_the_envs_own(suite, env_id):
     assert tuple(env._healthy_angle_range) == (-angle, angle)
 
 
-@pytest.mark.parametrize("name", ["idpend", "hopper"])
+@pytest.mark.parametrize("name", ["idpend", "hopper", "hopper-noise", "walker"])
 def test_a_falling_rows_criterion_is_its_envs_own_end(suite, name):
     """A real run succeeds exactly where the env did not end its episode early."""
     row = suite.ROWS[name]
@@ -174,10 +174,12 @@ def test_a_loss_ignores_what_lies_past_an_episodes_end(short_episodes, kind, tra
     obs, actions = data.obs.copy(), data.actions.copy()
     past_obs = np.arange(T + 1)[None, :] > data.lengths[:, None]  # [E, T+1]
     past_act = np.arange(T)[None, :] >= data.lengths[:, None]  # [E, T]
-    obs[past_obs] = rng.normal(0, 3, obs[past_obs].shape)
+    obs[past_obs] = rng.normal(0, 1e6, obs[past_obs].shape)  # far off every real state
     actions[past_act] = rng.uniform(-3, 3, actions[past_act].shape)
     other = batch._replace(obs=torch.as_tensor(obs), actions=torch.as_tensor(actions))
-    losses = [model.loss(b, 1.0, torch.Generator().manual_seed(0))[0].item() for b in (batch, other)]
+    losses = [
+        model.loss(b, 1.0, torch.Generator().manual_seed(0))[0].item() for b in [batch, other]
+    ]
     assert losses[0] == pytest.approx(losses[1], rel=1e-5, abs=1e-6)
 
 

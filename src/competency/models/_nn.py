@@ -86,6 +86,17 @@ def gaussian_kl(mu: Tensor, log_std: Tensor, prior: tuple[Tensor, Tensor] | None
     return 0.5 * (log_ratio.exp() + shift - 1 - log_ratio).sum(-1)
 
 
+def real_only(x: Tensor, mask: Tensor) -> Tensor:
+    """``x [Bt, T, D]`` with the steps past an episode's end (``mask [Bt, T]`` 0) set to 0.
+
+    A padded step's input is the state the episode ended in (a fallen robot), which no
+    real step's input is: where a dim is constant over the real inputs (its std floored),
+    it normalises to ~1e7 and overflows the networks to inf, and ``inf x 0`` in the masked
+    mean is NaN. Zeroed, the padding is finite and the masked loss does not depend on it;
+    on episodes that all run to the horizon this is ``x`` itself."""
+    return torch.where(mask[..., None] > 0, x, 0.0)
+
+
 def masked_mean(x: Tensor, mask: Tensor) -> Tensor:
     """Mean of ``x [Bt, T]`` over the real steps of ``mask [Bt, T]``."""
     return (x * mask).sum() / mask.sum().clamp_min(1.0)

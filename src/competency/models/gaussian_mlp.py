@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from competency.models._nn import gaussian_head, gaussian_nll, masked_mean, mlp
+from competency.models._nn import gaussian_head, gaussian_nll, masked_mean, mlp, real_only
 from competency.models.base import Batch, ModelInfo, WorldModel
 
 
@@ -51,7 +51,10 @@ class ProbabilisticMLP(WorldModel):
     def loss(
         self, batch: Batch, anneal: float = 1.0, generator: torch.Generator | None = None
     ) -> tuple[Tensor, dict[str, float]]:
-        s, s_next = batch.obs[:, :-1], batch.obs[:, 1:]
-        mean, std = gaussian_head(self.net(self.norm.inputs(s, batch.actions)), self.config.min_std)
-        nll = masked_mean(gaussian_nll(self.norm.delta(s, s_next), mean, std), batch.mask)
+        s, s_next, mask = batch.obs[:, :-1], batch.obs[:, 1:], batch.mask
+        x = real_only(self.norm.inputs(s, batch.actions), mask)
+        mean, std = gaussian_head(self.net(x), self.config.min_std)
+        nll = masked_mean(
+            gaussian_nll(real_only(self.norm.delta(s, s_next), mask), mean, std), mask
+        )
         return nll, {"nll": nll.item()}

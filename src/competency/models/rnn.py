@@ -13,7 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from competency import native
-from competency.models._nn import gru_step, masked_mean, mlp
+from competency.models._nn import gru_step, masked_mean, mlp, real_only
 from competency.models.base import Batch, ModelInfo, RecurrentState, WorldModel
 
 
@@ -64,8 +64,8 @@ class DeterministicRNN(WorldModel):
         self, batch: Batch, anneal: float = 1.0, generator: torch.Generator | None = None
     ) -> tuple[Tensor, dict[str, float]]:
         s, s_next = batch.obs[:, :-1], batch.obs[:, 1:]
-        h, _ = self.gru(self.norm.inputs(s, batch.actions))
-        err = self.out(h) - self.norm.delta(s, s_next)
+        h, _ = self.gru(real_only(self.norm.inputs(s, batch.actions), batch.mask))
+        err = self.out(h) - real_only(self.norm.delta(s, s_next), batch.mask)
         if self.config.l1:
             mae = masked_mean(err.abs().sum(-1), batch.mask)
             return mae, {"mae": mae.item()}

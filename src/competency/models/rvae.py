@@ -107,6 +107,7 @@ from competency.models._nn import (
     gaussian_nll,
     masked_mean,
     mlp,
+    real_only,
     reparameterise,
 )
 from competency.models.base import Batch, ModelInfo, WorldModel, stood_still
@@ -235,6 +236,19 @@ def draw_stays(p: Tensor, generator: torch.Generator | None) -> Tensor:
     return torch.rand((*p.shape[:-1], 1), generator=generator, device=p.device) < p
 
 
+def _empty_is_prior(posterior: tuple[Tensor, Tensor], n: Tensor) -> tuple[Tensor, Tensor]:
+    """``q(c | part)`` (mean, log std ``[Bt, C]`` each) with the rows of a part of ``n [Bt]``
+    = 0 real steps made N(0, I): a one-step episode (a pole that fell at once) has no odd
+    steps, and the GRU's state at its first odd step read only padding, the fallen state
+    held with a zero action. An episode that runs to the horizon has no empty part, so its
+    posterior is what it always was."""
+    empty = (n == 0)[:, None]
+    if not bool(empty.any()):
+        return posterior
+    mu, log_std = posterior
+    return torch.where(empty, 0.0, mu), torch.where(empty, 0.0, log_std)
+
+
 class LatentState(NamedTuple):
     """A forecast's state: the episode latent ``c [K, C]`` and the current state ``s [K, S]``."""
 
@@ -314,8 +328,8 @@ class RecurrentVAE(WorldModel):
             part = Batch(*(x[i : i + PRIOR_ROWS] for x in batch))
             x, xd, steps = self._inputs(part)
             first, second = self._episode_posteriors(self._features(x, xd)[0], steps)
-            real = steps > 0
-            rows += [torch.stack(first, 1)[real], torch.stack(second, 1)[real]]
+            # an episode of one step has no second part (`_empty_is_prior`)
+            rows += [torch.stack(first, 1)[steps > 0], torch.stack(second, 1)[steps > 1]]
         bank = torch.cat(rows)  # [2 E, 2, C]
         if len(bank):
             idx = torch.linspace(0, len(bank) - 1, PRIOR_ROWS, device=bank.device)
@@ -367,8 +381,9 @@ class RecurrentVAE(WorldModel):
         """Normalised inputs ``x [Bt, T, S+A]``, inputs and changes ``xd [Bt, T, 2S+A]``, and
         real steps per episode ``[Bt]``."""
         s, s_next = batch.obs[:, :-1], batch.obs[:, 1:]  # [Bt, T, S]
-        x = self.norm.inputs(s, batch.actions)
-        return x, torch.cat([x, self.norm.delta(s, s_next)], -1), batch.mask.sum(1)
+        x = real_only(self.norm.inputs(s, batch.actions), batch.mask)
+        d = real_only(self.norm.delta(s, s_next), batch.mask)
+        return x, torch.cat([x, d], -1), batch.mask.sum(1)
 
     def _nll(
         self, d: Tensor, mean: Tensor, std: Tensor, mask: Tensor, moved: Tensor | None = None
@@ -425,14 +440,14 @@ class RecurrentVAE(WorldModel):
             if T > 1:
                 h, _ = self.encoder(xd[:, 1::2])
             second = self.episode_posterior(h[rows, (n_odd - 1).clamp_min(0)]).chunk(2, -1)
-            return first, second
+            return first, _empty_is_prior(second, n_odd)
         half = (steps.long() // 2).clamp_min(1)  # [Bt] steps in the first half
         h, _ = self.encoder(xd)  # at step half - 1 it has read the first half only
         first = self.episode_posterior(h[rows, half - 1]).chunk(2, -1)
         idx = (half[:, None] + torch.arange(T, device=xd.device)).clamp(max=T - 1)
         h, _ = self.encoder(xd.gather(1, idx[..., None].expand(-1, -1, D)))  # second half
         second = self.episode_posterior(h[rows, (steps.long() - half - 1).clamp_min(0)])
-        return first, second.chunk(2, -1)
+        return first, _empty_is_prior(second.chunk(2, -1), steps.long() - half)
 
     def _in_first(self, steps: Tensor, T: int) -> Tensor:
         """``[Bt, T, 1]``: True where step t belongs to the first part of `_episode_posteriors`."""
