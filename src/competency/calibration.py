@@ -21,9 +21,9 @@ the starts they are used for (a run's start is drawn, the agent runs, the outcom
   Weissman's bounds for their own sampling. `runs_needed` says how many held-out runs make
   the bound at most epsilon.
 - `SuccessRate`: the agent's success rate over the start distribution by prediction-powered
-  inference (Angelopoulos et al., Science 2023; PPI++'s power tuning, `ppi_py`): forecasts
-  at many unlabelled starts plus the real outcomes give an interval valid whatever the
-  model's bias (asymptotically: a CLT interval, here with Student's quantile), printed
+  inference (Angelopoulos et al., Science 2023, computed with `ppi_py`): forecasts at many
+  unlabelled starts plus the real outcomes give an interval valid whatever the model's bias
+  (asymptotically: a CLT interval, here with Student's quantile), printed
   beside the exact Clopper-Pearson interval of the real runs alone and the number of real
   runs the forecasts are worth.
 
@@ -400,13 +400,12 @@ def success_rate(
         raise InputError("the success rate needs forecasts at 2 unlabelled starts at least")
     if not 0 < confidence < 1:
         raise InputError(f"the confidence must be in (0, 1), got {confidence}")
-    n, M = len(o), len(p_starts)
-    # PPI++'s power tuning for a mean: lambda = Cov(Y, f) / ((1 + n / M) Var(f)), in [0, 1]
-    var_f = np.var(np.concatenate([p_real, p_starts]), ddof=1)
-    cov = np.cov(o, p_real)[0, 1] if p_real.std() > 0 and o.std() > 0 else 0.0
-    lam = float(np.clip(cov / ((1 + n / M) * var_f), 0, 1)) if var_f > 0 else 0.0
-    # the interval is a CLT one; Student's quantile at n - 1 dof in place of the normal's
-    # brings its coverage at K = 50 from 0.92-0.93 to 0.94-0.95 (docs/results/calibration.md)
+    n = len(o)
+    # Plain PPI (lambda = 1), not PPI++'s power tuning: the tuned lambda is fitted on the same
+    # runs, and its interval covered 0.936-0.94 at K = 50 on the Pusher over 2000 repeats,
+    # plain PPI's 0.96-0.97 at a 5% wider interval. The interval is a CLT one: Student's
+    # quantile at n - 1 dof in place of the normal's (docs/results/calibration.md).
+    lam = 1.0
     alpha = 2 * float(norm.sf(student_t.ppf(0.5 + confidence / 2, n - 1)))
     low, high = ppi_mean_ci(o, p_real, p_starts, alpha=alpha, lam=lam)
     estimate = ppi_mean_pointestimate(o, p_real, p_starts, lam=lam)
