@@ -33,6 +33,7 @@ the certificate, and counted: the calibration does not cover them.
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from dataclasses import asdict, dataclass, field
@@ -44,7 +45,7 @@ from scipy.special import expit
 from scipy.stats import beta, binomtest, chi2, norm
 from scipy.stats import t as student_t
 
-from competency._io import atomic_write
+from competency._io import atomic_write, first_line, read_bytes
 from competency.data import load_trajectories
 from competency.data.minari import is_minari, load_data
 from competency.envs import env_config
@@ -682,17 +683,15 @@ def load_runs(path: str | Path, task: Task, env_id: str) -> RealRuns:
     """
     if is_minari(path):
         return runs_of(task, load_data(path, env_id, task.horizon), str(path))
-    path = Path(path)
+    raw = read_bytes(path, "runs file")
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
             names = set(z.files)
             plain = {k: z[k] for k in names if k in ("s0", "outcomes") or k.startswith("param_")}
-    except FileNotFoundError:
-        raise FileFormatError(f"{path} does not exist") from None
-    except OSError as e:
-        raise FileFormatError(f"cannot read {path}: {e.strerror or e}") from None
-    except Exception as e:  # a damaged zip raises many types
-        raise FileFormatError(f"{path} is not an .npz file of runs, or is damaged ({e})") from None
+    except Exception as e:  # numpy, zipfile and zlib raise many types for a damaged file
+        raise FileFormatError(
+            f"{path} is not an .npz file of runs, or is damaged ({first_line(e)})"
+        ) from None
     if "outcomes" not in names:
         return runs_of(task, load_trajectories(path, env_id=env_id), str(path))
     s0 = np.asarray(plain.get("s0", np.zeros((0, 0))), dtype=np.float64)
