@@ -66,9 +66,11 @@ PRIOR_STD = 0.2
 real runs move the map little, a few hundred that contradict the model move it where they
 say."""
 
-TEST_LEVEL = 0.01
+TEST_LEVEL = 0.002
 """The map is used only where the likelihood-ratio test of "the model is calibrated" (slope
-1, intercept 0) rejects at this level; elsewhere the model's probability stands."""
+1, intercept 0) rejects at this level; elsewhere the model's probability stands. Each false
+alarm costs a calibrated model a little: at 0.01 the map was measurably worse, by 1e-4 of
+Brier, on two calibrated rows at K = 300 (docs/results/calibration.md)."""
 
 BINS = 10
 """Equal-width bins of the certificate's calibration error."""
