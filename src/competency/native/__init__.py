@@ -25,6 +25,7 @@ import os
 import platform
 import shutil
 import sys
+import time
 import warnings
 from pathlib import Path
 from types import ModuleType
@@ -64,6 +65,10 @@ def _ninja_on_path() -> None:
         os.environ["PATH"] = os.pathsep.join([ninja.BIN_DIR, os.environ.get("PATH", "")])
 
 
+STALE_LOCK_S = 900
+"""A build lock older than this (s) was left by a killed build, not held by a running one."""
+
+
 @functools.cache
 def kernels() -> ModuleType | None:
     """The compiled kernels, built on first call (about 30 s here) and cached on disk; None
@@ -80,6 +85,10 @@ def kernels() -> ModuleType | None:
         _ninja_on_path()
         root = Path(os.environ.get("TORCH_EXTENSIONS_DIR") or get_default_build_root())
         build = root / "competency" / name
+        lock = build / "lock"  # torch's build baton: a build killed midway leaves it behind,
+        # and every later load would wait on it forever; a real build takes 30 s to minutes
+        if lock.exists() and time.time() - lock.stat().st_mtime > STALE_LOCK_S:
+            lock.unlink(missing_ok=True)
         if not any(build.glob(f"{name}.*")):  # not yet built here
             print(
                 "competency: building the native planner kernel (once per machine)",
