@@ -64,6 +64,7 @@ nav:
       - A GPU: how-to/gpu.md
       - Validation: how-to/validation.md
       - Check your model, policy or task: how-to/conformance.md
+      - Calibrate on your real runs: how-to/calibration.md
   - Reference:
       - Python API: reference/api.md
       - Command line: reference/cli.md
@@ -73,6 +74,7 @@ nav:
       - Ensembles and trust: results/ensembles-trust.md
       - The Pusher's forecasts: results/pusher.md
       - Speed and scale: results/speed.md
+      - Calibration on real runs: results/calibration.md
       - The model suite: results/models.md
       - Hidden factors: results/hidden-factor.md
       - Ensembles on the suite: results/models-ensemble.md
