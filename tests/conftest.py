@@ -90,6 +90,20 @@ class TrueCartPole(WorldModel):
         return s, s
 
 
+def cli_run(capsys, monkeypatch, *args) -> tuple[int, str, str]:
+    """``competency ARGS`` in this process: exit code, stdout, stderr."""
+    from competency import cli
+
+    monkeypatch.setattr(sys, "argv", ["competency", *map(str, args)])
+    code = 0
+    try:
+        cli.main()
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else int(e.code is not None)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
 def train_killed_after(monkeypatch, n_saves: int, run) -> None:
     """Call ``run()`` (a training with a state file) and kill it, as a KeyboardInterrupt,
     right after its ``n_saves``-th write of the training state; writes work again after."""

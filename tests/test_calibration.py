@@ -2,7 +2,6 @@
 prediction-powered success rate, and `competency calibrate` from the command line."""
 
 import json
-import sys
 
 import numpy as np
 import pytest
@@ -10,8 +9,8 @@ from scipy.stats import binomtest
 
 import competency as cp
 from competency import calibration as cal
-from competency import cli
 from competency.errors import FileFormatError, InputError
+from conftest import cli_run
 
 
 def draw(rng, p):
@@ -131,17 +130,6 @@ def test_a_calibration_file_round_trips_and_refuses_another_checkpoint(tmp_path)
 # The command line, on a tiny model that the trust check covers on most LQR runs
 
 
-def run(capsys, monkeypatch, *args) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["competency", *map(str, args)])
-    code = 0
-    try:
-        cli.main()
-    except SystemExit as e:
-        code = e.code if isinstance(e.code, int) else int(e.code is not None)
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     """An MLP of cartpole-stochastic good enough that the trust check covers most starts."""
@@ -158,7 +146,7 @@ TINY = ["--agent", "lqr", "--preset", "tiny", "--samples", "10", "--starts", "50
 
 def test_calibrate_then_assess_states_the_calibrated_probability(checkpoint, capsys, monkeypatch):
     runs, plot = checkpoint.with_name("runs.npz"), checkpoint.with_name("rel.png")
-    code, out, err = run(capsys, monkeypatch, "calibrate", checkpoint, "--real", 60,
+    code, out, err = cli_run(capsys, monkeypatch, "calibrate", checkpoint, "--real", 60,
                          "--save-runs", runs, "--plot", plot, *TINY)  # fmt: skip
     assert code == 0, err
     assert "certificate on" in out and "prediction-powered from 60 real runs" in out
@@ -167,15 +155,17 @@ def test_calibrate_then_assess_states_the_calibrated_probability(checkpoint, cap
     assert plot.stat().st_size > 10_000
     # the same runs from the file they were kept in give the same calibration
     again = checkpoint.with_name("again.json")
-    code, _, err = run(capsys, monkeypatch, "calibrate", checkpoint, "--runs", runs,
+    code, _, err = cli_run(capsys, monkeypatch, "calibrate", checkpoint, "--runs", runs,
                        "--out", again, *TINY)  # fmt: skip
     assert code == 0, err
     assert json.loads(again.read_text()) == made
-    code, out, err = run(capsys, monkeypatch, "assess", checkpoint, "--instance", 3,
+    code, out, err = cli_run(capsys, monkeypatch, "assess", checkpoint, "--instance", 3,
                          "--agent", "lqr", "--preset", "tiny", "--samples", 20)  # fmt: skip
     assert code == 0, err
     assert "on 60 real runs" in out and ("calibrated: " in out or "does not cover" in out)
-    code, out, err = run(capsys, monkeypatch, "calibrate", checkpoint, "--plan", "--epsilon", 0.1)
+    code, out, err = cli_run(
+        capsys, monkeypatch, "calibrate", checkpoint, "--plan", "--epsilon", 0.1
+    )
     assert code == 0 and "held-out real runs bound the ECE at 10 bins by 0.1" in out
 
 
@@ -202,13 +192,13 @@ def test_calibrate_bad_input_is_one_line(checkpoint, capsys, monkeypatch, tmp_pa
         (["--real", 10, "--confidence", 1.5], "--confidence"),
     ]
     for extra, message in cases:
-        code, _, err = run(capsys, monkeypatch, "calibrate", checkpoint, *TINY, *extra)
+        code, _, err = cli_run(capsys, monkeypatch, "calibrate", checkpoint, *TINY, *extra)
         lines = err.strip().splitlines()
         assert code == 1 and len(lines) == 1 and lines[0].startswith("error: "), (extra, err)
         assert message in lines[0], (extra, lines[0])
     sidecar = cal.sidecar(checkpoint)
     sidecar.write_text("{}")  # an existing file is never overwritten by surprise
-    code, _, err = run(capsys, monkeypatch, "calibrate", checkpoint, "--real", 40, *TINY)
+    code, _, err = cli_run(capsys, monkeypatch, "calibrate", checkpoint, "--real", 40, *TINY)
     assert code == 1 and "--replace" in err and sidecar.read_text() == "{}"
 
 
@@ -233,7 +223,7 @@ def test_calibrate_reads_the_agents_logged_runs_from_a_minari_dataset(
     with pytest.warns(UserWarning):  # Minari's advice to name an author, an email, ...
         env.create_dataset(dataset_id="cartpole/lqr-v0", algorithm_name="lqr")
     out_file, logged = tmp_path / "m.json", "minari:cartpole/lqr-v0"
-    code, out, err = run(capsys, monkeypatch, "calibrate", checkpoint, "--runs", logged,
+    code, out, err = cli_run(capsys, monkeypatch, "calibrate", checkpoint, "--runs", logged,
                          "--out", out_file, "--bins", 5, *TINY)  # fmt: skip
     assert code == 0, err
     assert "30 real runs" in out and json.loads(out_file.read_text())["n_real"] == 30

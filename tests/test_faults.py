@@ -29,26 +29,15 @@ import torch
 from safetensors.torch import save_file
 
 import competency as cp
-from competency import cli, experiment
+from competency import experiment
 from competency.presets import get_preset
 from competency.stages import Stages, source_hash
+from conftest import cli_run
 
 VARIANT = "cartpole-stochastic"
 SIZES = ["--preset", "tiny", "--instances", "4", "--samples", "2", "--real", "2"]
 EVALUATE = ["evaluate", "--variant", VARIANT, *SIZES]
 """`evaluate --stages S` makes the store `reproduce --out S` makes, without the report."""
-
-
-def cli_run(capsys, monkeypatch, *args) -> tuple[int, str, str]:
-    """``competency ARGS`` in this process: exit code, stdout, stderr."""
-    monkeypatch.setattr(sys, "argv", ["competency", *map(str, args)])
-    code = 0
-    try:
-        cli.main()
-    except SystemExit as e:
-        code = e.code if isinstance(e.code, int) else int(e.code is not None)
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def one_line(err: str, *parts: str) -> str:
