@@ -46,7 +46,7 @@ def _say(text: str) -> None:
     console.print(text, highlight=False, soft_wrap=True)
 
 
-@app.command()
+@app.command("collect", short_help="Collect episodes: random actions, or an agent with noise.")
 def collect(
     variant: opt.Variant = "cartpole-stochastic",
     task: opt.TaskRef = None,
@@ -108,7 +108,7 @@ def collect(
     )
 
 
-@app.command("train")
+@app.command("train", short_help="Train a world model (or an ensemble) on a data file.")
 def train_cmd(
     data: Annotated[
         Path, typer.Argument(help="Data file from `competency collect`, or minari:<dataset id>.")
@@ -164,7 +164,7 @@ def train_cmd(
     )
 
 
-@app.command()
+@app.command("assess", short_help="Competency statements for one starting state.")
 def assess(
     model: Annotated[Path, typer.Argument(help="Checkpoint from `competency train`.")],
     state: Annotated[str | None, typer.Option(help="Starting state, comma separated.")] = None,
@@ -217,11 +217,13 @@ def _calibration_of(model: Path, task: str, agent: str) -> calibration.Calibrati
     return None
 
 
-app.command("calibrate")(calibrate_cmd)
-app.command("map")(map_cmd)
+app.command("calibrate", short_help="Calibrate a model on real runs: certificate, success rate.")(
+    calibrate_cmd
+)
+app.command("map", short_help="Where the agent succeeds: a map over two state dimensions.")(map_cmd)
 
 
-@app.command()
+@app.command("evaluate", short_help="The Brier table of the three world models on one task.")
 def evaluate(
     variant: opt.Variant = "cartpole-stochastic",
     task: opt.TaskRef = None,
@@ -271,7 +273,7 @@ def evaluate(
         _say(f"report -> {report.write_report(ev, out, header, lines)}")
 
 
-@app.command()
+@app.command("histogram", short_help="Every outcome of one start: real runs beside forecasts.")
 def histogram(
     variant: opt.Variant = "pusher-stochastic",
     task: opt.TaskRef = None,
@@ -305,7 +307,7 @@ def histogram(
     _say(f"outcomes of {state_text(s0[0], params)} in {time.perf_counter() - t0:.0f} s -> {path}")
 
 
-@app.command("reproduce")
+@app.command("reproduce", short_help="The paper's five variants: tables, figures, an HTML report.")
 def reproduce_cmd(
     preset: opt.PresetOpt = "quick",
     out: Annotated[Path, typer.Option(help="Folder of stages and report.")] = Path("reproduce"),
@@ -347,7 +349,7 @@ def reproduce_cmd(
     _say(f"report -> {path} and {path.with_suffix('.html')}")
 
 
-@app.command("validate")
+@app.command("validate", short_help="Open-loop errors, coverage and MMD on held-out data.")
 def validate_cmd(
     model: Annotated[Path, typer.Argument(help="Checkpoint from `competency train`.")],
     data: Annotated[Path, typer.Option(help="Held-out random-action data (`collect`).")],
@@ -368,7 +370,7 @@ def validate_cmd(
     _say(f"plot -> {validation.validation_figure(runs, out)}")
 
 
-@app.command()
+@app.command("demo", short_help="What `make demo` runs: the three models on cartpole-stochastic.")
 def demo(
     out: Annotated[Path, typer.Option(help="Report folder.")] = Path("demo-report"),
     preset: opt.PresetOpt = "demo",
