@@ -202,7 +202,7 @@ def competency_map(
     names = (dim_name(task, x_dim), dim_name(task, y_dim))
     rules = _rules(np.stack([gx.ravel(), gy.ravel()], 1), p, names, depth, done)
     return CompetencyMap(
-        task=task.name, agent=agent, model=getattr(model, "name", type(model).__name__),
+        task=task.name, agent=agent, model=model.name,
         x_name=names[0], y_name=names[1], x=xv, y=yv, probability=p.reshape(grid, grid),
         flagged=low.reshape(grid, grid), n_samples=n_samples, checks=tuple(done),
         rules=rules, seconds=time.perf_counter() - t0,
