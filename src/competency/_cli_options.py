@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.console import Console
 
 from competency.presets import PRESETS
 from competency.tasks import TASKS
@@ -52,3 +53,10 @@ Standards = Annotated[
         "--standard", help='Self-confidence against a standard, e.g. "time_to_target<=8".'
     ),
 ]
+
+console = Console()
+
+
+def say(text: str) -> None:
+    """Print one line of a command's output: no highlighting, long lines not wrapped."""
+    console.print(text, highlight=False, soft_wrap=True)

@@ -38,12 +38,8 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     help="Competency assessment of autonomous agents with probabilistic world models.",
 )
-console = Console()
+console, _say = opt.console, opt.say
 err = Console(stderr=True)
-
-
-def _say(text: str) -> None:
-    console.print(text, highlight=False, soft_wrap=True)
 
 
 @app.command("collect", short_help="Collect episodes: random actions, or an agent with noise.")

@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 
 from competency import _cli_options as opt
 from competency import calibration, inputs
@@ -24,11 +23,7 @@ from competency.rollout import rollout
 from competency.seeds import calibration_seeds
 from competency.stages import store
 
-console = Console()
-
-
-def _say(text: str) -> None:
-    console.print(text, highlight=False, soft_wrap=True)
+_say = opt.say
 
 
 def checkpoint_sha256(path: Path) -> str:

@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 
 from competency import _cli_options as opt
 from competency import inputs
@@ -21,11 +20,7 @@ from competency.report.maps import map_figure
 from competency.stages import store
 from competency.tasks import Task
 
-console = Console()
-
-
-def _say(text: str) -> None:
-    console.print(text, highlight=False, soft_wrap=True)
+_say = opt.say
 
 
 def _dim(task: Task, dims: int, text: str, option: str) -> int:
