@@ -1,30 +1,27 @@
 """``competency map``: where in the start space the agent is competent. A thin wrapper over
-`competency.maps`; `competency.cli` registers it."""
+`competency.maps`."""
 
 from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from competency import _cli_options as opt
-from competency import inputs
+from competency.cli import options as opt
 from competency.errors import InputError
-from competency.experiment import Given, prepare
-from competency.maps import competency_map, dim_name
-from competency.models import load_model
-from competency.presets import get_preset
-from competency.report.maps import map_figure
-from competency.stages import store
-from competency.tasks import Task
+
+if TYPE_CHECKING:
+    from competency.tasks import Task
 
 _say = opt.say
 
 
 def _dim(task: Task, dims: int, text: str, option: str) -> int:
     """A state dimension by index or by (a unique part of) its name."""
+    from competency.maps import dim_name
+
     if text.lstrip("-").isdigit():
         return int(text)
     found = [d for d in range(dims) if text.lower() in dim_name(task, d).lower()]
@@ -72,6 +69,16 @@ def map_cmd(
 ) -> None:
     """Where the agent is competent: a heat map of the forecast P(success) over two state
     dimensions, low-trust cells marked, real-run checks, and rules read from a tree."""
+    opt.check(preset=preset, variant=variant if variant and not task else None, seed=seed)
+    x_span, y_span = _range(x_range, "--x-range"), _range(y_range, "--y-range")
+    from competency import inputs
+    from competency.experiment import Given, prepare
+    from competency.maps import competency_map
+    from competency.models import load_model
+    from competency.presets import get_preset
+    from competency.report.maps import map_figure
+    from competency.stages import store
+
     inputs.seed_everything(seed)
     dev, p = inputs.device(device), get_preset(preset)
     m = load_model(model, device=dev)
@@ -83,7 +90,7 @@ def map_cmd(
         setup = prepare(the_task, p, cache, seed, dev, given=Given(agent, [], planner))
     cmap = competency_map(
         m, the_task, setup.policy, xd, yd, agent=setup.agent, grid=grid,
-        x_range=_range(x_range, "--x-range"), y_range=_range(y_range, "--y-range"), state=s0,
+        x_range=x_span, y_range=y_span, state=s0,
         n_samples=samples, checks=checks, n_real=real, depth=depth, seed=seed, device=str(dev),
     )  # fmt: skip
     _say(

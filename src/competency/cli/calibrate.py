@@ -1,27 +1,22 @@
 """``competency calibrate``: a checkpoint's forecasts calibrated on real runs of the agent, its
-certificate, the success rate by prediction-powered inference, and the sample-size plan.
-A thin wrapper over `competency.calibration`; `competency.cli` registers it."""
+certificate, the success rate by prediction-powered inference, and the sample-size plan;
+and a checkpoint's calibration where `assess` and `evaluate` look for it. A thin wrapper
+over `competency.calibration`."""
 
 from __future__ import annotations
 
 import hashlib
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from competency import _cli_options as opt
-from competency import calibration, inputs
-from competency.data import save_trajectories
+from competency.cli import options as opt
 from competency.errors import InputError
-from competency.experiment import Given, prepare
-from competency.models import load_model
-from competency.presets import get_preset
-from competency.report.calibration import reliability_figure
-from competency.rollout import rollout
-from competency.seeds import calibration_seeds
-from competency.stages import store
+
+if TYPE_CHECKING:
+    from competency.calibration import Calibration
 
 _say = opt.say
 
@@ -31,7 +26,24 @@ def checkpoint_sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def calibration_of(model: Path, task: str, agent: str) -> Calibration | None:
+    """The checkpoint's calibration (`competency calibrate`) where it has one for this task
+    and agent; a note where it has one for another."""
+    from competency import calibration
+
+    path = calibration.sidecar(model)
+    if not path.exists():
+        return None
+    cal = calibration.load_calibration(path, checkpoint_sha256(model))
+    if cal.applies_to(task, agent):
+        return cal
+    _say(f"(not using {path}: it calibrates agent {cal.agent} on {cal.task})")
+    return None
+
+
 def _plan(model: Path | None, epsilon: float, bins: int, confidence: float) -> None:
+    from competency import calibration
+
     p_starts, where = None, "forecasts spread evenly over [0, 1]"
     if model is not None:
         path = model if model.name.endswith(".json") else calibration.sidecar(model)
@@ -65,7 +77,7 @@ def calibrate_cmd(
     starts: Annotated[int, typer.Option(help="Unlabelled starts forecast (M).")] = 1000,
     samples: Annotated[int, typer.Option(help="Forecasts per start (N).")] = 100,
     holdout: Annotated[float, typer.Option(help="Share of the runs held out to certify.")] = 0.5,
-    bins: Annotated[int, typer.Option(help="Bins of the certificate's ECE.")] = calibration.BINS,
+    bins: Annotated[int, typer.Option(help="Bins of the certificate's ECE.")] = opt.BINS,
     confidence: Annotated[float, typer.Option(help="Confidence of every bound.")] = 0.95,
     epsilon: Annotated[
         float, typer.Option(help="The ECE bound to plan for (with --plan, or after a run).")
@@ -108,6 +120,17 @@ def calibrate_cmd(
         )
     if save_runs is not None and runs is not None:
         raise InputError("--save-runs keeps runs made with --real; --runs are yours already")
+    opt.check(preset=preset, variant=variant if variant and not task else None, seed=seed)
+    from competency import calibration, inputs
+    from competency.data import save_trajectories
+    from competency.experiment import Given, prepare
+    from competency.models import load_model
+    from competency.presets import get_preset
+    from competency.report.calibration import reliability_figure
+    from competency.rollout import rollout
+    from competency.seeds import calibration_seeds
+    from competency.stages import store
+
     inputs.seed_everything(seed)
     dev, p = inputs.device(device), get_preset(preset)
     m = load_model(model, device=dev)

@@ -1,4 +1,5 @@
-"""The options several `competency` commands share, declared once."""
+"""The options several `competency` commands share, declared once, and the checks of the
+arguments that need no library (so that a wrong name answers at once)."""
 
 from __future__ import annotations
 
@@ -8,10 +9,26 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from competency.presets import PRESETS
-from competency.tasks import TASKS
+from competency.errors import InputError, unknown
 
-Variant = Annotated[str, typer.Option(help=f"Task variant: {', '.join(TASKS)}.")]
+# The names the help lists, spelled here so that `--help` imports no torch
+# (tests/test_cli_speed.py checks them against the library's registries).
+VARIANTS = (
+    "cartpole-deterministic",
+    "cartpole-stochastic",
+    "pusher-deterministic",
+    "pusher-stochastic",
+    "pusher-partially-observable",
+)
+"""`competency.tasks.TASKS`."""
+PRESETS = ("tiny", "demo", "quick", "cartpole-lqr", "paper")
+"""`competency.presets.PRESETS`."""
+MODELS = ("rvae", "rnn", "mlp", "rvae-paper")
+"""`competency.models.MODELS`."""
+BINS = 10
+"""`competency.calibration.BINS`."""
+
+Variant = Annotated[str, typer.Option(help=f"Task variant: {', '.join(VARIANTS)}.")]
 TaskRef = Annotated[
     str | None,
     typer.Option("--task", help="A Task of your own, module:attr (instead of --variant)."),
@@ -60,3 +77,16 @@ console = Console()
 def say(text: str) -> None:
     """Print one line of a command's output: no highlighting, long lines not wrapped."""
     console.print(text, highlight=False, soft_wrap=True)
+
+
+def check(
+    *, preset: str | None = None, variant: str | None = None, seed: int | None = None
+) -> None:
+    """Refuse an unknown preset or variant and a seed out of range before the library is
+    imported, with the library's own messages."""
+    if preset is not None and preset not in PRESETS:
+        raise unknown("preset", preset, PRESETS)
+    if variant is not None and variant not in VARIANTS:
+        raise unknown("variant", variant, VARIANTS)
+    if seed is not None and not 0 <= seed < 2**32:
+        raise InputError(f"--seed must lie in [0, 2^32), got {seed}")

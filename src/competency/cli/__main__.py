@@ -1,0 +1,5 @@
+"""``python -m competency.cli``: the ``competency`` command."""
+
+from competency.cli import main
+
+main()
