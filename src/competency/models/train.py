@@ -15,15 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from rich.progress import (
-    BarColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 
 from competency._io import atomic_write, first_line, read_bytes
+from competency._progress import progress_bar
 from competency.errors import CompetencyError, FileFormatError, InputError
 from competency.models.base import Batch, WarmedUp, WorldModel
 from competency.models.ensemble import Ensemble
@@ -288,17 +282,9 @@ def _train(
             h["best_epoch"],
         )
         stale, start = h["stale"], h["epoch"]
-    columns = [
-        TextColumn(f"[bold]{model.kind}[/]"),
-        BarColumn(),
-        TextColumn("{task.completed}/{task.total} epochs"),
-        TextColumn("{task.fields[losses]}"),
-        TimeElapsedColumn(),
-        TextColumn("ETA"),
-        TimeRemainingColumn(),
-    ]
-    with Progress(*columns, disable=not progress, transient=False) as bar:
-        task = bar.add_task("train", total=n_epochs, losses="", completed=start)
+    with progress_bar(  # a line per epoch where stderr is not a terminal
+        model.kind, n_epochs, progress, unit="epochs", start=start, each=True, keep=True
+    ) as advance:
         for epoch in range(start, n_epochs if stale < config.patience else start):
             anneal = (epoch + 1) / n_epochs
             model.train()
@@ -363,7 +349,7 @@ def _train(
                     },
                 )
             shown = "  ".join(f"{k} {v:.3f}" for k, v in row.items() if k not in ("epoch",))
-            bar.update(task, advance=1, losses=shown)
+            advance(shown)
             if stale >= config.patience:
                 break
     model.load_state_dict(best_state)
