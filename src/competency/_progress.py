@@ -1,10 +1,10 @@
-"""Progress of every long stage, on stderr: a rich bar with elapsed time and ETA where
-stderr is a terminal; elsewhere (a log file, a pipe, a test) plain lines with the elapsed
-time, so that a run whose output is not a terminal still says how far it is."""
+"""Progress of every long stage: a rich bar with elapsed time and ETA where the output is a
+terminal; elsewhere (a log file, a pipe, a test) plain lines with the elapsed time, so that
+a run whose output is not a terminal still says how far it is. Both go to stdout, with the
+command's own lines (stderr holds errors only)."""
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -35,11 +35,11 @@ def progress_bar(
 ) -> Iterator[Callable[..., None]]:
     """A bar of ``total`` steps (``start`` of them done); yields ``advance(note="")``.
 
-    Where stderr is not a terminal it prints plain lines instead: one per ``advance`` with
+    Where stdout is not a terminal it prints plain lines instead: one per ``advance`` with
     ``each`` (an epoch, with its ``note``: the losses), else one every `EVERY` seconds and
     one at the end. ``keep`` leaves a terminal's bar on screen. Disabled, it prints nothing.
     """
-    console = Console(stderr=True)
+    console = Console()
     if not enabled:
         yield lambda note="": None
     elif console.is_terminal or console.is_jupyter:
@@ -63,7 +63,7 @@ def progress_bar(
             text = f"{description} {done}/{total} {unit}{f'  {note}' if note else ''}"
             left = took * (total - done) / (done - start) if start < done < total else 0.0
             eta = f", ETA {left:.0f} s" if left >= 1 else ""
-            print(f"{text}  [{took:.1f} s{eta}]", file=sys.stderr, flush=True)
+            print(f"{text}  [{took:.1f} s{eta}]", flush=True)
 
         def advance(note: str = "") -> None:
             nonlocal done, last

@@ -282,7 +282,7 @@ def _train(
             h["best_epoch"],
         )
         stale, start = h["stale"], h["epoch"]
-    with progress_bar(  # a line per epoch where stderr is not a terminal
+    with progress_bar(  # a line per epoch where stdout is not a terminal
         model.kind, n_epochs, progress, unit="epochs", start=start, each=True, keep=True
     ) as advance:
         for epoch in range(start, n_epochs if stale < config.patience else start):
