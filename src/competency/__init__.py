@@ -12,6 +12,7 @@ import importlib
 import importlib.abc
 import importlib.util
 import sys
+from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 from competency.errors import (
@@ -76,11 +77,31 @@ _LAZY = {
 """Public name -> the module it comes from (a name that is a submodule: that module)."""
 
 
+_FUNCTIONS = {"forecast", "rollout"}
+"""Public functions named as the submodule they live in."""
+
+
+class _Package(ModuleType):
+    """The package's module: once a submodule is imported, the import system binds it to the
+    package's attribute of its name, which would hide a function of the same name
+    (``cp.forecast`` the module, not the function); the function is kept there instead, as
+    an eager ``from competency.forecast import forecast`` would leave it."""
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in _FUNCTIONS and isinstance(value, ModuleType):
+            value = getattr(value, name)
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package
+
+
 def __getattr__(name: str) -> Any:
     """A public name (`_LAZY`), or a submodule (``competency.envs``), imported on first use."""
     if name in _LAZY:
         module = importlib.import_module(_LAZY[name])
-        value = module if module.__name__ == f"competency.{name}" else getattr(module, name)
+        same = module.__name__ == f"competency.{name}" and name not in _FUNCTIONS
+        value = module if same else getattr(module, name)
     elif importlib.util.find_spec(f"competency.{name}") is not None:
         value = importlib.import_module(f"competency.{name}")
     else:

@@ -30,6 +30,8 @@ FORECAST = 0xF0CA
 CALIBRATION = 0xCA1B
 """Salt of the reset seeds of calibration's real runs and unlabelled starts
 (`calibration_seeds`)."""
+MONITOR = 0x3017
+"""Salt of a monitor's runs and sampling (`monitor_seeds`, `monitor_stream`)."""
 INSTANCE_BLOCK = 1_000_000
 """Instances of seed ``s`` are the reset seeds ``INSTANCE_BLOCK * (s + 1) + i``: apart from
 small ids and from each other seed's first million."""
@@ -98,3 +100,17 @@ def bootstrap_rng(seed: int) -> np.random.Generator:
     """The stream of an ensemble member's resample of the training episodes (``seed``: the
     member's own)."""
     return np.random.default_rng([seed, BOOTSTRAP])
+
+
+def monitor_stream(seed: int, *where: int) -> int:
+    """The seed of a monitor's sampling (its particles, its reassessments' forecasts) at
+    ``where`` (a run's index, a step): fixed by the runs, not by the order of the work."""
+    return int(np.random.SeedSequence([seed, MONITOR, *where]).generate_state(1)[0])
+
+
+def monitor_seeds(seed: int, n: int, part: int) -> np.ndarray:
+    """``[n]`` distinct reset seeds of a monitor's calibration runs (``part`` 0) and of the
+    runs it watches (``part`` 1): draws of the start distribution apart from the instances
+    and from calibration's."""
+    state = np.random.SeedSequence([seed, MONITOR, part]).generate_state(2 * n + 16)
+    return np.unique(state.astype(np.int64))[:n] if n else state[:0].astype(np.int64)

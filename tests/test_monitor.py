@@ -1,0 +1,80 @@
+"""`competency monitor`: the surprise of each real step under the model's one-step predictive,
+a conformal alarm threshold, and reassessments given the real path so far."""
+
+import numpy as np
+import pytest
+
+import competency as cp
+from competency.errors import InputError
+from competency.monitor import calibrate_threshold, monitor, reassess, surprise
+from competency.seeds import monitor_seeds
+
+
+@pytest.fixture(scope="module")
+def det():
+    task = cp.get_task("cartpole-deterministic")
+    agent = task.make_agent("lqr")
+    runs = cp.rollout(task.make_env(), agent, monitor_seeds(0, 40, 0), task.horizon)
+    return task, agent, runs
+
+
+def test_a_perfect_model_is_never_surprised_and_reassesses_the_real_outcome(true_model, det):
+    task, agent, runs = det
+    ok = cp.met(task.success, runs)
+    assert 0 < ok.mean() < 1  # both outcomes among the runs
+    z = surprise(true_model, runs, np.full(4, 1e-3))
+    assert np.nanmax(z) < 1e-2  # float32 physics against the env's float64: nearly exact
+    # the real path so far and the model's forecast of the rest: the real outcome, whenever
+    steps = np.random.default_rng(0).integers(0, task.horizon + 1, len(runs))
+    p = reassess(true_model, task, agent, runs, steps)
+    assert np.array_equal(p, ok.astype(float))
+
+
+def test_alarms_fire_where_the_world_departs_from_the_model(true_model, det):
+    task, agent, runs = det
+    threshold = calibrate_threshold(true_model, task, runs, alpha=0.1)
+    assert threshold.runs == int(cp.met(task.success, runs).sum()) and threshold.value < 1e-2
+    noisy = cp.get_task("cartpole-stochastic")  # the same physics with action noise
+    real = cp.rollout(noisy.make_env(), agent, monitor_seeds(0, 10, 1), noisy.horizon)
+    watched = monitor(true_model, noisy, agent, real, threshold, n_samples=4)
+    assert all(w.alarmed for w in watched)  # every noisy step is off the noiseless model
+    w = watched[0]
+    first = w.reassessments[0]
+    assert first.step == 1 and first.surprise > threshold.value and first.previous == w.start
+    assert w.probability().shape == (noisy.horizon + 1,)
+    assert w.probability()[-1] == w.reassessments[-1].probability
+    lines = w.lines(noisy.state_names)
+    assert lines[0].startswith("t = 0.00 s: ") and "sd off the one-step forecast" in lines[1]
+    assert lines[-1].startswith("real outcome: ")
+
+
+def test_the_false_alarm_rate_on_successful_runs_is_at_most_alpha(trained, task):
+    agent, model = task.make_agent("lqr"), trained["rvae"]
+    cal = cp.rollout(task.make_env(), agent, monitor_seeds(1, 80, 0), task.horizon)
+    threshold = calibrate_threshold(model, task, cal, alpha=0.2, particles=8)
+    new = cp.rollout(task.make_env(), agent, monitor_seeds(1, 120, 1), task.horizon)
+    good = new.subset(np.flatnonzero(cp.met(task.success, new)))
+    scores = np.nanmax(surprise(model, good, threshold.floor, 8), axis=(1, 2))
+    rate = (scores > threshold.value).mean()
+    se = np.sqrt(0.2 * 0.8 / len(good))
+    assert len(good) >= 40 and rate <= 0.2 + 2 * se
+
+
+@pytest.mark.parametrize(
+    "alpha, message", [(0.0, r"in \(0, 1\)"), (1.5, r"in \(0, 1\)"), (0.01, "at least 99")]
+)
+def test_bad_alpha_is_one_line(true_model, det, alpha, message):
+    task, _, runs = det
+    with pytest.raises(InputError, match=message):
+        calibrate_threshold(true_model, task, runs, alpha)
+
+
+def test_runs_of_another_task_are_refused(true_model, det):
+    task, agent, runs = det
+    short = cp.rollout(task.make_env(), agent, [1, 2], 10)
+    with pytest.raises(InputError, match="10 steps"):
+        calibrate_threshold(true_model, task, short, 0.5)
+    T = task.horizon  # a pendulum's runs: 3 state dims
+    pend = cp.Trajectories(np.zeros((1, T + 1, 3)), np.zeros((1, T, 1)), np.array([T]))
+    with pytest.raises(InputError, match="3 state and 1 action dims"):
+        monitor(true_model, task, agent, pend, calibrate_threshold(true_model, task, runs, 0.5))
