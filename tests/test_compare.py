@@ -70,3 +70,27 @@ def test_bad_compare_input_is_one_line(true_model):
         compare(true_model, task, {}, s0)
     with pytest.raises(InputError, match=r"confidence must lie in \(0, 1\)"):
         compare(true_model, task, {"idle": Idle()}, s0, confidence=1.0)
+
+
+def test_compare_on_the_command_line(trained, tmp_path, capsys, monkeypatch):
+    from conftest import cli_run
+
+    (tmp_path / "my_agents.py").write_text(
+        "import torch\n\ndef idle(obs):\n    return obs[:, :1] * 0\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    path = trained["mlp"].save(tmp_path / "mlp.pt")
+    code, out, err = cli_run(capsys, monkeypatch, "compare", path, "--agent", "lqr", "--policy",
+                             "my_agents:idle", "--preset", "tiny", "--starts", "3",
+                             "--samples", "4")  # fmt: skip
+    assert code == 0, err
+    assert out.count("  lqr: ") == 3 and out.count("  idle: ") == 3 and "send " in out
+    assert "lqr: mean P(success)" in out and "idle: mean P(success)" in out
+    for args, message in [
+        (["--agent", "lqr"], "at least two agents"),
+        (["--agent", "lqr", "--agent", "juggler"], "juggler"),
+        (["--agent", "lqr", "--policy", "my_agents:nothing"], "has no attribute 'nothing'"),
+        (["--agent", "lqr", "--agent", "mpc", "--confidence", "2"], "in (0, 1)"),
+    ]:
+        code, out, err = cli_run(capsys, monkeypatch, "compare", path, "--preset", "tiny", *args)
+        assert code == 1 and len(err.strip().splitlines()) == 1 and message in err

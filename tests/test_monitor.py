@@ -78,3 +78,27 @@ def test_runs_of_another_task_are_refused(true_model, det):
     pend = cp.Trajectories(np.zeros((1, T + 1, 3)), np.zeros((1, T, 1)), np.array([T]))
     with pytest.raises(InputError, match="3 state and 1 action dims"):
         monitor(true_model, task, agent, pend, calibrate_threshold(true_model, task, runs, 0.5))
+
+
+def test_monitor_on_the_command_line(trained, tmp_path, capsys, monkeypatch):
+    from conftest import cli_run
+
+    path, png = trained["mlp"].save(tmp_path / "mlp.pt"), tmp_path / "monitor.png"
+    code, out, err = cli_run(capsys, monkeypatch, "monitor", path, "--agent", "lqr", "--preset",
+                             "tiny", "--alpha", "0.2", "--calibration", "30", "--runs", "2",
+                             "--samples", "4", "--particles", "4", "--out", png)  # fmt: skip
+    assert code == 0, err
+    assert "threshold " in out and "successful real runs: false alarms on at most 20%" in out
+    assert out.count("real outcome: ") == 2 and "runs alarmed" in out
+    assert png.stat().st_size > 10_000
+    for args, message in [
+        (["--alpha", "1.5"], "--alpha is a false-alarm rate in (0, 1), got 1.5"),
+        (["--runs", "0"], "must be at least 1"),
+        (["--alpha", "0.01", "--calibration", "20"], "needs at least 99 successful real runs"),
+        (["--replay", tmp_path / "missing.npz"], "missing.npz"),
+    ]:
+        code, out, err = cli_run(capsys, monkeypatch, "monitor", path, "--agent", "lqr",
+                                 "--preset", "tiny", "--particles", "2", *args)  # fmt: skip
+        assert (
+            code == 1 and len(err.strip().splitlines()) == 1 and message in err.replace("\n", " ")
+        )

@@ -1,9 +1,11 @@
 """What a user types on the command line, parsed and checked: a seed, a device, a
-starting state, task parameters, a task. Each refusal is one line (`InputError`)."""
+starting state, task parameters, a task, an agent of one's own. Each refusal is one line
+(`InputError`)."""
 
 from __future__ import annotations
 
 import importlib
+import inspect
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -11,9 +13,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from competency.agent import Policy
 from competency.errors import InputError, unknown
 from competency.models import COMPARED
 from competency.models.base import WorldModel
+from competency.policies.base import SB3Model, from_callable, from_sb3, from_torch
 from competency.policies.mpc import PRECISIONS
 from competency.presets import Preset
 from competency.stages import Backend
@@ -125,26 +129,60 @@ def task(variant: str, ref: str | None = None) -> Task:
     current folder too), else the variant ``--variant``."""
     if ref is None:
         return get_task(variant)
+    found = _attribute(ref, "--task", "my_tasks:pendulum")
+    if callable(found) and not isinstance(found, Task):
+        found = found()
+    if not isinstance(found, Task):
+        raise InputError(f"--task {ref} is a {type(found).__name__}, not a competency Task")
+    return found
+
+
+def _attribute(ref: str, option: str, example: str) -> object:
+    """The object ``module:attr`` names (the module looked up from the current folder too)."""
     module, colon, attr = ref.partition(":")
     if not colon or not module or not attr:
-        raise InputError(f"--task must read module:attr (e.g. my_tasks:pendulum), got {ref!r}")
+        raise InputError(f"{option} must read module:attr (e.g. {example}), got {ref!r}")
     if "" not in sys.path and str(Path.cwd()) not in sys.path:
         sys.path.insert(0, str(Path.cwd()))
     try:
         found: object = importlib.import_module(module)
     except Exception as e:  # a user's module may fail in any way; say how, in one line
         raise InputError(
-            f"--task {ref}: cannot import {module} ({type(e).__name__}: {e})"
+            f"{option} {ref}: cannot import {module} ({type(e).__name__}: {e})"
         ) from None
     for name in attr.split("."):
         if not hasattr(found, name):
-            raise InputError(f"--task {ref}: {module} has no attribute {attr!r}")
+            raise InputError(f"{option} {ref}: {module} has no attribute {attr!r}")
         found = getattr(found, name)
-    if callable(found) and not isinstance(found, Task):
-        found = found()
-    if not isinstance(found, Task):
-        raise InputError(f"--task {ref} is a {type(found).__name__}, not a competency Task")
     return found
+
+
+def policy(ref: str) -> tuple[str, Policy]:
+    """The agent of ``--policy module:attr`` and its name: a `Policy`, a Stable-Baselines3
+    model, a torch module, a function of observations ``[K, S]`` to actions ``[K, A]``, or a
+    function of no arguments that returns one of those."""
+    found = _attribute(ref, "--policy", "my_agents:ppo")
+    if callable(found) and not isinstance(found, Policy | SB3Model | torch.nn.Module):
+        takes = [
+            p
+            for p in inspect.signature(found).parameters.values()
+            if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+        ]
+        if not takes:
+            found = found()
+    name = ref.partition(":")[2]
+    if isinstance(found, Policy):
+        return name, found
+    if isinstance(found, SB3Model):
+        return name, from_sb3(found)
+    if isinstance(found, torch.nn.Module):
+        return name, from_torch(found)
+    if callable(found):
+        return name, from_callable(found, name)
+    raise InputError(
+        f"--policy {ref} is a {type(found).__name__}: give a Policy, a Stable-Baselines3 "
+        "model, a torch module or a function of observations"
+    )
 
 
 def task_of(model: WorldModel, path: Path, variant: str | None, ref: str | None) -> Task:
@@ -186,4 +224,4 @@ def backend(name: str, address: str | None, threads: int | None) -> Backend | No
         return None
     from competency.distributed import RayBackend  # Ray is an optional extra
 
-    return RayBackend(address, threads or 1)
+    return RayBackend(address, threads)  # default: torch's threads, as a local run's

@@ -23,7 +23,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from competency.cli import calibrate, data, evaluate, maps, models, validate
+from competency.cli import calibrate, compare, data, evaluate, maps, models, monitor, validate
 from competency.errors import CompetencyError
 
 app = typer.Typer(
@@ -44,6 +44,8 @@ COMMANDS = [
         calibrate.calibrate_cmd,
     ),
     ("map", "Where the agent succeeds: a map over two state dimensions.", maps.map_cmd),
+    ("monitor", "Watch real runs: alarms, and P(success) forecast again.", monitor.monitor_cmd),
+    ("compare", "Which agent to send: every agent's P(success), paired.", compare.compare_cmd),
     ("evaluate", "The Brier table of the three world models on one task.", evaluate.evaluate),
     ("histogram", "Every outcome of one start: real runs beside forecasts.", evaluate.histogram),
     (
