@@ -28,11 +28,14 @@ from competency.version import __version__
 if TYPE_CHECKING:  # what the table below imports on first use, spelled for type checkers
     from competency import calibration, policies, trust
     from competency.calibration import calibrate, load_calibration, real_runs, runs_needed
+    from competency.compare import compare
     from competency.data import collect, load_trajectories, save_trajectories
     from competency.envs import register_envs as register_envs
     from competency.forecast import forecast
+    from competency.maps import competency_map
     from competency.metrics import brier_score, oracle_brier, paired_interval, rerun_brier
     from competency.models import MODELS, DivergenceError, load_model, make_model, train
+    from competency.monitor import calibrate_threshold, monitor
     from competency.outcomes import (
         Criterion,
         Outcome,
@@ -71,13 +74,16 @@ _LAZY = {
         "competency.outcomes",
     ),
     "rollout": "competency.rollout",
+    "competency_map": "competency.maps",
+    **dict.fromkeys(["monitor", "calibrate_threshold"], "competency.monitor"),
+    "compare": "competency.compare",
     **dict.fromkeys(["TASKS", "Task", "get_task"], "competency.tasks"),
     **dict.fromkeys(["Forecast", "Trajectories"], "competency.types"),
 }
 """Public name -> the module it comes from (a name that is a submodule: that module)."""
 
 
-_FUNCTIONS = {"forecast", "rollout"}
+_FUNCTIONS = {"forecast", "rollout", "monitor", "compare"}
 """Public functions named as the submodule they live in."""
 
 
@@ -169,8 +175,11 @@ __all__ = [
     "__version__",
     "brier_score",
     "calibrate",
+    "calibrate_threshold",
     "calibration",
     "collect",
+    "compare",
+    "competency_map",
     "forecast",
     "get_task",
     "load_calibration",
@@ -178,6 +187,7 @@ __all__ = [
     "load_trajectories",
     "make_model",
     "met",
+    "monitor",
     "oracle_brier",
     "outcome_assessment",
     "paired_interval",
