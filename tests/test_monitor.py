@@ -102,3 +102,25 @@ def test_monitor_on_the_command_line(trained, tmp_path, capsys, monkeypatch):
         assert (
             code == 1 and len(err.strip().splitlines()) == 1 and message in err.replace("\n", " ")
         )
+
+
+def test_watching_step_by_step_is_watching_the_log(true_model, det):
+    from competency.monitor import Watcher
+
+    task, agent, runs = det
+    threshold = calibrate_threshold(true_model, task, runs, alpha=0.1)
+    noisy = cp.get_task("cartpole-stochastic")
+    real = cp.rollout(noisy.make_env(), agent, monitor_seeds(0, 3, 1), noisy.horizon)
+    logged = monitor(true_model, noisy, agent, real, threshold, n_samples=4)
+    watcher = Watcher(true_model, noisy, agent, threshold, n_samples=4)
+    for e, w in enumerate(logged):
+        assert watcher.start(real.obs[e, 0]) == w.start
+        seen = [
+            watcher.observe(real.actions[e, t], real.obs[e, t + 1]) for t in range(noisy.horizon)
+        ]
+        assert [r for r in seen if r is not None] == list(w.reassessments)
+    with pytest.raises(InputError, match="the run is over"):
+        watcher.observe(real.actions[0, 0], real.obs[0, 1])
+    with pytest.raises(InputError, match="an action of 1 and a state of 4 values"):
+        watcher.start(real.obs[0, 0])
+        watcher.observe(real.actions[0, 0], real.obs[0, 1, :2])

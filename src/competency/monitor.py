@@ -385,3 +385,93 @@ def monitor(
             )
         )
     return out
+
+
+class Watcher:
+    """One real run watched as it happens, beside the robot: `start` with the real starting
+    state, then `observe` after every real step. The same surprise, threshold and
+    reassessments as `monitor` (which watches logged runs in a batch)."""
+
+    def __init__(
+        self,
+        model: WorldModel,
+        task: Task,
+        policy: Policy,
+        threshold: Threshold,
+        n_samples: int = 100,
+        seed: int = 0,
+    ):
+        if len(threshold.floor) != model.state_dim:
+            raise InputError(
+                f"the threshold was set on {len(threshold.floor)} state dims, the model has "
+                f"{model.state_dim}"
+            )
+        self.model, self.task, self.policy, self.threshold = model, task, policy, threshold
+        self.n_samples, self.seed = n_samples, seed
+        self.K = threshold.particles if model.stochastic else 1
+
+    @torch.inference_mode()
+    def start(self, s0: np.ndarray, params: dict[str, np.ndarray] | None = None) -> float:
+        """Begin a run at ``s0 [S]`` (task parameters name -> ``[P]``); returns the forecast
+        P(success) from there."""
+        s0 = np.asarray(s0, np.float32)
+        if s0.shape != (self.model.state_dim,) or not np.isfinite(s0).all():
+            raise InputError(f"the start must be {self.model.state_dim} finite values")
+        self.params = {k: np.asarray(v)[None] for k, v in (params or {}).items()}
+        self.obs, self.actions, self.alarms, self.over = [s0], [], 0, False
+        self.last_alarm = -REARM
+        device = self.model.device
+        self.generator = torch.Generator(device=device).manual_seed(monitor_stream(self.seed))
+        x = torch.as_tensor(s0, device=device)[None].repeat_interleave(self.K, 0)
+        self.state = init_model_state(self.model, x, self.generator)
+        self.probability = float(self._reassess(0))
+        return self.probability
+
+    @torch.inference_mode()
+    def observe(self, a: np.ndarray, s: np.ndarray) -> Reassessment | None:
+        """The real step: the action ``a [A]`` taken and the state ``s [S]`` it led to.
+        Returns the reassessment where this step raises an alarm, else None."""
+        t = len(self.actions)
+        if t >= self.task.horizon:
+            raise InputError(f"the run is over: {self.task.horizon} steps observed")
+        a, s = np.asarray(a, np.float32), np.asarray(s, np.float32)
+        if a.shape != (self.model.action_dim,) or s.shape != (self.model.state_dim,):
+            raise InputError(
+                f"a step is an action of {self.model.action_dim} and a state of "
+                f"{self.model.state_dim} values, got {a.shape} and {s.shape}"
+            )
+        device = self.model.device
+        low, high = action_bounds(self.model, device)
+        x = torch.clamp(torch.as_tensor(a, device=device)[None], low, high)
+        self.state, pred = check_step(
+            self.model.step(self.state, x.repeat_interleave(self.K, 0), self.generator),
+            self.K, self.model.state_dim, f"the {self.model.name}",
+        )  # fmt: skip
+        var = pred.var(0, unbiased=False) if self.K > 1 else torch.zeros_like(pred[0])
+        floor = torch.as_tensor(np.asarray(self.threshold.floor, np.float32), device=device)
+        real = torch.as_tensor(s, device=device)
+        z = ((real - pred.mean(0)).abs() / torch.sqrt(var + floor**2)).cpu().numpy()
+        self.state = map_state_s(self.state, real[None].repeat_interleave(self.K, 0))
+        self.obs.append(s)
+        self.actions.append(a)
+        over = bool(z.max() > self.threshold.value)
+        rise, self.over = over and not self.over, over
+        if not rise or self.alarms >= MAX_ALARMS or t - self.last_alarm < REARM:
+            return None
+        self.alarms, self.last_alarm = self.alarms + 1, t
+        p, previous = float(self._reassess(t + 1)), self.probability
+        self.probability = p
+        dim = int(z.argmax())
+        return Reassessment(t + 1, (t + 1) * self.task.dt, p, previous, float(z[dim]), dim)
+
+    def _reassess(self, step: int) -> float:
+        T = self.task.horizon
+        obs = np.repeat(self.obs[-1][None], T + 1, 0)
+        obs[: len(self.obs)] = self.obs
+        actions = np.zeros((T, self.model.action_dim), np.float32)
+        if self.actions:
+            actions[: len(self.actions)] = self.actions
+        run = Trajectories(obs[None], actions[None], np.array([T]), {}, self.params)
+        seed = monitor_stream(self.seed, step)
+        return reassess(self.model, self.task, self.policy, run, np.array([step]),
+                        self.n_samples, seed)[0]  # fmt: skip
