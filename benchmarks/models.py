@@ -82,6 +82,7 @@ from competency.evaluate import (
 )
 from competency.models import ENSEMBLE_NAME
 from competency.report import paired_label
+from competency.trust import SAMPLES as TRUST_SAMPLES
 from competency.trust import trust
 
 INSTANCE_OFFSET = 1_000_000
@@ -786,26 +787,36 @@ def trust_check(
     """The trust warning on one model's forecasts: how many instances miss (``|f - q| >
     MISS``, ``q [B]`` the re-runs' frequency), the AUROC of `competency.trust.trust`'s
     score for picking them out (None where none or all miss), the share of instances the
-    low-trust warning flags, and how many of the flagged miss."""
+    low-trust warning flags, and how many of the flagged miss; the share of the checked
+    forecasts that trust sees end (``trust_ended``, from the data) and that the env's own
+    rule ends (``rule_ended``); of an ensemble also the AUROC of its members'
+    disagreement and of the forecast's own spread ``f (1 - f)``."""
     from sklearn.metrics import roc_auc_score
+
+    def auroc(score: np.ndarray | None) -> float | None:
+        ok = score is not None and 0 < miss.sum() < len(miss)
+        return float(roc_auc_score(miss, score)) if ok else None
 
     dt = row.make_env().unwrapped.dt
     miss = np.abs(f - q) > MISS
-    out: dict[str, Any] = {"misses": int(miss.sum())}
+    out: dict[str, Any] = {"misses": int(miss.sum()), "spread_auroc": auroc(f * (1 - f))}
     forecasts = {"": fc}
     if row.ends is not None:
         forecasts["_ended"] = held = ended(fc, row.ends)
         # the row's criterion is its env's end, so holding the states changes no outcome
         assert np.array_equal(cp.probability(held, row.success), f)
+        n = min(fc.obs.shape[1], TRUST_SAMPLES)
+        out["rule_ended"] = float(row.ends(fc.obs[:, :n, 1:-1]).any(-1).mean())
     for suffix, each in forecasts.items():
         t = trust(model, each, dt, row.success)
-        auroc = float(roc_auc_score(miss, t.score)) if 0 < miss.sum() < len(miss) else None
         out.update(
             {
-                f"trust_auroc{suffix}": auroc,
+                f"trust_auroc{suffix}": auroc(t.score),
                 f"warned{suffix}": float(t.low.mean()),
                 f"warned_misses{suffix}": int((t.low & miss).sum()),
                 f"trust_score{suffix}": t.score,
+                f"trust_ended{suffix}": None if t.ended is None else float(t.ended.mean()),
+                f"disagree_auroc{suffix}": auroc(t.disagreement),
             }
         )
     return out
@@ -1096,16 +1107,30 @@ def markdown(result: dict[str, Any]) -> str:
             "## Trust",
             "",
             f"Misses: instances whose forecast probability is more than {MISS} from the "
-            "re-runs' frequency; AUROC: of the trust score (`competency.trust.trust`) for "
-            "picking them out (- where none miss); warned: the share of instances the "
-            "low-trust warning flags, and how many of those miss. Held at the end: the same "
-            "forecasts held from the state at which the env would end the episode (`ended`), "
-            "as a real run is padded (the outcomes are the same; rows whose env ends none "
-            "show -).",
+            "re-runs' frequency; AUROC: of the trust score (`competency.trust.trust`, which "
+            "reads each forecast up to where the data say an episode ends) for picking them "
+            "out (- where none miss); warned: the share of instances the low-trust warning "
+            "flags, and how many of those miss; ended: the share of the checked forecasts "
+            "that trust sees end, and that the env's own rule ends; spread: the AUROC of the "
+            "forecast's own f (1 - f); disagreement: of an ensemble's members'. Held at the "
+            "end: the trust of the same forecasts held from the state at which the env's rule "
+            "would end the episode (`ended`), as a real run is padded (the outcomes are the "
+            "same; rows whose env ends none show -).",
             "",
         ]
         header = ["row", "seed", "model", "misses", "trust AUROC", "warned", "warned misses"]
+        header += ["ended: trust / rule", "spread AUROC", "disagreement AUROC"]
         header += ["held: AUROC", "held: warned", "held: warned misses"]
+
+        def share(x: float | None) -> str:
+            return "-" if x is None else f"{x:.0%}"
+
+        def value(x: float | None) -> str:
+            return "-" if x is None else f"{x:.3f}"
+
+        def more(s: dict[str, Any]) -> list[str]:
+            ended = f"{share(s.get('trust_ended'))} / {share(s.get('rule_ended'))}"
+            return [ended, value(s.get("spread_auroc")), value(s.get("disagree_auroc"))]
 
         def cells(s: dict[str, Any], suffix: str) -> list[str]:
             if f"warned{suffix}" not in s:
@@ -1118,6 +1143,7 @@ def markdown(result: dict[str, Any]) -> str:
         body = [
             [r["name"], str(run["seed"]), kind, str(s["misses"])]
             + cells(s, "")
+            + more(s)
             + cells(s, "_ended")
             for r, run, kind, s in trusted
         ]

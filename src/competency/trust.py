@@ -9,6 +9,17 @@ is off the data: there the model extrapolates, and nothing it was shown says how
 `trust` scores each instance by how far its forecasts go beyond the radius and says when
 the forecast leaves the data.
 
+Where the data's episodes end before the horizon (a robot that falls), `attach_support`
+also keeps where they end: the range of the states the episodes ran through, on each side
+of each dim beyond which the states they ended at lie (a hopper's height below 0.7). A
+forecast does not stop there: past a fall it goes on into states no data hold, whether or
+not the fall was right, and a score over the whole forecast calls every falling forecast
+off the data. `trust` reads a forecast only up to its first checked state beyond that
+range, as a real run ends there and is padded (on Hopper, Walker2d and
+InvertedDoublePendulum forecasts the same as the envs' own rules for 97-100% of them;
+docs/results/models.md, robots that fall). Data whose episodes all run to the horizon keep
+no ends, and their trust is as before.
+
 Off the data a forecast is not always wrong, and on it not always right; what does pick out
 the forecasts that miss the re-runs is the members' disagreement (measured in
 docs/results/ensembles-trust.md). Given a criterion and an ensemble's forecast, `trust`
@@ -38,6 +49,13 @@ QUANTILE = 0.99
 DISAGREE = 0.15
 """An ensemble's members disagree where the std of their probabilities, beyond the part
 their sampling explains, exceeds this."""
+ENDS_SHARE = 0.1
+"""A side of a dim is one where the data's episodes end if this share of the states they
+ended at lie beyond the range of the states they ran through."""
+STILL = 1e-3
+"""A dim whose states range over less than this (normalised) is one the data hold still
+(InvertedDoublePendulum's constraint force, nonzero only at the end): it says nothing of
+where episodes end."""
 SAMPLES, CHECKS = 20, 25
 """`trust` checks the first SAMPLES forecasts of each instance at CHECKS evenly spaced
 steps: enough to see a forecast leave the data, at a small share of the forecast's cost."""
@@ -58,10 +76,17 @@ def _knn(points: Tensor, support: Tensor, k: int, chunk: int = 8192) -> Tensor:
     return torch.cat(out) if out else points.new_zeros(0)
 
 
+def _states(model: torch.nn.Module, obs: Tensor) -> Tensor:
+    """``[..., S]`` normalised states ``obs [..., S]``."""
+    return (obs - model.norm.s_mean) / model.norm.s_std
+
+
 @torch.no_grad()
 def attach_support(model: torch.nn.Module, data: Trajectories, seed: int = 0) -> None:
     """Keep a sample of ``data``'s transitions in ``model`` (buffers ``support [M, S+A]``
-    and ``support_radius []``, saved with its weights) for `trust`."""
+    and ``support_radius []``, saved with its weights) for `trust`, and where episodes end
+    before the horizon the normalised range beyond which they end (``support_ends [2, S]``:
+    the low and high ends of each dim, -inf or inf where no episode ends beyond it)."""
     T = data.horizon
     real = np.arange(T)[None, :] < data.lengths[:, None]  # [E, T]
     obs = torch.as_tensor(data.obs, device=model.device)
@@ -76,14 +101,27 @@ def attach_support(model: torch.nn.Module, data: Trajectories, seed: int = 0) ->
     radius = torch.quantile(_knn(points[order[:held]], kept, NEIGHBOURS), QUANTILE)
     model.register_buffer("support", kept)  # replaces one kept by an earlier training
     model.register_buffer("support_radius", radius)
+    model._buffers.pop("support_ends", None)  # one kept by an earlier training
+    early = np.flatnonzero(data.lengths < T)  # episodes the env ended
+    if len(early):
+        ran = _states(model, obs[:, :-1][torch.as_tensor(real, device=model.device)])
+        ends = _states(model, obs[torch.as_tensor(early), torch.as_tensor(data.lengths[early])])
+        low, high = ran.min(0).values, ran.max(0).values  # [S]
+        varied = high - low > STILL
+        below = varied & ((ends < low).float().mean(0) >= ENDS_SHARE)
+        above = varied & ((ends > high).float().mean(0) >= ENDS_SHARE)
+        inf = torch.full_like(low, torch.inf)
+        bounds = torch.stack([torch.where(below, low, -inf), torch.where(above, high, inf)])
+        model.register_buffer("support_ends", bounds)
 
 
 def make_room_for_support(model: torch.nn.Module, tensors: dict[str, Tensor]) -> None:
-    """Register the support buffers a checkpoint's ``tensors`` hold (``support``, or
-    ``members.<i>.support`` of an ensemble) on ``model``, so that they load with it."""
+    """Register the support buffers a checkpoint's ``tensors`` hold (``support``,
+    ``support_ends``, or ``members.<i>.support`` of an ensemble) on ``model``, so that they
+    load with it."""
     for key, value in tensors.items():
         path, _, name = key.rpartition(".")
-        if name in ("support", "support_radius"):
+        if name in ("support", "support_radius", "support_ends"):
             owner = model.get_submodule(path) if path else model
             owner.register_buffer(name, torch.empty_like(value))
 
@@ -132,8 +170,8 @@ class Trust:
 
     score: np.ndarray
     """The mean over the checked forecasts of their largest distance from the data, in
-    support radii: below 1 the forecasts stay where the model was trained (nan: the model
-    keeps no support)."""
+    support radii, each up to where it ends (`ended`): below 1 the forecasts stay where the
+    model was trained (nan: the model keeps no support)."""
     leaves_at: np.ndarray
     """The time (s) by which half the checked forecasts have left the data (inf: never)."""
     disagreement: np.ndarray | None = None
@@ -142,6 +180,10 @@ class Trust:
     ensemble."""
     members: int = 1
     """How many members the forecast's models had."""
+    ended: np.ndarray | None = None
+    """The share of the checked forecasts that end before the horizon, at a state beyond
+    the range of the data's where their episodes ended (None: the data's episodes all ran
+    to the horizon, or the model keeps no support)."""
 
     @property
     def disagree(self) -> np.ndarray:
@@ -193,23 +235,42 @@ def trust(
                 "competency 0.4): retrain it to see where its forecasts leave the data"
             )
         return Trust(np.full(B, np.nan), np.full(B, np.inf), disagreement, members)
-    score, leaves_at = _distance(_owner(model), fc, dt)
-    return Trust(score, leaves_at, disagreement, members)
+    score, leaves_at, ended = _distance(_owner(model), fc, dt)
+    return Trust(score, leaves_at, disagreement, members, ended)
 
 
-def _distance(owner: torch.nn.Module, fc: Forecast, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """`Trust.score` and `Trust.leaves_at` of ``fc`` against ``owner``'s support."""
+def _distance(
+    owner: torch.nn.Module, fc: Forecast, dt: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """`Trust.score`, `Trust.leaves_at` and `Trust.ended` of ``fc`` against ``owner``'s
+    support."""
     B, N, T1, S = fc.obs.shape
     T = T1 - 1
     n = min(N, SAMPLES)
     steps = np.unique(np.linspace(0, T - 1, min(T, CHECKS)).round().astype(int))
+    C = len(steps)
     device = owner.device
     obs = torch.as_tensor(np.ascontiguousarray(fc.obs[:, :n]), device=device)
     actions = torch.as_tensor(np.ascontiguousarray(fc.actions[:, :n]), device=device)
     points = _points(owner, obs, actions)[:, :, steps]  # [B, n, C, S+A]
     d = _knn(points.reshape(-1, points.shape[-1]), owner.support, NEIGHBOURS)
-    r = (d / owner.support_radius.clamp_min(1e-12)).reshape(B, n, len(steps)).cpu().numpy()
+    r = (d / owner.support_radius.clamp_min(1e-12)).reshape(B, n, C).cpu().numpy()
+    ended = None
+    if "support_ends" in owner._buffers:
+        live = _ends_at(owner.support_ends, points[..., :S]) > np.arange(C)  # [B, n, C]
+        ended = (~live[..., -1]).mean(-1)
+        r = np.where(live, r, 0.0)  # what follows an end is padding, as in a real run
     score = r.max(-1).mean(-1)
     left = np.maximum.accumulate(r > 1, axis=-1).mean(1) >= 0.5  # [B, C]
     first = np.where(left.any(-1), steps[np.argmax(left, -1)] * dt, np.inf)
-    return score, first
+    return score, first, ended
+
+
+def _ends_at(bounds: Tensor, states: Tensor) -> np.ndarray:
+    """``[B, n, 1]`` the first of the ``C`` checks of ``states [B, n, C, S]`` (normalised)
+    that lies beyond ``bounds [2, S]`` (``C`` where none does); the first check, a
+    forecast's start, is never an end."""
+    C = states.shape[2]
+    done = ((states < bounds[0]) | (states > bounds[1])).any(-1).cpu().numpy()  # [B, n, C]
+    done[..., 0] = False
+    return np.where(done.any(-1), done.argmax(-1), C)[..., None]
