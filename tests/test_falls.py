@@ -195,3 +195,25 @@ def test_the_rvae_keeps_no_episode_prior_from_padding(short_episodes):
     one = steps == 1
     assert torch.all(second[0][one] == 0) and torch.all(second[1][one] == 0)
     assert not torch.all(first[0][one] == 0)
+
+
+@pytest.mark.parametrize("name", ["idpend", "hopper", "walker"])
+def test_a_forecast_that_stands_up_again_after_a_fall_still_fails(suite, name):
+    """Real runs as forecasts, each that fell made to wander back to its healthy start
+    after the fall: the criterion still fails them, and holding them where the env would
+    end them (`ended`) gives back the real runs' own padding, state for state."""
+    from competency.types import Forecast
+
+    row = suite.ROWS[name]
+    T = 40
+    real = cp.rollout(row.make_env, row.policy(), np.arange(40) + suite.INSTANCE_OFFSET, T)
+    fell = real.lengths < T
+    assert 0 < fell.mean() < 1
+    obs = real.obs.copy()
+    past = np.arange(T + 1)[None, :] > real.lengths[:, None]  # [B, T+1] after the end
+    obs[past] = np.repeat(real.obs[:, :1], T + 1, 1)[past]  # upright again
+    wander = Forecast(obs[:, None], np.asarray(real.actions)[:, None], "real")
+    assert np.array_equal(cp.met(row.success, wander)[:, 0], ~fell)
+    held = suite.ended(wander, row.ends)
+    assert np.array_equal(held.obs[:, 0], real.obs)
+    assert np.array_equal(held.actions[:, 0], real.actions)
