@@ -1,0 +1,43 @@
+"""Where, when and which in an evaluation's report: a map, monitored runs and the task's
+agents compared, rendered as Markdown sections with their figures."""
+
+import competency as cp
+from competency.overview import map_dims, overview, sizes
+from competency.report.where import overview_sections
+
+
+def test_an_overview_of_the_mpc_agent_compares_it_with_the_lqr(trained, tiny, tmp_path):
+    task, model = cp.get_task("cartpole-stochastic"), trained["mlp"]
+    mpc = task.make_agent("mpc", trained["rnn"], tiny.mpc)
+    ov = overview(model, task, "mpc", mpc, tiny)
+    n = sizes(tiny)
+    assert ov.map.probability.shape == (n.grid, n.grid) and len(ov.map.checks) == n.checks
+    assert ov.map.x_name == "pole angle (rad)"  # CartPole's chosen pair
+    assert ov.comparison.agents == ("mpc", "lqr")
+    assert ov.comparison.successes.shape == (2, n.starts, n.samples)
+    md = "\n\n".join(overview_sections(ov, task, tmp_path))
+    assert "## Where the agent is competent" in md and "![map](map.png)" in md
+    assert "## Which agent to send" in md and "| lqr | " in md and "send " in md
+    if ov.threshold is not None:  # a monitor needs 9 successful calibration runs
+        assert "## Is it still on track? Monitored runs" in md
+        assert 1 <= len(ov.watched) <= 3 and (tmp_path / "monitor.png").stat().st_size > 5000
+    else:
+        assert "No monitor here: alpha = 0.1 needs at least 9 successful real runs" in md
+    assert (tmp_path / "map.png").stat().st_size > 5000
+
+
+def test_without_a_second_agent_the_report_says_how_to_compare(trained, tiny, tmp_path):
+    task = cp.get_task("cartpole-stochastic")
+    ov = overview(trained["mlp"], task, "lqr", task.make_agent("lqr"), tiny)
+    assert ov.comparison is None and "competency compare" in ov.why["compare"]
+    assert ov.threshold is not None and ov.watched  # the LQR holds most starts up
+    md = "\n\n".join(overview_sections(ov, task, tmp_path))
+    assert "has no other agent that runs without a planner" in md
+
+
+def test_the_map_of_a_task_without_a_chosen_pair_spans_the_widest_starts():
+    task = cp.get_task("pusher-stochastic")
+    x, y = map_dims(task, 23)
+    s0, _ = task.instances(range(1_000_000, 1_000_200))
+    spread = s0.std(0)
+    assert spread[x] >= spread[y] >= sorted(spread)[-2] - 1e-12
