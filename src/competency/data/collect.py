@@ -18,6 +18,12 @@ from competency.seeds import action_rng, episode_seeds, exploration_rng
 from competency.types import Params, Trajectories, task_only
 from competency.version import __version__
 
+AGENT_NOISE = 0.1
+"""The exploration noise (x half the action range) that served best for data with the agent
+in the loop on the suite's falling rows (docs/results/models.md, robots that fall: on
+InvertedDoublePendulum and both Hopper rows the agent alone at 0.1 beat random actions and
+a half-random mix)."""
+
 
 def collect(
     env: EnvLike,
