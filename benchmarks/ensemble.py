@@ -41,9 +41,9 @@ from competency.data import load_trajectories
 from competency.evaluate import Evaluation, epistemic_share
 from competency.experiment import (
     Given,
-    _chunks,
-    _forecast_chunk,
+    forecast_chunk,
     forecast_name,
+    instance_chunks,
     load_truth,
     prepare,
     truth_name,
@@ -99,8 +99,8 @@ def _forecast(
         [model] = setup.models.values()
         path = Path(tmp) / "chunk.npy"
         cpu = torch.device("cpu")
-        _forecast_chunk(model, setup.policy, setup.task, ev.s0[a:b], rows, samples, seed, cpu,
-                        False, path)  # fmt: skip
+        forecast_chunk(path, model=model, policy=setup.policy, task=setup.task, s0=ev.s0[a:b],
+                       params=rows, n_samples=samples, seed=seed, device=cpu)  # fmt: skip
         return np.load(path, allow_pickle=False)
 
 
@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> None:
         if not path.exists():
             raise SystemExit(f"{path} is missing: reproduce --samples {args.samples} first")
     t0 = time.perf_counter()
-    chunks = _chunks(p.n_instances, p.chunk)
+    chunks = instance_chunks(p.n_instances, p.chunk)
     with ProcessPoolExecutor(args.workers) if args.workers > 1 else InProcess() as pool:
         v0, (a, b) = variants[0], chunks[0]
         model0 = str(args.run / v0 / "rvae.pt")

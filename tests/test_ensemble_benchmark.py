@@ -36,7 +36,7 @@ def test_it_scores_a_seed_only_ensemble_beside_the_runs_single_model(
     assert row["variant"] == "cartpole-stochastic" and len(row["less_sampling"]["members"]) == 2
     diff, lo, hi = row["ensemble_minus_single"]
     assert lo <= diff <= hi and diff == pytest.approx(row["ensemble"] - row["single"])
-    ev = rp._load_truth(folder / "cartpole-stochastic" / "truth-r6.npz")
+    ev = rp.load_truth(folder / "cartpole-stochastic" / "truth-r6.npz")
     q = ev.true_successes / ev.n_real  # Brier against the re-runs: mean_r (f - o_r)^2
     assert row["single"] == pytest.approx(np.mean(single**2 - 2 * single * q + q))
     member = tmp_path / "cartpole-stochastic" / "member-1.pt"

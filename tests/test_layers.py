@@ -77,3 +77,20 @@ def test_no_import_circle_in_the_package_lazy_imports_included():
     # close a circle through it
     cycle = _cycle(graph)
     assert cycle is None, " -> ".join(cycle)
+
+
+def _reachable(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen, todo = set(), [start]
+    while todo:
+        for n in graph[todo.pop()] - seen:
+            seen.add(n)
+            todo.append(n)
+    return seen
+
+
+def test_a_task_pulls_in_no_configuration_layer():
+    """A user's task imports `competency.tasks`: that must not bring the presets (and with
+    them every model's config) along, not even through a module it imports."""
+    graph = _graph()
+    assert "competency.presets" in _reachable(graph, "competency.experiment")  # it can fail
+    assert "competency.presets" not in _reachable(graph, "competency.tasks")

@@ -57,7 +57,7 @@ def test_the_rvae_decoder_noise_follows_the_state():
     elsewhere: its std is a function of the step's state and action (models/rvae.py). Under
     beta-NLL, whose weight on a term falls with its std, the noiseless side's std shrinks
     towards 0 more slowly: after 30 epochs it is about a tenth of the noisy side's."""
-    m = _contact_model(still=False)
+    m = _contact_model()
     s0 = torch.tensor([[0.5, 0.0], [-0.5, 0.0]]).repeat(100, 1)
     with torch.no_grad():
         _, nxt = m.step(m.init_state(s0), torch.zeros(200, 1), torch.Generator().manual_seed(0))
@@ -81,10 +81,10 @@ def _contact_data() -> cp.Trajectories:
     return cp.Trajectories(obs, actions, np.full(E, T), meta)
 
 
-def _contact_model(still: bool) -> cp.models.RecurrentVAE:
+def _contact_model() -> cp.models.RecurrentVAE:
     data = _contact_data()
     config = cp.models.RVAEConfig(hidden=32, layers=2, episode_latent=2, step_latent=2)
-    m = cp.make_model("rvae", data, replace(config, still=still), seed=0)
+    m = cp.make_model("rvae", data, config, seed=0)
     cp.train(m, data, cp.models.TrainConfig(epochs=30, batch_size=16, patience=30), progress=False)
     return m
 
@@ -124,7 +124,7 @@ def test_still_dims_are_checked_and_a_bad_checkpoint_is_one_line(tmp_path):
     for bad in ((5,), (1, 1), (1, 0), (-1,)):
         with pytest.raises(cp.InputError, match="still dims must be distinct state dims"):
             ModelInfo("synthetic", 2, 1, (-1.0,), (1.0,), still=bad)
-    m = _contact_model(still=True)
+    m = _contact_model()
     with safe_open(str(m.save(tmp_path / "m.pt")), framework="pt") as f:
         header = json.loads(f.metadata()["competency"])
         header.pop("sha256")  # edited below: as if written before checkpoints had one
@@ -135,29 +135,10 @@ def test_still_dims_are_checked_and_a_bad_checkpoint_is_one_line(tmp_path):
         cp.load_model(tmp_path / "bad.pt")
 
 
-def test_without_still_dims_the_still_setting_changes_nothing(data, tiny):
-    """On data where no dim stands still (CartPole) ``still=True`` is the 0.6 model bit for
-    bit: the same weights after training, the same loss and the same forecasts."""
-
-    def run(still):
-        m = cp.make_model("rvae", data, replace(tiny.rvae, still=still), seed=0)
-        cp.train(m, data, tiny.train, epochs=2, seed=0, progress=False)
-        batch = Batch(torch.as_tensor(data.obs), torch.as_tensor(data.actions), torch.ones(48, 20))
-        loss = m.loss(batch, 1.0, torch.Generator().manual_seed(0))[0]
-        g = torch.Generator().manual_seed(0)
-        st = m.init_state(torch.as_tensor(data.obs[:5, 0]), g)
-        for _ in range(5):
-            st, s = m.step(st, torch.zeros(5, 1), g)
-        return torch.cat([p.flatten() for p in m.parameters()]), loss, s
-
-    for new, old in zip(run(True), run(False), strict=True):
-        torch.testing.assert_close(new, old, rtol=0, atol=0)
-
-
 def test_the_rvae_forecasts_a_still_dim_exactly_still_where_the_data_do():
     """Where the ball lies still in the data it stays exactly put in the RVAE's forecasts,
-    and where it moves it moves as before; with ``still=False`` it never stays exactly put."""
-    m = _contact_model(still=True)
+    and where it moves it moves as before."""
+    m = _contact_model()
     assert m.info.still == (0, 1) and m.decoder[-1].out_features == 2 * 2 + 2
     s0 = torch.tensor([[0.5, 0.0], [-0.5, 0.0]]).repeat(200, 1)
     with torch.no_grad():
@@ -167,11 +148,6 @@ def test_the_rvae_forecasts_a_still_dim_exactly_still_where_the_data_do():
     assert put[1] > 0.95 and put[0] < 0.1  # still where the arm is away, moving where not
     assert 0.15 < nxt[0::2, 1].std() < 0.6
     assert mode[1, 1] == 0 and mode[0, 1] != 0  # the deterministic mode takes the likelier
-    old = _contact_model(still=False)
-    assert old.decoder[-1].out_features == 2 * 2
-    with torch.no_grad():
-        _, nxt = old.step(old.init_state(s0), torch.zeros(400, 1), torch.Generator().manual_seed(0))
-    assert (nxt[:, 1] == 0).sum() == 0
 
 
 def test_still_dims_stay_together_each_with_its_own_probability():
@@ -194,23 +170,18 @@ def test_an_unknown_decoder_std_form_of_the_paper_rvae_is_one_line():
 def test_bad_rvae_sizes_are_one_line():
     with pytest.raises(cp.InputError, match="bad rvae sizes: hidden 0"):
         cp.models.RVAEConfig(hidden=0)
-    with pytest.raises(cp.InputError, match="unknown rvae split 'thirds'; known: halves"):
-        cp.models.RVAEConfig(split="thirds")
     with pytest.raises(cp.InputError, match="rvae nll_beta must lie in \\[0, 1\\], got 1.5"):
         cp.models.RVAEConfig(nll_beta=1.5)
     for bad in (-1.0, float("nan"), float("inf")):
         with pytest.raises(cp.InputError, match="rvae residual_clip must be >= 0 and finite"):
             cp.models.RVAEConfig(residual_clip=bad)
-    with pytest.raises(cp.InputError, match="unknown rvae encoder_reads 'states'; known: resid"):
-        cp.models.RVAEConfig(encoder_reads="states")
 
 
-@pytest.mark.parametrize("reads", ["residuals", "all"])
-def test_the_inference_gru_reads_residuals_clipped_at_residual_clip(data, tiny, reads):
+def test_the_inference_gru_reads_residuals_clipped_at_residual_clip(data, tiny):
     """One step the base did not see coming (a change of 1000 data stds) reaches the GRU as
-    ``residual_clip`` stds, and its square as ``residual_clip^2``; with ``encoder_reads =
-    "residuals"`` the GRU reads those features alone, with ``"all"`` the step beside them."""
-    m = cp.make_model("rvae", data, replace(tiny.rvae, residual_clip=2.0, encoder_reads=reads))
+    ``residual_clip`` stds, and its square as ``residual_clip^2``; the GRU reads those
+    features alone, not the step beside them."""
+    m = cp.make_model("rvae", data, replace(tiny.rvae, residual_clip=2.0))
     batch = Batch(
         torch.as_tensor(data.obs[:2]), torch.as_tensor(data.actions[:2]), torch.ones(2, 20)
     )
@@ -218,13 +189,10 @@ def test_the_inference_gru_reads_residuals_clipped_at_residual_clip(data, tiny, 
     xd[0, 5, x.shape[-1]] = 1000.0  # dim 0 of step 5's change
     feats, _ = m._features(x, xd)
     S, A = m.info.state_dim, m.info.action_dim
-    start = xd.shape[-1] if reads == "all" else 0
-    assert feats.shape[-1] == start + S * (2 + A) == m.encoder.input_size
-    if reads == "all":
-        torch.testing.assert_close(feats[..., :start], xd)
-    r = feats[..., start : start + S]
+    assert feats.shape[-1] == S * (2 + A) == m.encoder.input_size
+    r = feats[..., :S]
     assert r.abs().max() <= 2.0 and r[0, 5, 0] == 2.0
-    assert feats[0, 5, start + S] == 4.0  # r^2
+    assert feats[0, 5, S] == 4.0  # r^2
 
 
 def test_beta_nll_weights_are_detached_powers_of_the_std_with_mean_one_over_real_steps():
@@ -271,36 +239,31 @@ def test_the_gaussian_kl_from_a_learned_prior_matches_the_closed_form():
 
 
 def test_the_learned_step_prior_starts_as_the_standard_normal_and_learns(data, tiny):
-    """Untrained, the learned prior draws exactly what ``N(0, I)`` draws; its fit trains it
-    and nothing else: every other weight gets the gradient it gets without the prior."""
-    fixed = cp.make_model("rvae", data, replace(tiny.rvae, step_prior=False), seed=0)
-    learned = cp.make_model("rvae", data, replace(tiny.rvae, step_prior=True), seed=0)
-    learned.load_state_dict(fixed.state_dict(), strict=False)
+    """Untrained, the learned prior is exactly ``N(0, I)``; its fit trains it and nothing
+    else: its loss term gives no other weight a gradient."""
+    m = cp.make_model("rvae", data, tiny.rvae, seed=0)
     s0, a = torch.as_tensor(data.obs[:5, 0]), torch.as_tensor(data.actions[:5, 0])
-    steps = []
-    for m in (fixed, learned):
-        g = torch.Generator().manual_seed(3)
-        steps.append(m.step(m.init_state(s0, g), a, g)[1])
-    torch.testing.assert_close(steps[0], steps[1], rtol=0, atol=0)
+    x = m.norm.inputs(s0, a)
+    mu, log_std = m._step_prior(x, torch.zeros(5, tiny.rvae.episode_latent))
+    assert mu.abs().max() == 0 and log_std.abs().max() == 0  # N(0, I)
     batch = Batch(
         torch.as_tensor(data.obs[:8]), torch.as_tensor(data.actions[:8]), torch.ones(8, 20)
     )
-    for m in (fixed, learned):
-        m.loss(batch, 1.0, torch.Generator().manual_seed(0))[0].backward()
-    assert learned.step_prior[-1].weight.grad.abs().sum() > 0
-    grads = dict(learned.named_parameters())
-    for name, p in fixed.named_parameters():
-        torch.testing.assert_close(grads[name].grad, p.grad, rtol=0, atol=0)
+    m.loss(batch, 1.0, torch.Generator().manual_seed(0))[0].backward()
+    assert m.step_prior[-1].weight.grad.abs().sum() > 0
+    grads = {n: p.grad.clone() for n, p in m.named_parameters() if p.grad is not None}
+    m.zero_grad()
+    m.step_prior.requires_grad_(False)  # the loss without the prior's own gradient ...
+    m.loss(batch, 1.0, torch.Generator().manual_seed(0))[0].backward()
+    for name, p in m.named_parameters():  # ... gives every other weight the same one
+        if not name.startswith("step_prior"):
+            torch.testing.assert_close(grads[name], p.grad, rtol=0, atol=0)
 
 
-@pytest.mark.parametrize("split", ["halves", "interleaved"])
-def test_each_rvae_step_is_explained_by_the_latent_of_the_other_part(data, tiny, split):
-    m = cp.make_model("rvae", data, replace(tiny.rvae, split=split))
-    first = m._in_first(torch.tensor([6, 5, 1]), 6)[..., 0]  # [3, 6]
-    if split == "interleaved":
-        assert first[0].tolist() == [True, False] * 3
-    else:
-        assert first.tolist()[:2] == [[True] * 3 + [False] * 3, [True] * 2 + [False] * 4]
+def test_each_rvae_step_is_explained_by_the_latent_of_the_other_part(data, tiny):
+    m = cp.make_model("rvae", data, tiny.rvae)
+    first = m._in_first(torch.tensor([6, 5, 1]), 6)[..., 0]  # [3, 6]: the even steps
+    assert first.tolist() == [[True, False] * 3] * 3
 
 
 def test_rvae_kl_weight_is_the_elbos_from_the_start_unless_annealed(trained, data):
@@ -391,38 +354,6 @@ def test_checkpoint_of_another_format_version_is_refused(trained, tmp_path):
         cp.load_model(tmp_path / "old.pt")
 
 
-def test_an_rvae_checkpoint_of_competency_0_2_loads_as_the_model_it_holds(data, tiny, tmp_path):
-    """0.2 wrote no ``residual``, ``split``, ``nll_beta``, ``step_prior``, ``residual_clip``
-    or ``still`` setting: its rvae read the raw steps of the two halves of an episode,
-    trained on the plain NLL, drew ``z_t`` from N(0, I), and loads so."""
-    from safetensors import safe_open
-    from safetensors.torch import save_file
-
-    then = dict(
-        residual=False,
-        split="halves",
-        nll_beta=0.0,
-        step_prior=False,
-        residual_clip=0.0,
-        still=False,
-    )
-    old = cp.make_model("rvae", data, replace(tiny.rvae, **then), seed=0)
-    path = old.save(tmp_path / "m.pt")
-    with safe_open(str(path), framework="pt") as f:
-        header = json.loads(f.metadata()["competency"])
-        header.pop("sha256")  # edited below: as if written before checkpoints had one
-        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
-    for setting in then:
-        del header["config"][setting]
-    save_file(tensors, str(tmp_path / "old.pt"), metadata={"competency": json.dumps(header)})
-    loaded = cp.load_model(tmp_path / "old.pt")
-    assert loaded.config == old.config and loaded.base is None and loaded.step_prior is None
-    s0 = torch.as_tensor(data.obs[:5, 0])
-    a = torch.zeros(5, 1)
-    want = old.step(old.init_state(s0), a, None)[1]
-    torch.testing.assert_close(loaded.step(loaded.init_state(s0), a, None)[1], want)
-
-
 def test_an_ensemble_with_still_dims_draws_them_per_member_and_reloads_the_same(tmp_path):
     """The still draws run inside the ensemble's vmapped step, and a saved ensemble (whose
     still dims are in its info, not its tensors) forecasts exactly as before it was saved."""
@@ -444,50 +375,66 @@ def test_an_ensemble_with_still_dims_draws_them_per_member_and_reloads_the_same(
     torch.testing.assert_close(one_step(loaded), want, rtol=0, atol=0)
 
 
-def test_an_rvae_checkpoint_of_competency_0_6_loads_without_still_dims(tmp_path):
-    """0.6 recorded no still dims and had no still setting: on data with a still dim its
-    checkpoint loads as the Gaussian-only model it holds, and steps as it did."""
+def _rewritten(model, tmp_path, edit) -> pathlib.Path:
+    """``model``'s checkpoint with its header edited by ``edit(header)``."""
     from safetensors import safe_open
     from safetensors.torch import save_file
 
-    data = _contact_data()
-    config = cp.models.RVAEConfig(hidden=16, layers=2, episode_latent=2, step_latent=1)
-    old = cp.make_model("rvae", data, replace(config, still=False), seed=0)
-    path = old.save(tmp_path / "m.pt")
-    with safe_open(str(path), framework="pt") as f:
+    with safe_open(str(model.save(tmp_path / "m.pt")), framework="pt") as f:
         header = json.loads(f.metadata()["competency"])
         header.pop("sha256")  # edited below: as if written before checkpoints had one
         tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
-    del header["config"]["still"], header["info"]["still"]
+    edit(header)
     save_file(tensors, str(tmp_path / "old.pt"), metadata={"competency": json.dumps(header)})
-    loaded = cp.load_model(tmp_path / "old.pt")
-    assert loaded.config.still is False and loaded.info.still == ()
-    s0 = torch.tensor([[0.5, 0.0], [-0.5, 0.0]])
-    want = old.step(old.init_state(s0), torch.zeros(2, 1), None)[1]
-    torch.testing.assert_close(loaded.step(loaded.init_state(s0), torch.zeros(2, 1), None)[1], want)
+    return tmp_path / "old.pt"
 
 
-def test_an_rvae_checkpoint_of_competency_0_7_loads_with_its_encoder_reading_all(tmp_path):
-    """0.7's inference GRU read the states beside the residuals and its config lacks
-    ``encoder_reads``: its checkpoint loads as that model, weights and all."""
-    from safetensors import safe_open
-    from safetensors.torch import save_file
+@pytest.mark.parametrize(
+    "version,then,says",
+    [
+        ("0.2.0", {"split": "halves", "residual": False}, "split='halves', residual=False"),
+        ("0.6.0", {"still": False}, "still=False"),
+        ("0.7.1", {"encoder_reads": "all"}, "encoder_reads='all'"),
+        ("0.7.1", {"encoder_reads": None}, "no encoder_reads"),  # 0.7 wrote none
+        ("0.2.0", {"nll_beta": None}, "no nll_beta"),
+    ],
+)
+def test_an_rvae_checkpoint_of_an_earlier_version_is_refused_in_one_line(
+    data, tiny, tmp_path, version, then, says
+):
+    """0.2, 0.6 and 0.7 built other RVAEs (`RETIRED` says how): their checkpoints are
+    refused in one line naming the file, the version and the settings, not rebuilt."""
+    from competency.models.rvae import RETIRED
 
-    data = _contact_data()
-    config = cp.models.RVAEConfig(hidden=16, layers=2, episode_latent=2, step_latent=1)
-    old = cp.make_model("rvae", data, replace(config, encoder_reads="all"), seed=0)
-    assert cp.make_model("rvae", data, config).encoder.input_size < old.encoder.input_size
-    path = old.save(tmp_path / "m.pt")
-    with safe_open(str(path), framework="pt") as f:
-        header = json.loads(f.metadata()["competency"])
-        header.pop("sha256")  # edited below: as if written before checkpoints had one
-        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
-    del header["config"]["encoder_reads"]
-    save_file(tensors, str(tmp_path / "old.pt"), metadata={"competency": json.dumps(header)})
-    loaded = cp.load_model(tmp_path / "old.pt")
-    assert loaded.config.encoder_reads == "all"
-    for name, value in old.state_dict().items():
+    def earlier(header):
+        header["package_version"] = version
+        header["config"].update(RETIRED)  # as 0.8 to 0.10 wrote today's model ...
+        for k, v in then.items():  # ... but with the earlier model's settings
+            header["config"].pop(k) if v is None else header["config"].update({k: v})
+
+    path = _rewritten(cp.make_model("rvae", data, tiny.rvae, seed=0), tmp_path, earlier)
+    with pytest.raises(cp.FileFormatError) as e:
+        cp.load_model(path)
+    text = str(e.value)
+    assert "\n" not in text and text.startswith(f"{path} does not match a rvae model: ")
+    assert f"an RVAE of competency {version} ({says})" in text and "retrain it" in text
+
+
+def test_an_rvae_checkpoint_of_today_s_model_with_the_retired_settings_converts_once(
+    data, tiny, tmp_path
+):
+    """0.8 to 0.10 wrote today's model with the retired settings at today's values: it loads
+    as today's model (`rvae_config` drops them), weights and forecasts as they were."""
+    from competency.models.rvae import RETIRED, rvae_config
+
+    m = cp.make_model("rvae", data, tiny.rvae, seed=0)
+    path = _rewritten(m, tmp_path, lambda h: h["config"].update(RETIRED))
+    loaded = cp.load_model(path)
+    assert loaded.config == m.config == rvae_config({**vars(m.config), **RETIRED}, "0.10.0")
+    for name, value in m.state_dict().items():
         torch.testing.assert_close(loaded.state_dict()[name], value, rtol=0, atol=0)
+    with pytest.raises(TypeError):  # the switches are gone from the config itself
+        cp.models.RVAEConfig(still=False)
 
 
 def test_unknown_kind_and_setting_are_named(data):

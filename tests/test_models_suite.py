@@ -10,6 +10,7 @@ import pytest
 from competency import reproduce as rp
 from competency.evaluate import Evaluation
 from competency.experiment import forecast_name, truth_name
+from competency.store import RunManifest, write_manifest
 
 
 @pytest.fixture(scope="module")
@@ -29,12 +30,16 @@ def quick_dir(tmp_path_factory):
     ev = Evaluation(
         "cartpole-stochastic", "mpc", np.arange(B), np.zeros((B, 4)), k > 2, k, R, 0, 0.1
     )
-    rp._save_truth(ev, folder / truth_name(R))
+    rp.save_truth(ev, folder / truth_name(R))
     for kind in ("rvae", "mlp", "rnn"):
         np.save(folder / forecast_name(kind, 5), rng.integers(0, 6, B) / 5)
     models = {kind: {} for kind in ("rvae", "mlp", "rnn")}
     meta = {"n_real": R, "n_samples": 5, "models": models}
     (folder / "results.json").write_text(json.dumps(meta))
+    files = {kind: forecast_name(kind, 5) for kind in models}  # what stored_run reads
+    pts = {k: f"{k}.pt" for k in models}
+    write_manifest(RunManifest("cartpole-stochastic", "mpc", "tiny", 0, "cpu", B, 5, R,
+                               truth_name(R), files, pts), folder)  # fmt: skip
     return out
 
 
@@ -157,6 +162,9 @@ def test_replace_quick_remakes_the_paper_variants_alone(suite, run, quick_dir, t
     shutil.copytree(quick_dir, again)
     meta = again / "cartpole-stochastic" / "results.json"
     meta.write_text(meta.read_text().replace('"n_samples": 5', '"n_samples": 7'))
+    run = again / "cartpole-stochastic" / "run.json"  # the manifest stored_run reads
+    text7 = run.read_text().replace('"n_samples": 5', '"n_samples": 7')
+    run.write_text(text7.replace("-n5.", "-n7."))
     for kind in ("rvae", "mlp", "rnn"):
         folder = again / "cartpole-stochastic"
         (folder / forecast_name(kind, 5)).rename(folder / forecast_name(kind, 7))

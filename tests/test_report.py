@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 
 import competency as cp
-from competency.evaluate import Evaluation, score_probabilities
+from competency.evaluate import Evaluation, rerun_scores, score_probabilities, statistics
+from competency.metrics import Paired, paired_differences
 from competency.report import (
-    Paired,
     model_order,
-    paired_differences,
-    rerun_scores,
+    paired_cell,
+    paired_label,
     table_cells,
     table_markdown,
 )
@@ -55,8 +55,9 @@ def test_cells_match_paired_interval_on_the_rerun_brier():
     rerun = {kind: cp.rerun_brier(f, k, R) for kind, f in forecasts.items()}
     for kind in ("mlp", "rnn"):
         d = Paired("rvae", kind, *cp.paired_interval(rerun["rvae"], rerun[kind]))
-        assert paired_differences(rerun_scores(ev), ev.scores)[kind] == pytest.approx(d)
-        row = next(r for r in table_cells(ev) if r[0] == d.label)
+        assert paired_differences(rerun_scores(ev), ev.scores, "rvae")[kind] == pytest.approx(d)
+        assert statistics(ev).paired_rerun[kind] == pytest.approx(d)  # what the report shows
+        row = next(r for r in table_cells(ev) if r[0] == paired_label(d.a, d.b))
         assert row[-1] == f"{d.mean:+.4f} [{d.low:+.4f}, {d.high:+.4f}]" + (
             f" {d.verdict}" if d.verdict else ""
         )
@@ -68,7 +69,7 @@ def test_cells_match_paired_interval_on_the_rerun_brier():
 def test_the_verdict_says_which_side_of_zero_the_whole_interval_lies(low, high, verdict):
     d = Paired("rvae", "mlp", (low + high) / 2, low, high)
     assert d.verdict == verdict
-    assert d.cell(bold=True).startswith("**" if verdict else f"{d.mean:+.3f}")
+    assert paired_cell(d, bold=True).startswith("**" if verdict else f"{d.mean:+.3f}")
 
 
 def test_an_unknown_kind_shows_by_name_and_a_missing_reference_gives_no_rows():
@@ -97,3 +98,43 @@ def test_self_confidence_lines_score_the_real_runs_and_each_model_against_the_st
         "  self-confidence (FaMSeC, -1 to 1) that time_to_target <= 7.5 s: real runs -0.23, "
         "Probabilistic MLP +0.00"
     ]
+
+
+def test_statistics_are_computed_once_and_the_table_only_formats_them():
+    ev = hand_made({"rvae": [0.1, 0.1, 0.3, 0.3], "mlp": [0.3, 0.3, 0.5, 0.5]}, [0, 0, 0, 0])
+    stats = statistics(ev)
+    # k = 0: the Brier against the re-runs is f^2 per instance
+    assert stats.rerun["mlp"] == pytest.approx([0.09, 0.09, 0.25, 0.25])
+    assert stats.rerun_brier["mlp"].mean == pytest.approx(0.17)
+    assert stats.scored["rvae"] == pytest.approx([0.01, 0.01, 0.09, 0.09])  # o = 0
+    rb = stats.rerun_brier["rvae"]
+    rows = {row[0]: row for row in table_cells(ev)}
+    assert rows["Recurrent VAE"][-1] == f"{rb.mean:.4f} [{rb.low:.4f}-{rb.high:.4f}]"
+
+
+def test_a_real_runs_statement_is_rendered_as_a_frequency_not_edited_afterwards():
+    said = cp.statement(4, 6, "the ball reaches the target", runs="real runs", observed=True)
+    assert said.text.startswith("67% of runs (95% interval 30-90%, 6 real runs) that the ball")
+    model = cp.statement(4, 6, "the ball reaches the target")
+    assert model.text.startswith("67% confidence (95% interval 30-90%, 6 forecasts)")
+    noted = cp.outcomes.Statement(**{**model.__dict__, "notes": ("low trust", "calibrated 60%")})
+    assert noted.text == model.text + "; low trust; calibrated 60%"
+
+
+def test_the_calibration_figure_draws_one_small_panel_per_model(tmp_path):
+    """One panel per model side by side (and its counts beneath), not every model overlaid
+    in one: the figure grows by one panel's width per model."""
+    from PIL import Image
+
+    from competency.report import calibration_plot
+
+    k = [0, 1, 2, 3, 4, 4]
+    one = hand_made({"rvae": [0.1, 0.3, 0.5, 0.7, 0.9, 0.9]}, k)
+    three = hand_made({m: [0.1, 0.3, 0.5, 0.7, 0.9, 0.9] for m in ("rvae", "mlp", "rnn")}, k)
+    widths = []
+    for ev, name in ((one, "one.png"), (three, "three.png")):
+        with Image.open(calibration_plot(ev, tmp_path / name)) as im:
+            widths.append(im.width)
+            height = im.height
+    assert widths[1] - widths[0] == pytest.approx(2 * 2.7 * 110, abs=2)  # two more panels
+    assert height == pytest.approx(4.6 * 110, abs=2)  # the same height, whatever the models

@@ -12,6 +12,7 @@ from competency import reproduce as rp
 from competency.presets import get_preset
 from competency.report.paper import _env_tables
 from competency.stages import Stages
+from competency.store import read_manifest
 
 VARIANTS = ("cartpole-stochastic", "pusher-stochastic")
 KINDS = ("rvae", "mlp", "rnn")
@@ -76,11 +77,16 @@ def test_a_killed_run_resumes_without_redoing_finished_stages(tmp_path, small, m
     ]
     merges = [f"forecast-{k}-n3.npy" for k in order]
     assert redone == [f"cartpole-stochastic/{name}" for name in chunks + merges]
-    results = json.loads((out / "cartpole-stochastic" / "results.json").read_text())
-    assert results["n_samples"] == 3  # the report is the last run's
+    manifest = read_manifest(out / "cartpole-stochastic")
+    assert manifest.n_samples == 3 and manifest.n_real == 2  # the manifest is the last run's
+    assert manifest.truth == "truth-r2.npz" and manifest.preset == "tiny"
+    assert manifest.models == {k: f"{k}.pt" for k in KINDS} and manifest.agent == "lqr"
+    assert manifest.planner is None and manifest.data == "data.npz"  # the LQR plans nothing
     assert experiment.stored_run(out / "cartpole-stochastic").forecasts == {
         k: out / "cartpole-stochastic" / f"forecast-{k}-n3.npy" for k in KINDS
     }
+    results = json.loads((out / "cartpole-stochastic" / "results.json").read_text())
+    assert results["n_samples"] == 3  # written for people, read back by nothing
     log.clear()
     rp.reproduce(small, out, variants=VARIANTS[:1], log=log.append)
     assert not [line for line in log if line.endswith(" ...")]
@@ -175,3 +181,69 @@ def test_a_changed_resolved_config_remakes_exactly_the_stages_that_depend_on_it(
     # an edit of the package's code remakes everything
     monkeypatch.setattr(stages_module, "source_hash", lambda: "edited")
     assert ran(task) == {f"{v}data.npz", *models, *downstream}
+
+
+def test_the_manifest_round_trips_and_a_bad_one_is_refused_in_one_line(tmp_path):
+    from competency.store import MANIFEST, RunManifest, stored_run, write_manifest
+
+    m = RunManifest(
+        variant="cartpole-stochastic", agent="lqr", preset="tiny", seed=3, device="cpu",
+        n_instances=6, n_samples=8, n_real=6, truth="truth-r6.npz",
+        forecasts={"rvae": "forecast-rvae-n8.npy", "mlp": "forecast-mlp-n8.npy"},
+        models={"rvae": "rvae.pt", "mlp": "/elsewhere/mlp.pt"},
+    )  # fmt: skip
+    path = write_manifest(m, tmp_path)
+    assert read_manifest(tmp_path) == m
+    mtime = path.stat().st_mtime_ns
+    write_manifest(m, tmp_path)  # the same manifest: the file is left as it was
+    assert path.stat().st_mtime_ns == mtime
+    (tmp_path / "forecast-rvae-n8.npy").write_bytes(b"")
+    run = stored_run(tmp_path)  # only the forecasts in place
+    assert run.forecasts == {"rvae": tmp_path / "forecast-rvae-n8.npy"} and run.n_samples == 8
+    assert run.truth == tmp_path / "truth-r6.npz" and run.manifest == m
+
+    for text, says in [
+        ("{", "is not JSON"),
+        ('{"format": "other"}', "is not a competency run manifest"),
+        ('{"format": "competency-run", "format_version": 99}', "format version 99"),
+        ('{"format": "competency-run", "format_version": 1, "variant": "x"}', "not a complete"),
+    ]:
+        (tmp_path / MANIFEST).write_text(text)
+        with pytest.raises(cp.FileFormatError, match=says) as e:
+            read_manifest(tmp_path)
+        assert "\n" not in str(e.value)
+    bad = json.loads(m.to_json()) | {"n_samples": "8"}
+    (tmp_path / MANIFEST).write_text(json.dumps(bad))
+    with pytest.raises(cp.FileFormatError, match="wrong type: n_samples str"):
+        read_manifest(tmp_path)
+    with pytest.raises(cp.FileFormatError, match="holds no run.json of a finished run"):
+        stored_run(tmp_path / "nowhere")
+
+
+@pytest.mark.slow
+def test_ray_and_local_at_default_threads_write_the_same_store(tmp_path):
+    """The store's thread rule: every stage runs on the same torch threads on either
+    backend (by default the driver's, here two), so the trainings, and Figure 5's samples
+    downstream of them, are the same bytes (at one thread per Ray task they were not)."""
+    import os
+    import subprocess
+    import sys
+
+    pytest.importorskip("ray")
+    env = {**os.environ, "OMP_NUM_THREADS": "2"}  # torch's default threads: two
+    sizes = ["--preset", "tiny", "--variant", "pusher-deterministic", "--instances", "3"]
+    for backend in ("local", "ray"):
+        cmd = [sys.executable, "-m", "competency.cli", "reproduce", *sizes]
+        cmd += ["--backend", backend, "--out", str(tmp_path / backend)]
+        result = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
+        assert result.returncode == 0, result.stderr[-2000:]
+    folder = {b: tmp_path / b / "pusher-deterministic" for b in ("local", "ray")}
+    names = sorted(
+        p.name for p in folder["local"].iterdir() if p.suffix in (".pt", ".npy", ".npz", ".json")
+    )
+    assert any(n.startswith("outcomes-") for n in names)  # Figure 5's samples
+    assert "rvae.pt" in names and "planner.pt" in names and "run.json" in names
+    for name in names:
+        if name != "results.json":  # its stage seconds differ
+            same = (folder["local"] / name).read_bytes() == (folder["ray"] / name).read_bytes()
+            assert same, name

@@ -5,10 +5,18 @@ forecast) becomes a Ray task that any worker runs.
 A task runs the stage exactly as the local backend would (`Stages.run` on the worker), with
 the same number of torch threads, on the same chunk of instances with the same random
 streams, so the artefacts are the same bit for bit: floating-point sums depend on the
-thread count and on the batch, never on which machine runs them. Each task writes its own
-artefact and sidecar atomically into the store, which every worker must reach at the same
-path (a local Ray, or a cluster's shared filesystem; a relative store is made absolute
-here); a run killed midway restarts and redoes only the stages whose artefacts are missing.
+thread count and on the batch, never on which machine runs them. That is the store's
+thread rule: every stage runs on ``--threads`` torch threads on either backend, by default
+the driver's torch threads (what a local run of this machine uses), so that a local run
+and a Ray run at default settings write the same store. (A training's sums split over
+two threads round otherwise than over one: on the tiny preset a Ray run at one thread per
+task wrote other RVAE, RNN and planner weights than a local run at this machine's two,
+and, downstream, other Figure 5 samples; docs/design.md, "The stage store".)
+
+Each task writes its own artefact and sidecar atomically into the store, which every
+worker must reach at the same path (a local Ray, or a cluster's shared filesystem; a
+relative store is made absolute here); a run killed midway restarts and redoes only the
+stages whose artefacts are missing.
 
 Ray is an optional dependency (``pip install 'competency[ray]'``), imported only here.
 """
@@ -64,13 +72,17 @@ def _check_reachable(address: str) -> None:
 
 
 class RayBackend:
-    """Runs stages as Ray tasks of ``threads`` CPUs (and torch threads) each, on the cluster
-    at ``address`` (default: ``RAY_ADDRESS``; neither: a local Ray of this machine's
-    cores, or of ``num_cpus``)."""
+    """Runs stages as Ray tasks of ``threads`` CPUs (and torch threads) each (default: this
+    process's torch threads, as a local run would run them), on the cluster at ``address``
+    (default: ``RAY_ADDRESS``; neither: a local Ray of this machine's cores, or of
+    ``num_cpus``)."""
 
     parallel = True
 
-    def __init__(self, address: str | None = None, threads: int = 1, num_cpus: int | None = None):
+    def __init__(
+        self, address: str | None = None, threads: int | None = None, num_cpus: int | None = None
+    ):
+        threads = torch.get_num_threads() if threads is None else threads
         if threads < 1:
             raise InputError(f"threads per Ray task must be >= 1, got {threads}")
         ray = self.ray = _import_ray()
@@ -92,6 +104,12 @@ class RayBackend:
                 raise InputError(
                     f"cannot start or reach Ray at {address or 'local'}: {first}"
                 ) from None
+        largest = max((n["Resources"].get("CPU", 0) for n in ray.nodes() if n["Alive"]), default=0)
+        if threads > largest:  # Ray would wait for a node of that many CPUs forever
+            raise InputError(
+                f"--threads {threads}: no Ray node has {threads} CPUs (the largest has "
+                f"{largest:g}); give --threads {max(1, int(largest))} or fewer"
+            )
         self.task = ray.remote(_run_stage).options(num_cpus=threads)
 
     def run_all(self, stages: Stages, jobs: list[Job]) -> list[float]:

@@ -27,12 +27,16 @@ from competency.metrics import (
     CALIBRATION_BINS,
     UNCERTAIN,
     CalibrationBins,
+    MeanInterval,
+    Paired,
     bootstrap_interval,
     brier_decomposition,
     brier_score,
     calibration_bins,
     expected_calibration_error,
+    mean_interval,
     oracle_brier,
+    paired_differences,
     paired_interval,
     rerun_brier,
     uncertain_fraction,
@@ -48,8 +52,10 @@ __all__ = [  # the metrics and rollouts, as they were importable from here
     "MAX_ROWS",
     "UNCERTAIN",
     "CalibrationBins",
+    "REFERENCE",
     "Evaluation",
     "ModelScore",
+    "Statistics",
     "bootstrap_interval",
     "brier_decomposition",
     "brier_score",
@@ -62,11 +68,17 @@ __all__ = [  # the metrics and rollouts, as they were importable from here
     "paired_interval",
     "real_successes",
     "rerun_brier",
+    "rerun_scores",
     "rollout",
     "score_model",
+    "scored_errors",
     "score_probabilities",
+    "statistics",
     "uncertain_fraction",
 ]
+
+REFERENCE = "rvae"
+"""The model whose per-instance Brier every other model's is subtracted from (the paper's)."""
 
 
 @dataclass
@@ -141,6 +153,51 @@ class Evaluation:
         return rows
 
 
+def rerun_scores(ev: Evaluation) -> dict[str, np.ndarray]:
+    """Model -> ``[B]`` per-instance Brier against the R re-runs (`rerun_brier`)."""
+    return {
+        k: rerun_brier(s.probabilities, ev.true_successes, ev.n_real) for k, s in ev.scores.items()
+    }
+
+
+def scored_errors(ev: Evaluation) -> dict[str, np.ndarray]:
+    """Model -> ``[B]`` per-instance squared error against the one scored run."""
+    o = ev.outcomes.astype(np.float64)
+    return {k: (s.probabilities - o) ** 2 for k, s in ev.scores.items()}
+
+
+@dataclass(frozen=True)
+class Statistics:
+    """What the reports of an evaluation state beyond its scores, computed once
+    (`statistics`): per model, the Brier against the R re-runs with its 95% bootstrap
+    interval, and the paired differences ``reference - other`` on both Briers."""
+
+    rerun: dict[str, np.ndarray]
+    """Model -> ``[B]`` per-instance Brier against the re-runs."""
+    scored: dict[str, np.ndarray]
+    """Model -> ``[B]`` per-instance squared error against the scored run."""
+    rerun_brier: dict[str, MeanInterval]
+    """Model -> the mean of ``rerun`` and its 95% bootstrap interval."""
+    paired_rerun: dict[str, Paired]
+    """Other model -> ``reference - other`` on ``rerun``, with its 95% paired interval."""
+    paired_scored: dict[str, Paired]
+    """The same on ``scored``."""
+    reference: str = REFERENCE
+
+
+def statistics(ev: Evaluation, reference: str = REFERENCE) -> Statistics:
+    """The `Statistics` of ``ev``'s scores (the paired differences in the scores' order)."""
+    rerun, scored = rerun_scores(ev), scored_errors(ev)
+    return Statistics(
+        rerun=rerun,
+        scored=scored,
+        rerun_brier={k: mean_interval(v) for k, v in rerun.items()},
+        paired_rerun=paired_differences(rerun, ev.scores, reference),
+        paired_scored=paired_differences(scored, ev.scores, reference),
+        reference=reference,
+    )
+
+
 def ground_truth(
     task: Task,
     policy: Policy,
@@ -170,16 +227,16 @@ def ground_truth(
         env, policy, task.success, s0, seeds, n_real, task.horizon, device, real.params, progress
     )
     ev = Evaluation(
-        task.name,
-        bind_policy(policy).name,
-        seeds,
-        s0,
-        o,
-        k,
-        n_real,
-        0,
-        oracle_brier(k, n_real),
-        real.params,
+        task=task.name,
+        agent=bind_policy(policy).name,
+        instance_seeds=seeds,
+        s0=s0,
+        outcomes=o,
+        true_successes=k,
+        n_real=n_real,
+        n_samples=0,  # no forecasts yet: `with_score` sets it
+        oracle=oracle_brier(k, n_real),
+        params=real.params,
     )
     ev.seconds["ground truth"] = time.perf_counter() - t0
     return ev
@@ -222,19 +279,18 @@ def score_probabilities(
     o = ev.outcomes.astype(np.float64)
     sq = (f - o) ** 2
     frac, mean_pred = calibration_curve(o, f, n_bins=CALIBRATION_BINS, strategy="uniform")
-    score = ModelScore(
-        name,
-        f,
-        brier_score(f, ev.outcomes),
-        bootstrap_interval(sq, seed=seed),
-        expected_calibration_error(f, o),
-        (mean_pred, frac),
-        seconds,
-        brier_decomposition(f, o),
-        n_samples,
-        None if members is None else epistemic_share(members, n_samples),
+    return ModelScore(
+        model=name,
+        probabilities=f,
+        brier=brier_score(f, ev.outcomes),
+        brier_interval=bootstrap_interval(sq, seed=seed),
+        ece=expected_calibration_error(f, o),
+        calibration=(mean_pred, frac),
+        seconds=seconds,
+        decomposition=brier_decomposition(f, o),
+        n_samples=n_samples,
+        epistemic_share=None if members is None else epistemic_share(members, n_samples),
     )
-    return score
 
 
 def epistemic_share(members: np.ndarray, n_samples: int) -> float:

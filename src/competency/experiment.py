@@ -13,8 +13,6 @@ temporary folder (or ``--stages``). Given checkpoints stand in for their trainin
 
 from __future__ import annotations
 
-import json
-import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from functools import partial
@@ -26,14 +24,12 @@ import torch
 
 from competency import native
 from competency import seeds as streams
-from competency._io import atomic_write, write_npz
 from competency.calibration import Calibration, calibrated_text
 from competency.data import collect, load_trajectories, save_trajectories
-from competency.data.store import param_arrays, read_params
 from competency.errors import FileFormatError
 from competency.evaluate import Evaluation, ground_truth, outcome_samples, score_probabilities
 from competency.forecast import forecast
-from competency.metrics import oracle_brier
+from competency.metrics import nearest_half, oracle_brier
 from competency.models import COMPARED, TrainConfig, WorldModel, load_model, make_model, train
 from competency.outcomes import (
     Standard,
@@ -48,9 +44,46 @@ from competency.outcomes import (
 from competency.policies import Policy
 from competency.presets import Preset
 from competency.stages import Job, Stages, describe, digest, file_digest
+from competency.store import (
+    RunManifest,
+    StoredRun,
+    load_outcomes,
+    load_truth,
+    outcomes_name,
+    save_array,
+    save_outcomes,
+    save_truth,
+    stored_run,
+    write_manifest,
+)
+from competency.store import forecast_name as forecast_name
+from competency.store import truth_name as truth_name
 from competency.tasks import PLANNING_AGENTS, Task, get_task
 from competency.trust import warning_for
 from competency.types import Params
+
+__all__ = [  # the store's names as they were importable from here (`competency.store`)
+    "Chunked",
+    "Given",
+    "InstanceStatements",
+    "OutcomeSamples",
+    "Setup",
+    "StoredRun",
+    "VariantResult",
+    "chunked_stages",
+    "forecast_chunk",
+    "forecast_name",
+    "instance_chunks",
+    "instance_statements",
+    "load_truth",
+    "outcome_stage",
+    "prepare",
+    "run_variant",
+    "save_truth",
+    "stored_run",
+    "stored_statements",
+    "truth_name",
+]
 
 
 @dataclass(frozen=True)
@@ -87,6 +120,8 @@ class Setup:
     planner: WorldModel | None = None
     checkpoints: dict[str, Path] = field(default_factory=dict)
     """Name -> the file of each checkpoint the user gave (none where the run trained them)."""
+    planner_file: Path | None = None
+    """The planning model's file: the store's, or the one the user gave."""
 
 
 class OutcomeSamples(NamedTuple):
@@ -140,8 +175,14 @@ def prepare(
                 "horizon": preset.collect_horizon,
                 "seed": seed,
             }
-            env, n, T = task.make_env(), preset.n_episodes, preset.collect_horizon
-            write = partial(_collect, env, n, T, seed, task.name)
+            write = partial(
+                _collect,
+                env=task.make_env(),
+                n=preset.n_episodes,
+                horizon=preset.collect_horizon,
+                seed=seed,
+                name=task.name,
+            )
             made.extend(stages.run_all([(f"{task.name}/data.npz", config, write)]))
         return made[0]
 
@@ -158,24 +199,34 @@ def prepare(
         }
         make = partial(
             _train,
-            task.env_id,
-            data_path,
-            kind,
-            config,
-            settings,
-            model_seed,
-            device,
-            digest(key),
+            env_id=task.env_id,
+            data_path=data_path,
+            kind=kind,
+            config=config,
+            settings=settings,
+            seed=model_seed,
+            device=device,
+            key=digest(key),
         )
         return f"{task.name}/{name}.pt", key, make
 
     jobs: dict[str, Job] = {}  # by artefact: <kind>.pt, planner.pt
     if checkpoints is None:
         for kind in kinds:
-            jobs[kind] = training(kind, kind, seed, preset.model_config(kind), preset.train)
+            jobs[kind] = training(
+                name=kind,
+                kind=kind,
+                model_seed=seed,
+                config=preset.model_config(kind),
+                settings=preset.train,
+            )
     if plans and planner is None:
         jobs["planner"] = training(
-            "planner", "rnn", streams.planner_seed(seed), preset.planner, preset.planner_settings
+            name="planner",
+            kind="rnn",
+            model_seed=streams.planner_seed(seed),
+            config=preset.planner,
+            settings=preset.planner_settings,
         )
     trained = dict(zip(jobs, stages.run_all(list(jobs.values())), strict=True))
     models, model_keys, files = {}, {}, {}
@@ -189,15 +240,12 @@ def prepare(
             kind = m.name  # an ensemble's: "rvae-x5"
             name = kind if kind not in models else f"{kind}:{Path(path).name}"
             models[name], model_keys[name], files[name] = m, file_digest(path), Path(path)
-    plan, plan_key = None, None
-    if plans and planner is not None:
-        plan, plan_key = (
-            load_model(planner, device=device, env_id=task.env_id),
-            file_digest(planner),
+    plan, plan_key, plan_file = None, None, None
+    if plans:
+        plan_file, plan_key = (
+            (Path(planner), file_digest(planner)) if planner is not None else trained["planner"]
         )
-    elif plans:
-        path, plan_key = trained["planner"]
-        plan = load_model(path, device=device, env_id=task.env_id)
+        plan = load_model(plan_file, device=device, env_id=task.env_id)
     policy = task.build_agent(preset, plan, agent)
     key = digest(
         {
@@ -215,14 +263,18 @@ def prepare(
     return Setup(
         task=task, agent=agent, policy=policy, models=models, model_keys=model_keys, key=key,
         preset=preset, seed=seed, device=device, planner=plan, checkpoints=files,
+        planner_file=plan_file,
     )  # fmt: skip
 
 
-def _collect(env: Any, n: int, horizon: int, seed: int, name: str, path: Path) -> None:
-    save_trajectories(collect(env, n, horizon, seed, name), path)
+def _collect(path: Path, *, env: Any, n: int, horizon: int, seed: int, name: str) -> None:
+    data = collect(env, n_episodes=n, horizon=horizon, seed=seed, variant=name)
+    save_trajectories(data, path)
 
 
 def _train(
+    path: Path,
+    *,
     env_id: str,
     data_path: Path,
     kind: str,
@@ -231,7 +283,6 @@ def _train(
     seed: int,
     device: torch.device,
     key: str,
-    path: Path,
 ) -> None:
     """Train one model of a training stage (``key``: its key's digest) and save it."""
     trajectories = load_trajectories(data_path, env_id=env_id)
@@ -241,7 +292,9 @@ def _train(
     for stale in path.parent.glob(f"{path.name}.*.train-state"):
         if stale != state:
             stale.unlink(missing_ok=True)  # a run beside this one may have removed it
-    run = partial(train, model, trajectories, settings, seed=seed, device=device, progress=True)
+    run = partial(
+        train, model, trajectories, config=settings, seed=seed, device=device, progress=True
+    )
     try:
         run(state_path=state, resume=state.exists())
     except FileFormatError:  # a damaged state, or one a run beside this one finished and removed
@@ -250,23 +303,34 @@ def _train(
     state.unlink(missing_ok=True)
 
 
-def _chunks(n: int, size: int) -> list[tuple[int, int]]:
+def instance_chunks(n: int, size: int) -> list[tuple[int, int]]:
     """``[start, stop)`` of each chunk of ``size`` of ``n`` instances (the last shorter)."""
     return [(i, min(n, i + size)) for i in range(0, n, max(1, size))]
 
 
 def _truth_chunk(
-    task: Task,
-    policy: Policy,
     start: int,
     stop: int,
+    path: Path,
+    *,
+    task: Task,
+    policy: Policy,
     n_real: int,
     seed: int,
     device: torch.device,
     progress: bool,
-    path: Path,
 ) -> None:
-    ev = ground_truth(task, policy, stop - start, n_real, seed, device, progress, start)
+    """The ground truth of instances ``[start, stop)`` (`ground_truth`), saved."""
+    ev = ground_truth(
+        task,
+        policy,
+        n_instances=stop - start,
+        n_real=n_real,
+        seed=seed,
+        device=device,
+        progress=progress,
+        start=start,
+    )
     save_truth(ev, path)
 
 
@@ -288,7 +352,9 @@ def _merge_truth(parts: list[Path], path: Path) -> None:
     save_truth(ev, path)
 
 
-def _forecast_chunk(
+def forecast_chunk(
+    path: Path,
+    *,
     model: WorldModel,
     policy: Policy,
     task: Task,
@@ -297,18 +363,18 @@ def _forecast_chunk(
     n_samples: int,
     seed: int,
     device: torch.device,
-    progress: bool,
-    path: Path,
+    progress: bool = False,
 ) -> None:
-    """Each instance's forecast probability (an ensemble's ``[B, 1 + E]``: pooled, then
-    each member's)."""
+    """Write to ``path`` each instance's forecast probability from ``n_samples``
+    forecasts of ``s0 [B, S]`` with task parameters ``params`` (a forecast stage's chunk;
+    an ensemble's ``[B, 1 + E]``: pooled, then each member's)."""
     fc = forecast(
         model,
         policy,
         s0,
-        task.horizon,
-        n_samples,
-        seed,
+        horizon=task.horizon,
+        n_samples=n_samples,
+        seed=seed,
         device=device,
         params=params,
         progress=progress,
@@ -316,15 +382,11 @@ def _forecast_chunk(
     f = probability(fc, task.success)
     if fc.members is not None:
         f = np.concatenate([f[:, None], uncertainty(fc, task.success).members], 1)
-    _save_array(f, path)
+    save_array(f, path)
 
 
 def _concatenate(parts: list[Path], path: Path) -> None:
-    _save_array(np.concatenate([np.load(p, allow_pickle=False) for p in parts]), path)
-
-
-def _save_array(f: np.ndarray, path: Path) -> None:
-    atomic_write(path, lambda tmp: np.save(tmp, f, allow_pickle=False))
+    save_array(np.concatenate([np.load(p, allow_pickle=False) for p in parts]), path)
 
 
 class Chunked(NamedTuple):
@@ -354,7 +416,7 @@ def chunked_stages(
                 {**art.config, "instances": [a, b]},
                 partial(art.make_chunk, a, b),
             )
-            for a, b in _chunks(n, size)
+            for a, b in instance_chunks(n, size)
         ]
     done = iter(stages.run_all([job for art in artefacts for job in jobs[art.name]]))
     out = []
@@ -364,83 +426,6 @@ def chunked_stages(
         out.append(stages.run(art.name, config, partial(art.merge, [p for p, _ in parts])))
         stages.seconds[art.name] += sum(stages.seconds[name] for name, _, _ in jobs[art.name])
     return out
-
-
-def save_truth(ev: Evaluation, path: Path) -> None:
-    """Write the ground truth of ``ev`` (`truth_name`) atomically; `load_truth` reads it."""
-    meta = {"task": ev.task, "agent": ev.agent, "n_real": ev.n_real, "oracle": ev.oracle}
-    arrays = {
-        "instance_seeds": ev.instance_seeds,
-        "s0": ev.s0,
-        "outcomes": ev.outcomes,
-        "true_successes": ev.true_successes,
-        "meta": np.array(json.dumps(meta)),
-        **param_arrays(ev.params),
-    }
-    atomic_write(path, lambda tmp: _savez(tmp, arrays))
-
-
-def load_truth(path: Path) -> Evaluation:
-    """The ground truth a truth stage wrote (`truth_name`), without scores."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            params = read_params(z)
-            return Evaluation(
-                meta["task"],
-                meta["agent"],
-                z["instance_seeds"],
-                z["s0"],
-                z["outcomes"],
-                z["true_successes"],
-                int(meta["n_real"]),
-                0,
-                float(meta["oracle"]),
-                params,
-            )
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as e:
-        raise FileFormatError(f"{path} is not a ground-truth file of reproduce ({e})") from None
-
-
-def _file_name(name: str) -> str:
-    return name.replace(":", "_").replace("/", "_")
-
-
-def truth_name(n_real: int) -> str:
-    """The file of a variant's ground truth from ``n_real`` re-runs (``truth-r20.npz``):
-    the sizes are in the names, so that runs at other sizes keep their artefacts beside
-    these in one store instead of replacing them."""
-    return f"truth-r{n_real}.npz"
-
-
-def forecast_name(model: str, n_samples: int) -> str:
-    """The file of model ``model``'s probabilities from ``n_samples`` forecasts per instance
-    (``forecast-rvae-n20.npy``; `truth_name` says why the size is in it)."""
-    return f"forecast-{_file_name(model)}-n{n_samples}.npy"
-
-
-class StoredRun(NamedTuple):
-    """Where one variant's run in a store (``reproduce --out``) keeps its ground truth and
-    its models' probabilities, at the sizes of the run that last wrote its report."""
-
-    truth: Path
-    forecasts: dict[str, Path]
-    """By model, those of the run's models whose forecasts are in place."""
-    n_samples: int
-    """Forecasts per instance (N) behind ``forecasts``."""
-
-
-def stored_run(folder: Path) -> StoredRun:
-    """The artefacts of the run whose ``results.json`` is in ``folder`` (a variant's folder
-    of a ``reproduce`` store): its sizes pick the files (`truth_name`, `forecast_name`)."""
-    try:
-        meta = json.loads((folder / "results.json").read_text())
-        n_real, n_samples, models = int(meta["n_real"]), int(meta["n_samples"]), meta["models"]
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise FileFormatError(f"{folder} holds no results.json of reproduce ({e})") from None
-    fcs = {m: folder / forecast_name(m, n_samples) for m in models}
-    there = {m: p for m, p in fcs.items() if p.exists()}
-    return StoredRun(folder / truth_name(n_real), there, n_samples)
 
 
 def outcome_stage(
@@ -460,41 +445,39 @@ def outcome_stage(
         "seed": seed,
         "device": device.type,
     }
-    names = {name: f"m{i}" for i, name in enumerate(setup.models)}
 
     def make(path: Path) -> None:
         real, fcs = outcome_samples(
-            task, setup.policy, setup.models, instance, n_real, n_samples, seed, device
+            task,
+            setup.policy,
+            setup.models,
+            instance_seed=instance,
+            n_real=n_real,
+            n_samples=n_samples,
+            seed=seed,
+            device=device,
         )
-        arrays = {f"real/{k}": v for k, v in real.items()}
-        for name, drawn in fcs.items():
-            arrays.update({f"{names[name]}/{k}": v for k, v in drawn.items()})
-        atomic_write(path, lambda tmp: _savez(tmp, arrays))
+        save_outcomes(real, fcs, path)
 
-    name = f"{task.name}/outcomes-{instance}-r{n_real}-n{n_samples}.npz"
+    name = f"{task.name}/{outcomes_name(instance, n_real, n_samples)}"
     [(path, _)] = stages.run_all([(name, config, make)])
-    with np.load(path, allow_pickle=False) as z:
-        real = {o.name: z[f"real/{o.name}"] for o in task.outcomes}
-        fcs = {n: {o.name: z[f"{m}/{o.name}"] for o in task.outcomes} for n, m in names.items()}
+    real, fcs = load_outcomes(path, [o.name for o in task.outcomes], list(setup.models))
     return OutcomeSamples(instance, real, fcs)
-
-
-def _savez(tmp: Path, arrays: dict[str, np.ndarray]) -> None:
-    write_npz(tmp, arrays)  # the same arrays, the same bytes (the stage's hash)
 
 
 def run_variant(setup: Setup, stages: Stages, outcomes: bool | None = None) -> VariantResult:
     """The ground truth of a prepared experiment (`prepare`), every model's forecasts and
     scores, and Figure 5's samples for the instance whose true probability is nearest a half
     (``outcomes``; default: where the task has several outcomes), each a stage in
-    ``stages`` (the store `prepare` used)."""
+    ``stages`` (the store `prepare` used); then the run's manifest (`RunManifest`) in the
+    variant's folder."""
     preset, seed, device = setup.preset, setup.seed, setup.device
     task = setup.task
     progress = stages.backend is None  # a worker's bars would go nowhere
     policy = setup.policy  # what a chunk's task takes along: not every model of the setup
     truth = Chunked(
-        f"{task.name}/{truth_name(preset.n_real)}",
-        {
+        name=f"{task.name}/{truth_name(preset.n_real)}",
+        config={
             "stage": "truth",
             "run": setup.key,
             "success": describe(task.success),
@@ -502,41 +485,63 @@ def run_variant(setup: Setup, stages: Stages, outcomes: bool | None = None) -> V
             "seed": seed,
             "device": device.type,
         },
-        lambda a, b, path: _truth_chunk(
-            task, policy, a, b, preset.n_real, seed, device, progress, path
+        make_chunk=partial(
+            _truth_chunk,
+            task=task,
+            policy=policy,
+            n_real=preset.n_real,
+            seed=seed,
+            device=device,
+            progress=progress,
         ),
-        _merge_truth,
+        merge=_merge_truth,
     )
-    [(truth_path, truth_key)] = chunked_stages(stages, [truth], preset.n_instances, preset.chunk)
+    [(truth_path, truth_key)] = chunked_stages(
+        stages, [truth], n=preset.n_instances, size=preset.chunk
+    )
     ev = load_truth(truth_path)
     s0, params, first = ev.s0, ev.params, ev.instance_seeds
 
     def chunk_of(model: WorldModel, a: int, b: int, path: Path) -> None:
-        rows = {k: v[a:b] for k, v in params.items()}
-        chunk = streams.chunk_seed(seed, int(first[a]))
-        _forecast_chunk(
-            model, policy, task, s0[a:b], rows, preset.n_samples, chunk, device, progress, path
+        forecast_chunk(
+            path,
+            model=model,
+            policy=policy,
+            task=task,
+            s0=s0[a:b],
+            params={k: v[a:b] for k, v in params.items()},
+            n_samples=preset.n_samples,
+            seed=streams.chunk_seed(seed, int(first[a])),
+            device=device,
+            progress=progress,
         )
 
-    names = {name: f"{task.name}/{forecast_name(name, preset.n_samples)}" for name in setup.models}
+    files = {name: forecast_name(name, preset.n_samples) for name in setup.models}
+    names = {name: f"{task.name}/{file}" for name, file in files.items()}
     config = {"stage": "forecast", "truth": truth_key, "samples": preset.n_samples, "seed": seed}
     forecasts = [
         Chunked(
-            names[name],
-            {**config, "model": setup.model_keys[name], "device": device.type},
-            partial(chunk_of, model),
-            _concatenate,
+            name=names[name],
+            config={**config, "model": setup.model_keys[name], "device": device.type},
+            make_chunk=partial(chunk_of, model),
+            merge=_concatenate,
         )
         for name, model in setup.models.items()
     ]
-    done = chunked_stages(stages, forecasts, len(s0), preset.chunk)
+    done = chunked_stages(stages, forecasts, n=len(s0), size=preset.chunk)
     for (name, stage), (score_path, _) in zip(names.items(), done, strict=True):
         f = np.load(score_path, allow_pickle=False)
         f, members = (f, None) if f.ndim == 1 else (f[:, 0], f[:, 1:])
-        seconds = stages.seconds[stage]
-        ev = ev.with_score(
-            score_probabilities(ev, f, name, preset.n_samples, seconds, seed, members)
+        score = score_probabilities(
+            ev,
+            f,
+            name=name,
+            n_samples=preset.n_samples,
+            seconds=stages.seconds[stage],
+            seed=seed,
+            members=members,
         )
+        ev = ev.with_score(score)
     prefix = task.name + "/"
     seconds = {
         k.removeprefix(prefix): v
@@ -546,10 +551,48 @@ def run_variant(setup: Setup, stages: Stages, outcomes: bool | None = None) -> V
     ev = replace(ev, seconds=seconds)
     result = VariantResult(ev, setup)
     if outcomes if outcomes is not None else len(task.outcomes) > 1:
-        which = int(np.argmin(np.abs(ev.true_p - 0.5)))
-        instance = int(ev.instance_seeds[which])
-        result.outcomes = outcome_stage(setup, stages, instance, preset.n_real, preset.n_samples)
+        instance = int(ev.instance_seeds[nearest_half(ev.true_p, 1)[0]])
+        result.outcomes = outcome_stage(
+            setup, stages, instance, n_real=preset.n_real, n_samples=preset.n_samples
+        )
+    write_manifest(_manifest(result, files, stages.root), stages.root / task.name)
     return result
+
+
+def _manifest(result: VariantResult, forecasts: dict[str, str], setup_root: Path) -> RunManifest:
+    """The manifest of a finished `run_variant` in the store ``setup_root`` whose forecasts
+    are the files ``forecasts``."""
+    setup, ev = result.setup, result.evaluation
+    preset, folder = setup.preset, setup.task.name
+
+    def where(name: str) -> str:  # a trained model's file in the store, or the file given
+        given = setup.checkpoints.get(name)
+        return f"{name}.pt" if given is None else str(Path(given).resolve())
+
+    def file(path: Path | None) -> str | None:  # the store's by its name, else the path
+        if path is None:
+            return None
+        inside = Path(path).resolve().parent == (setup_root / folder).resolve()
+        return Path(path).name if inside else str(Path(path).resolve())
+
+    return RunManifest(
+        variant=folder,
+        agent=setup.agent,
+        preset=preset.name,
+        seed=setup.seed,
+        device=setup.device.type,
+        n_instances=len(ev.outcomes),
+        n_samples=preset.n_samples,
+        n_real=preset.n_real,
+        truth=truth_name(preset.n_real),
+        forecasts=forecasts,
+        models={name: where(name) for name in setup.models},
+        planner=file(setup.planner_file),
+        outcomes=None
+        if result.outcomes is None
+        else outcomes_name(result.outcomes.instance, preset.n_real, preset.n_samples),
+        data="data.npz" if not setup.checkpoints else None,
+    )
 
 
 class InstanceStatements(NamedTuple):
@@ -562,6 +605,40 @@ class InstanceStatements(NamedTuple):
     real: Statement
     succeeded: bool
     """Whether the instance's scored run succeeded."""
+    seed: int = -1
+    """The instance's reset seed."""
+
+
+def _real_statement(ev: Evaluation, i: int, description: str) -> Statement:
+    """What the R real re-runs of instance ``i`` did, as an observed frequency."""
+    k = int(ev.true_successes[i])
+    return statement(k, ev.n_real, description, runs="real runs", observed=True)
+
+
+def _instance(
+    ev: Evaluation, i: int, models: dict[str, Statement], description: str
+) -> InstanceStatements:
+    params = {k: v[i : i + 1] for k, v in ev.params.items()}
+    real = _real_statement(ev, i, description)
+    seed = int(ev.instance_seeds[i])
+    return InstanceStatements(
+        index=i, s0=ev.s0[i], params=params, models=models, real=real,
+        succeeded=bool(ev.outcomes[i]), seed=seed,
+    )  # fmt: skip
+
+
+def stored_statements(ev: Evaluation, n: int, description: str) -> list[InstanceStatements]:
+    """Each scored model's statement about the ``n`` instances whose true probability is
+    nearest a half (`nearest_half`), from the probabilities of its scores (``round(f N)``
+    of its N forecasts), next to the R real re-runs: no forecast is drawn again."""
+    out = []
+    for i in (int(i) for i in nearest_half(ev.true_p, n)):
+        models = {
+            k: statement(int(round(s.probabilities[i] * ev.n_samples)), ev.n_samples, description)
+            for k, s in ev.scores.items()
+        }
+        out.append(_instance(ev, i, models=models, description=description))
+    return out
 
 
 def instance_statements(
@@ -573,38 +650,35 @@ def instance_statements(
     calibrations: dict[str, Calibration] | None = None,
 ) -> list[InstanceStatements]:
     """Statements of every model about the ``n`` instances whose true probability is
-    nearest a half (the interesting ones), each from its own ``n_samples`` forecasts, next
-    to the R real re-runs; a statement whose forecasts leave the model's training data, or
-    whose ensemble's members disagree, says so (`competency.trust`), a model with a
-    calibration (name -> `Calibration`, `competency calibrate`) states its calibrated
+    nearest a half (`nearest_half`), each from its own ``n_samples`` forecasts drawn again,
+    next to the R real re-runs; a statement whose forecasts leave the model's training
+    data, or whose ensemble's members disagree, says so (`competency.trust`), a model with
+    a calibration (name -> `Calibration`, `competency calibrate`) states its calibrated
     probability too, and each gives its self-confidence against each of ``standards``."""
     calibrations = calibrations or {}
     ev, setup = result.evaluation, result.setup
     task = setup.task
-    which = [int(i) for i in np.argsort(np.abs(ev.true_p - 0.5), kind="stable")[:n]]
     out = []
-    for i in which:
-        s0, params = ev.s0[i], {k: v[i : i + 1] for k, v in ev.params.items()}
+    for i in (int(i) for i in nearest_half(ev.true_p, n)):
+        params = {k: v[i : i + 1] for k, v in ev.params.items()}
         by_model = {}
         for name, model in setup.models.items():
             fc = forecast(
                 model,
                 setup.policy,
-                s0[None],
-                task.horizon,
-                n_samples,
-                seed,
+                ev.s0[i][None],
+                horizon=task.horizon,
+                n_samples=n_samples,
+                seed=seed,
                 device=model.device,
                 params=params,
             )
             said = statements(fc, task.success)[0]
             warning = warning_for(model, fc, task.dt, criterion=task.success)
-            extra = [warning] if warning else []
+            notes = [warning] if warning else []
             if name in calibrations:
-                extra.append(calibrated_text(calibrations[name], said.probability, bool(warning)))
-            extra += [assessment_text(values(std.outcome, fc)[0], std) for std in standards]
-            by_model[name] = replace(said, text="; ".join([said.text, *extra]))
-        k = int(ev.true_successes[i])
-        real = statement(k, ev.n_real, task.success.description, runs="real runs")
-        out.append(InstanceStatements(i, s0, params, by_model, real, bool(ev.outcomes[i])))
+                notes.append(calibrated_text(calibrations[name], said.probability, bool(warning)))
+            notes += [assessment_text(values(std.outcome, fc)[0], std) for std in standards]
+            by_model[name] = replace(said, notes=tuple(notes))
+        out.append(_instance(ev, i, models=by_model, description=task.success.description))
     return out

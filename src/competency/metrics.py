@@ -4,6 +4,7 @@ section IV; docs/design.md "Evaluation protocol"). ``f [B]`` forecast probabilit
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import NamedTuple
 
 import numpy as np
@@ -155,3 +156,55 @@ def brier_decomposition(f: np.ndarray, o: np.ndarray) -> tuple[float, float, flo
     rel = float(np.sum(counts * (values - freq) ** 2) / len(f))
     res = float(np.sum(counts * (freq - base) ** 2) / len(f))
     return rel, res, float(base * (1 - base))
+
+
+class Paired(NamedTuple):
+    """The mean of the per-instance differences ``a - b`` of two models' scores and its 95%
+    paired bootstrap interval (`paired_interval`)."""
+
+    a: str
+    b: str
+    mean: float
+    low: float
+    high: float
+
+    @property
+    def verdict(self) -> str:
+        """``lower`` where the whole interval lies below 0 (``a`` measurably lower), ``higher``
+        where it lies above 0, else the empty string."""
+        return "lower" if self.high < 0 else "higher" if self.low > 0 else ""
+
+
+def paired_differences(
+    per_instance: dict[str, np.ndarray], order: Iterable[str], reference: str
+) -> dict[str, Paired]:
+    """Other model -> `Paired` of ``reference - other`` on per-instance scores (name ->
+    ``[B]``), for every name of ``order`` present beside ``reference``; empty where
+    ``reference`` is missing."""
+    if reference not in per_instance:
+        return {}
+    return {
+        k: Paired(reference, k, *paired_interval(per_instance[reference], per_instance[k]))
+        for k in order
+        if k != reference and k in per_instance
+    }
+
+
+class MeanInterval(NamedTuple):
+    """A mean over instances and its 95% bootstrap interval (`mean_interval`)."""
+
+    mean: float
+    low: float
+    high: float
+
+
+def mean_interval(per_instance: np.ndarray, seed: int = 0) -> MeanInterval:
+    """The mean of per-instance scores ``[B]`` and its 95% bootstrap interval."""
+    x = np.asarray(per_instance, np.float64)
+    return MeanInterval(float(x.mean()), *bootstrap_interval(x, seed=seed))
+
+
+def nearest_half(p: np.ndarray, n: int) -> np.ndarray:
+    """The indices of the ``n`` true probabilities ``p [B]`` nearest 1/2, nearest first (the
+    first of equals first): the instances whose statements say the most."""
+    return np.argsort(np.abs(np.asarray(p, np.float64) - 0.5), kind="stable")[:n]

@@ -254,16 +254,47 @@ def variance_split(
 
 @dataclass(frozen=True)
 class Statement:
-    """A competency statement: a probability with its 95% interval, in words; from an
-    ensemble, the range of its members' probabilities too."""
+    """A competency statement as numbers: a probability with its interval from ``k`` of
+    ``n`` runs, about ``description``; from an ensemble, the range of its members'
+    probabilities; notes that qualify it (a trust warning, a calibrated probability). Its
+    words are rendered once, from these numbers (`text`)."""
 
     probability: float
     low: float
     high: float
     n: int
-    text: str
+    description: str
+    """What the statement is about (``the pole stays up``)."""
+    runs: str = "forecasts"
+    """What the ``n`` runs are, in words (``forecasts``, ``real runs``)."""
+    confidence: float = 0.95
+    """The interval's level."""
     models: tuple[float, float] | None = None
     """The lowest and highest member probability (None: one model)."""
+    members: int = 0
+    """The ensemble's members (0: one model)."""
+    observed: bool = False
+    """A frequency of real runs, said as ``67% of runs``, not a model's confidence."""
+    notes: tuple[str, ...] = ()
+    """Sentences that follow the statement, each after ``; ``."""
+
+    @property
+    def text(self) -> str:
+        """ "87% confidence (95% interval 80-92%, 100 forecasts) that <description>";
+        an ensemble's "...100 forecasts; the 5 models disagree: 71-95%)"; real runs' "67%
+        of runs (...)"; then the notes."""
+        spread = ""
+        if self.models is not None:
+            low, high = (f"{100 * x:.0f}" for x in self.models)
+            agree = "agree" if low == high else f"disagree: {low}-{high}%"
+            spread = f"; the {self.members} models {agree}"
+        said = "of runs" if self.observed else "confidence"
+        text = (
+            f"{100 * self.probability:.0f}% {said} ({100 * self.confidence:.0f}% interval "
+            f"{100 * self.low:.0f}-{100 * self.high:.0f}%, {self.n} {self.runs}{spread}) "
+            f"that {self.description}"
+        )
+        return "; ".join([text, *self.notes])
 
     def __str__(self) -> str:
         return self.text
@@ -282,29 +313,27 @@ def statement(
     confidence: float = 0.95,
     runs: str = "forecasts",
     models: np.ndarray | None = None,
+    observed: bool = False,
 ) -> Statement:
-    """ "87% confidence (95% interval 80-92%, 100 forecasts) that <description>" from k of n
-    trajectories (``runs`` names them); given the members' probabilities ``models [E]`` of
-    an ensemble, "...100 forecasts; the 5 models disagree: 71-95%)"."""
+    """The `Statement` of k of n trajectories (``runs`` names them; ``observed``: real
+    runs, whose frequency it states) meeting ``description``, with its Wilson interval;
+    given the members' probabilities ``models [E]`` of an ensemble, their range too."""
     if n < 1 or not 0 <= k <= n:
         raise InputError(f"a statement needs 0 <= k <= n and n >= 1, got k={k}, n={n}")
-    p = k / n
     lo, hi = interval(k, n, confidence)
-    level = f"{100 * confidence:.0f}%"
-    spread, rng = "", None
-    if models is not None and len(models) > 1:
-        rng = (float(np.min(models)), float(np.max(models)))
-        low, high = f"{100 * rng[0]:.0f}", f"{100 * rng[1]:.0f}"
-        spread = (
-            f"; the {len(models)} models agree"
-            if low == high
-            else f"; the {len(models)} models disagree: {low}-{high}%"
-        )
-    text = (
-        f"{100 * p:.0f}% confidence ({level} interval {100 * lo:.0f}-{100 * hi:.0f}%, "
-        f"{n} {runs}{spread}) that {description}"
+    ranged = models is not None and len(models) > 1
+    return Statement(
+        probability=k / n,
+        low=lo,
+        high=hi,
+        n=n,
+        description=description,
+        runs=runs,
+        confidence=confidence,
+        models=(float(np.min(models)), float(np.max(models))) if ranged else None,
+        members=len(models) if ranged else 0,
+        observed=observed,
     )
-    return Statement(p, lo, hi, n, text, rng)
 
 
 def statements(fc: Forecast, criterion: Criterion) -> list[Statement]:

@@ -23,17 +23,18 @@ from typing import Any
 import torch
 
 from competency.errors import InputError, unknown
-from competency.experiment import load_truth, prepare, run_variant, save_truth
+from competency.experiment import prepare, run_variant
 from competency.models import COMPARED
 from competency.presets import Preset
 from competency.report.paper import write_paper_report
 from competency.stages import Backend, Stages
+from competency.store import load_truth, save_truth
 from competency.tasks import ENVIRONMENTS, VARIANTS, Task
 
-__all__ = ["ENVIRONMENTS", "VARIANTS", "reproduce"]
+__all__ = ["ENVIRONMENTS", "VARIANTS", "load_truth", "reproduce", "save_truth"]
 
-_load_truth, _save_truth = load_truth, save_truth
-"""A reproduce folder's ground truth (`benchmarks/models.py` and its test use these names)."""
+_load_truth = load_truth
+"""Only until `benchmarks/models.py` imports `load_truth` (`competency.store`) instead."""
 
 
 def reproduce(

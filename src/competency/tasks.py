@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -23,11 +23,25 @@ from competency.models.base import WorldModel
 from competency.outcomes import Criterion, Outcome
 from competency.policies import CartPoleLQR, Policy
 from competency.policies.mpc import DEFAULT_SIGMA, MPCConfig, MPCPolicy, Reward
-from competency.presets import Preset
 from competency.types import Params
 
 PLANNING_AGENTS = frozenset({"mpc"})
 """Agents that need a planning model."""
+
+
+class AgentSizes(Protocol):
+    """What a run's sizes say of its agent: a `competency.presets.Preset` is one (a task
+    needs only these two of its fields, not the configuration layer)."""
+
+    @property
+    def agent(self) -> str | None:
+        """The agent to assess where the task has it (None: the task's first)."""
+        ...
+
+    @property
+    def mpc(self) -> MPCConfig:
+        """The planner's settings of a planning agent."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -95,7 +109,7 @@ class Task:
             raise unknown(f"agent for {self.name}", name, self.agents)
         return self.agents[name](self, planner, self.agent_config(name, options))
 
-    def agent_name(self, preset: Preset, name: str | None = None) -> str:
+    def agent_name(self, preset: AgentSizes, name: str | None = None) -> str:
         """The agent a run with ``preset`` assesses: ``name``, else the preset's (where this
         task has it), else the task's first. Every command decides it here."""
         if name is None:
@@ -113,7 +127,7 @@ class Task:
         return options if options.sigma is not None else replace(options, sigma=self.planner_sigma)
 
     def build_agent(
-        self, preset: Preset, planner: WorldModel | None = None, name: str | None = None
+        self, preset: AgentSizes, planner: WorldModel | None = None, name: str | None = None
     ) -> Policy:
         """The agent of a run with ``preset`` (`agent_name`), with the preset's planner
         settings if it plans; ``planner`` is its planning model."""

@@ -166,7 +166,7 @@ def load_model(
                 "still": tuple(info_d.get("still", ())),
             }
         )
-        config = cls.Config(**{**cls.saved_defaults, **header["config"]})
+        config = cls.read_config(header)
         if "ensemble" in header:
             E = header["ensemble"]
             if not isinstance(E, int) or E < 1:

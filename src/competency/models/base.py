@@ -36,8 +36,8 @@ from competency.version import __version__
 
 CHECKPOINT_FORMAT = 2
 """Bumped whenever the layout of a checkpoint changes; other versions are refused (2: the
-``"rvae"`` kind is the episode-latent model, the paper's is ``"rvae-paper"``). A setting
-added since is read from an older checkpoint as `WorldModel.saved_defaults` says."""
+``"rvae"`` kind is the episode-latent model, the paper's is ``"rvae-paper"``). A kind's
+config of an earlier version is converted or refused by its `WorldModel.read_config`."""
 
 
 class Batch(NamedTuple):
@@ -195,10 +195,13 @@ class WorldModel(nn.Module, ABC):
     """The kind's config dataclass (None: a model without settings, a test's exact physics)."""
     stochastic: ClassVar[bool] = True
     init_takes_generator: ClassVar[bool] = True
-    saved_defaults: ClassVar[dict[str, Any]] = {}
-    """Config settings added after checkpoints of this format were first written, with the
-    values that reproduce the model those checkpoints hold (their configs lack them)."""
     norm: Normaliser | None
+
+    @classmethod
+    def read_config(cls, header: dict[str, Any]) -> Any:
+        """The `Config` of a checkpoint's ``header`` (`load_model`); a kind whose config
+        changed converts an earlier version's settings here, or refuses them in one line."""
+        return cls.Config(**header["config"])
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)

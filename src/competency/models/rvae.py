@@ -93,7 +93,7 @@ by a recurrent network from the history.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor, nn
@@ -111,32 +111,27 @@ from competency.models._nn import (
     reparameterise,
 )
 from competency.models.base import Batch, ModelInfo, WorldModel, stood_still
-
-SPLITS = ("halves", "interleaved")
-"""The ways `RVAEConfig.split` can split an episode."""
-ENCODER_READS = ("residuals", "all")
-"""What `RVAEConfig.encoder_reads` can give the inference GRU."""
+from competency.version import __version__
 
 
 @dataclass(frozen=True)
 class RVAEConfig:
-    """Recurrent VAE sizes and loss schedule."""
+    """Recurrent VAE sizes and loss schedule (today's model only: CHANGELOG.md has how it
+    came to be, `rvae_config` what becomes of a checkpoint of an earlier one)."""
 
     hidden: int = 400
     """Width of the hidden layers of the decoder MLP and of the base model: twice the
-    probabilistic MLP's (0.3-0.8: the MLP's 200). The Pusher's outcomes turn on its
-    contacts, which no hidden factor explains and which at the MLP's width the RVAE
-    forecast no better than the MLP does (CHANGELOG.md, 0.9.0)."""
+    probabilistic MLP's. The Pusher's outcomes turn on its contacts, which no hidden factor
+    explains and which at the MLP's width the RVAE forecast no better than the MLP does."""
     layers: int = 3
     """Hidden layers of the decoder MLP."""
     episode_latent: int = 4
-    """Dimension of the episode latent ``c`` (0: none)."""
+    """Dimension of the episode latent ``c`` (0: none, and no base model or inference GRU)."""
     step_latent: int = 1
     """Dimension of the step latent ``z_t`` (0: none). One carries a within-step noise that
-    moves several dims together (CartPole's force noise; without it cartpole-stochastic's
-    forecasts lose most of their lead); with four, on the Pusher with a hidden actuator
-    noise, forecasts put the ball on the target twice as often as the re-runs did
-    (CHANGELOG.md, 0.4.0)."""
+    moves several dims together (CartPole's force noise); with four, on the Pusher with a
+    hidden actuator noise, forecasts put the ball on the target twice as often as the
+    re-runs did."""
     encoder: int = 64
     """Width of the inference GRU and MLP (training only)."""
     beta: float = 1.0
@@ -147,49 +142,17 @@ class RVAEConfig:
     the prior it adds noise to a world that has none)."""
     min_std: float = 1e-3
     """Floor on the decoder's std, in normalised units."""
-    split: str = "interleaved"
-    """How an episode's steps are split between inferring ``c`` and being explained by it:
-    ``"interleaved"``, the even and the odd steps, or ``"halves"``, the first and the second
-    half (competency 0.2). Interleaved, both parts span the same stretch of the episode: in
-    the Pusher's 20-step episodes the two halves differ (the arm starts at rest), and the
-    latent of one half learned how it differs from the other instead of the hidden factor."""
     nll_beta: float = 0.5
     """In training, each dim's NLL of the decoder and the base is weighted by its std to the
-    power ``2 nll_beta`` (beta-NLL, `beta_nll_weight`; 0: the plain NLL of competency 0.3).
-    Validation, and with it early stopping, scores the plain ELBO. With the plain NLL the
-    sharply predicted dims drive the shared layers: on Reacher-v5 the mean of the fingertip's
-    motion stayed so far off that forecasts of a controller that mostly reaches the target
-    said it almost never does (CHANGELOG.md, 0.4.0)."""
-    step_prior: bool = True
-    """Draw ``z_t`` from a learned prior ``p(z_t | s_t, a_t, c)``: an MLP that starts as
-    ``N(0, I)`` and is fit to the training steps' posteriors by ``KL(q || p)`` with ``q``
-    held fixed (False: from ``N(0, I)``, competency 0.5)."""
+    power ``2 nll_beta`` (beta-NLL, `beta_nll_weight`; 0: the plain NLL). Validation, and
+    with it early stopping, scores the plain ELBO. With the plain NLL the sharply predicted
+    dims drive the shared layers: on Reacher-v5 the mean of the fingertip's motion stayed so
+    far off that forecasts of a controller that mostly reaches the target said it almost
+    never does."""
     residual_clip: float = 2.0
     """The residuals the inference GRU reads are clipped to this many of the base's stds
-    (0: not clipped, competency 0.5). A hidden factor fixed through an episode shows in
-    every step's residual, a contact in a few large ones, which unclipped can outweigh the
-    rest of the part (CHANGELOG.md, 0.6.0, for what it changed)."""
-    still: bool = True
-    """The state dims the data show standing still (`ModelInfo.still`: a ball at rest, a
-    joint held at its limit) get, beside the Gaussian of their change, the probability that
-    they do not change at all; a forecast draws whether each stays put (False: the Gaussian
-    alone, competency 0.6). A Gaussian of a change that is exactly zero most of the time
-    and now and then large spreads over both: on the Pusher, forecast balls crept at 1-10
-    cm/s on most steps where real balls lay still, drifted onto the target, and were
-    counted there (CHANGELOG.md, 0.7.0)."""
-    residual: bool = True
-    """The inference GRU also reads each step's residual against a Markovian base model
-    trained beside the decoder, ``r = (s_{t+1} - s_t - mu(s_t, a_t)) / sigma(s_t, a_t)``
-    (normalised), its square and its products with the action (False: the raw steps only,
-    the model of competency 0.2)."""
-    encoder_reads: str = "residuals"
-    """What the inference GRU reads with a base model: ``"residuals"``, the residual
-    features alone, or ``"all"``, the states, actions and changes beside them (competency
-    0.3-0.7). A hidden factor shows in the residuals; what the GRU reads of the states
-    lets ``c`` carry how an episode went (how near the arm came to the ball), which a
-    forecast's ``c``, drawn from the prior whatever its start, then contradicts: on the
-    Pusher with a hidden actuator noise and four times quick's data, forecasts grew worse
-    with the data with it and better without it (CHANGELOG.md, 0.8.0)."""
+    (0: not clipped). A hidden factor fixed through an episode shows in every step's
+    residual, a contact in a few large ones, which unclipped can outweigh the rest."""
 
     def __post_init__(self) -> None:
         if (
@@ -206,13 +169,49 @@ class RVAEConfig:
             )
         if not 0 <= self.nll_beta <= 1:
             raise InputError(f"rvae nll_beta must lie in [0, 1], got {self.nll_beta}")
-        if self.encoder_reads not in ENCODER_READS:
-            raise InputError(
-                f"unknown rvae encoder_reads {self.encoder_reads!r}; known: "
-                f"{', '.join(ENCODER_READS)}"
-            )
-        if self.split not in SPLITS:
-            raise InputError(f"unknown rvae split {self.split!r}; known: {', '.join(SPLITS)}")
+
+
+RETIRED = {
+    "split": "interleaved",
+    "residual": True,
+    "step_prior": True,
+    "still": True,
+    "encoder_reads": "residuals",
+}
+"""Settings that earlier versions' configs had, with today's model's values: 0.8 to 0.10
+wrote every one of them at these values (today's model), today's checkpoints none; an
+earlier model has some of them, or one at another value, or lacks a `CURRENT` one (0.2:
+none of them and no ``nll_beta``; 0.5: ``step_prior`` off; 0.6: no still dims; 0.7: an
+inference GRU that read the states too, ``encoder_reads="all"``)."""
+
+CURRENT = ("nll_beta", "residual_clip")
+"""Settings of today's model that a checkpoint of an earlier one may lack (0.2, 0.3-0.4)."""
+
+
+def rvae_config(saved: dict[str, Any], version: str | None = None) -> RVAEConfig:
+    """The config of an RVAE checkpoint's ``saved`` settings (its header's ``config``),
+    written by competency ``version``: today's model, as 0.8 to 0.10 wrote it too (the
+    retired settings at today's values are dropped, `RETIRED`), or a one-line
+    error naming the version and the settings of an earlier model, which this
+    version no longer builds (`competency.load_model` says it with the file's path).
+
+    Raises:
+        InputError: the checkpoint holds an earlier version's RVAE.
+    """
+    # today's writes none of the retired settings, 0.8 to 0.10 all of them; before, some
+    retired = [k for k in RETIRED if k in saved] and list(RETIRED)
+    earlier = [
+        f"{k}={saved[k]!r}" if k in saved else f"no {k}"
+        for k in (*retired, *CURRENT)
+        if k not in saved or (k in RETIRED and saved[k] != RETIRED[k])
+    ]
+    if earlier:
+        raise InputError(
+            f"an RVAE of competency {version or 'before 0.2'} ({', '.join(earlier)}), an "
+            f"earlier model than this competency {__version__} builds: retrain it with this "
+            "version (CHANGELOG.md says what changed)"
+        )
+    return RVAEConfig(**{k: v for k, v in saved.items() if k not in RETIRED})
 
 
 PRIOR_ROWS = 1024
@@ -259,18 +258,12 @@ class LatentState(NamedTuple):
 class RecurrentVAE(WorldModel):
     kind = "rvae"
     Config = RVAEConfig
-    # what checkpoints of earlier versions were trained with, where they lack the field: 0.2
-    # the first three, 0.3 nll_beta on, 0.5 step_prior and residual_clip, 0.6 still, 0.8
-    # encoder_reads
-    saved_defaults = {
-        "encoder_reads": "all",
-        "residual": False,
-        "split": "halves",
-        "nll_beta": 0.0,
-        "step_prior": False,
-        "residual_clip": 0.0,
-        "still": False,
-    }
+
+    @classmethod
+    def read_config(cls, header: dict[str, Any]) -> RVAEConfig:
+        """Today's config of a checkpoint's header, or a one-line refusal of an earlier
+        version's model (`rvae_config`)."""
+        return rvae_config(header["config"], header.get("package_version"))
 
     def __init__(self, info: ModelInfo, config: RVAEConfig | None = None):
         super().__init__(info, config)
@@ -282,7 +275,7 @@ class RecurrentVAE(WorldModel):
             config.step_latent,
             config.encoder,
         )
-        still = list(info.still) if config.still else []
+        still = list(info.still)
         self.decoder = mlp(S + A + C + Z, config.hidden, 2 * S + len(still), config.layers)
         # [n, S] one-hot rows picking the still dims out of a state (not saved: the info
         # holds them)
@@ -290,16 +283,12 @@ class RecurrentVAE(WorldModel):
         pick[torch.arange(len(still)), still] = 1.0
         self.register_buffer("still_pick", pick, persistent=False)
         # the base serves only the inference of c: without an episode latent it is not made
-        residual = config.residual and C > 0
-        self.base = mlp(S + A, config.hidden, 2 * S, config.layers) if residual else None
-        if not residual:
-            enc_in = 2 * S + A
-        else:
-            enc_in = S * (2 + A) + (2 * S + A if config.encoder_reads == "all" else 0)
+        self.base = mlp(S + A, config.hidden, 2 * S, config.layers) if C else None
+        enc_in = S * (2 + A)  # r, r^2 and r a^T (`_features`)
         self.encoder = nn.GRU(enc_in, E, batch_first=True) if C else None
         self.episode_posterior = nn.Linear(E, 2 * C) if C else None
         self.step_posterior = mlp(2 * S + A + C, E, 2 * Z) if Z else None
-        self.step_prior = mlp(S + A + C, E, 2 * Z) if Z and config.step_prior else None
+        self.step_prior = mlp(S + A + C, E, 2 * Z) if Z else None
         if self.step_prior is not None:  # it starts as N(0, I)
             nn.init.zeros_(self.step_prior[-1].weight)
             nn.init.zeros_(self.step_prior[-1].bias)
@@ -423,8 +412,7 @@ class RecurrentVAE(WorldModel):
             r = r.clamp(-self.config.residual_clip, self.config.residual_clip)
         a = x[..., -self.info.action_dim :]
         ra = (r[..., :, None] * a[..., None, :]).flatten(-2)  # [Bt, T, S*A]
-        feats = [r, r * r, ra] if self.config.encoder_reads == "residuals" else [xd, r, r * r, ra]
-        return torch.cat(feats, -1), (mean, std)
+        return torch.cat([r, r * r, ra], -1), (mean, std)
 
     def _episode_posteriors(
         self, xd: Tensor, steps: Tensor
@@ -433,28 +421,18 @@ class RecurrentVAE(WorldModel):
         each, from the GRU's inputs ``[Bt, T, F]`` (`_features`) and the real steps ``[Bt]``."""
         Bt, T, D = xd.shape
         rows = torch.arange(Bt, device=xd.device)
-        if self.config.split == "interleaved":
-            n_even, n_odd = (steps.long() + 1) // 2, steps.long() // 2
-            h, _ = self.encoder(xd[:, 0::2])
-            first = self.episode_posterior(h[rows, (n_even - 1).clamp_min(0)]).chunk(2, -1)
-            if T > 1:
-                h, _ = self.encoder(xd[:, 1::2])
-            second = self.episode_posterior(h[rows, (n_odd - 1).clamp_min(0)]).chunk(2, -1)
-            return first, _empty_is_prior(second, n_odd)
-        half = (steps.long() // 2).clamp_min(1)  # [Bt] steps in the first half
-        h, _ = self.encoder(xd)  # at step half - 1 it has read the first half only
-        first = self.episode_posterior(h[rows, half - 1]).chunk(2, -1)
-        idx = (half[:, None] + torch.arange(T, device=xd.device)).clamp(max=T - 1)
-        h, _ = self.encoder(xd.gather(1, idx[..., None].expand(-1, -1, D)))  # second half
-        second = self.episode_posterior(h[rows, (steps.long() - half - 1).clamp_min(0)])
-        return first, _empty_is_prior(second.chunk(2, -1), steps.long() - half)
+        n_even, n_odd = (steps.long() + 1) // 2, steps.long() // 2
+        h, _ = self.encoder(xd[:, 0::2])
+        first = self.episode_posterior(h[rows, (n_even - 1).clamp_min(0)]).chunk(2, -1)
+        if T > 1:
+            h, _ = self.encoder(xd[:, 1::2])
+        second = self.episode_posterior(h[rows, (n_odd - 1).clamp_min(0)]).chunk(2, -1)
+        return first, _empty_is_prior(second, n_odd)
 
     def _in_first(self, steps: Tensor, T: int) -> Tensor:
         """``[Bt, T, 1]``: True where step t belongs to the first part of `_episode_posteriors`."""
         t = torch.arange(T, device=steps.device)
-        if self.config.split == "interleaved":
-            return (t % 2 == 0).expand(len(steps), T)[..., None]
-        return (t < (steps.long() // 2).clamp_min(1)[:, None])[..., None]
+        return (t % 2 == 0).expand(len(steps), T)[..., None]
 
     def loss(
         self, batch: Batch, anneal: float = 1.0, generator: torch.Generator | None = None

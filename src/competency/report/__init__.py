@@ -1,12 +1,19 @@
 """Reports of an evaluation: a Markdown table, a calibration plot, the spread of the true
-probabilities, and the raw numbers as JSON."""
+probabilities, and the raw numbers as JSON (for people: nothing reads it back).
+
+A pure renderer: every number it shows is computed once elsewhere (the scores by
+`competency.evaluate`, the re-run Briers, bootstrap intervals and paired differences by
+`competency.evaluate.statistics` from `competency.metrics`, the statements by
+`competency.experiment`), and every sentence is rendered once from those numbers."""
 
 from __future__ import annotations
 
+import base64
+import html
 import json
+import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import NamedTuple
 
 import matplotlib
 
@@ -20,15 +27,18 @@ from competency._io import atomic_write  # noqa: E402
 from competency.calibration import Calibration, calibrated_text  # noqa: E402
 from competency.evaluate import (  # noqa: E402
     CALIBRATION_BINS,
+    REFERENCE,
     UNCERTAIN,
     Evaluation,
-    bootstrap_interval,
+    Statistics,
     calibration_bins,
-    paired_interval,
-    rerun_brier,
+    rerun_scores,
+    scored_errors,
+    statistics,
     uncertain_fraction,
 )
 from competency.experiment import InstanceStatements, OutcomeSamples  # noqa: E402
+from competency.metrics import Paired, paired_differences  # noqa: E402
 from competency.models import ENSEMBLE_NAME, WorldModel  # noqa: E402
 from competency.outcomes import (  # noqa: E402
     Outcome,
@@ -59,8 +69,17 @@ SHORT_NAMES = {"rvae": "RVAE", "mlp": "MLP", "rnn": "RNN"}
 COLUMNS = ("rvae", "mlp", "rnn")
 """Model kinds in the paper's table order; a kind not listed follows them (`model_order`)."""
 
-REFERENCE = "rvae"
-"""The model whose per-instance Brier every other model's is subtracted from (the paper's)."""
+__all__ = [  # the statistics as they were importable from here (`competency.evaluate`)
+    "COLUMNS",
+    "MODEL_NAMES",
+    "REFERENCE",
+    "Paired",
+    "Statistics",
+    "paired_differences",
+    "rerun_scores",
+    "scored_errors",
+    "statistics",
+]
 
 
 def model_name(kind: str) -> str:
@@ -91,60 +110,13 @@ def paired_label(a: str, b: str) -> str:
     return f"{short_name(a)} - {short_name(b)}"
 
 
-class Paired(NamedTuple):
-    """The mean of the per-instance differences ``a - b`` of two models' scores and its 95%
-    paired bootstrap interval (`competency.evaluate.paired_interval`)."""
-
-    a: str
-    b: str
-    mean: float
-    low: float
-    high: float
-
-    @property
-    def label(self) -> str:
-        return paired_label(self.a, self.b)
-
-    @property
-    def verdict(self) -> str:
-        """``lower`` where the whole interval lies below 0 (``a`` measurably lower), ``higher``
-        where it lies above 0, else the empty string."""
-        return "lower" if self.high < 0 else "higher" if self.low > 0 else ""
-
-    def cell(self, digits: int = 3, bold: bool = False) -> str:
-        """``+0.004 [-0.002, +0.010]``, followed by the verdict (and in Markdown bold) where
-        the interval excludes 0."""
-        text = f"{self.mean:+.{digits}f} [{self.low:+.{digits}f}, {self.high:+.{digits}f}]"
-        if not self.verdict:
-            return text
-        return f"**{text}** {self.verdict}" if bold else f"{text} {self.verdict}"
-
-
-def rerun_scores(ev: Evaluation) -> dict[str, np.ndarray]:
-    """Model kind -> ``[B]`` per-instance Brier against the R re-runs (`rerun_brier`)."""
-    return {
-        k: rerun_brier(s.probabilities, ev.true_successes, ev.n_real) for k, s in ev.scores.items()
-    }
-
-
-def scored_errors(ev: Evaluation) -> dict[str, np.ndarray]:
-    """Model kind -> ``[B]`` per-instance squared error against the one scored run."""
-    o = ev.outcomes.astype(np.float64)
-    return {k: (s.probabilities - o) ** 2 for k, s in ev.scores.items()}
-
-
-def paired_differences(
-    per_instance: dict[str, np.ndarray], order: Iterable[str], reference: str = REFERENCE
-) -> dict[str, Paired]:
-    """Other kind -> `Paired` of ``reference - other`` on per-instance scores, for every kind
-    of ``order`` present beside ``reference``; empty where ``reference`` is missing."""
-    if reference not in per_instance:
-        return {}
-    return {
-        k: Paired(reference, k, *paired_interval(per_instance[reference], per_instance[k]))
-        for k in order
-        if k != reference and k in per_instance
-    }
+def paired_cell(d: Paired, digits: int = 3, bold: bool = False) -> str:
+    """``+0.004 [-0.002, +0.010]``, followed by the verdict (and in Markdown bold) where
+    the interval excludes 0."""
+    text = f"{d.mean:+.{digits}f} [{d.low:+.{digits}f}, {d.high:+.{digits}f}]"
+    if not d.verdict:
+        return text
+    return f"**{text}** {d.verdict}" if bold else f"{text} {d.verdict}"
 
 
 RERUN_TEXT = (
@@ -175,14 +147,14 @@ def table_cells(ev: Evaluation, bold: bool = False) -> list[list[str]]:
     """The Brier table of ``ev`` as formatted cells: one row per model, the oracle, then the
     paired differences ``RVAE - other`` of the Brier against the R re-runs (a measurable
     difference in Markdown bold if ``bold``)."""
-    reruns = rerun_scores(ev)
+    stats = statistics(ev)
     rows = []
     for r in ev.table():
         kind = str(r["model"])
         if r["low"] is None:
             rows.append([model_name(kind), f"{r['brier']:.4f}", "", "", "", f"{r['brier']:.4f}"])
         else:
-            lo, hi = bootstrap_interval(reruns[kind])
+            rb = stats.rerun_brier[kind]
             rows.append(
                 [
                     model_name(kind),
@@ -190,11 +162,11 @@ def table_cells(ev: Evaluation, bold: bool = False) -> list[list[str]]:
                     f"{r['low']:.4f}-{r['high']:.4f}",
                     f"{r['ece']:.3f}",
                     f"{r['seconds']:.1f}",
-                    f"{reruns[kind].mean():.4f} [{lo:.4f}-{hi:.4f}]",
+                    f"{rb.mean:.4f} [{rb.low:.4f}-{rb.high:.4f}]",
                 ]
             )
-    for d in paired_differences(reruns, ev.scores).values():
-        rows.append([d.label, "", "", "", "", d.cell(4, bold)])
+    for d in stats.paired_rerun.values():
+        rows.append([paired_label(d.a, d.b), "", "", "", "", paired_cell(d, 4, bold)])
     return rows
 
 
@@ -219,41 +191,56 @@ def table_markdown(ev: Evaluation) -> str:
 
 
 def calibration_plot(ev: Evaluation, path: Path) -> Path:
-    """Reliability diagram of every model (paper Figure 4): per bin of forecasts, the
-    observed frequency of success in the scored runs with its 95% Wilson interval and a
-    marker whose area grows with the bin's instances, and (dashed) the frequency in the
-    R re-runs, far less noisy; beneath, the instances per bin."""
-    fig, (ax, counts) = plt.subplots(
-        2, 1, figsize=(5, 6.2), sharex=True, gridspec_kw={"height_ratios": [3, 1]}
+    """Reliability diagram of every model (paper Figure 4), one small panel per model side
+    by side on shared axes, read at a glance: per bin of forecasts, the observed frequency
+    of success in the scored runs with its 95% Wilson interval and a marker whose area grows
+    with the bin's instances, and (dashed) the frequency in the R re-runs, far less noisy;
+    beneath each, the instances per bin, each bar labelled with its count."""
+    scores = list(ev.scores.values())
+    n = max(1, len(scores))
+    fig, axes = plt.subplots(
+        2,
+        n,
+        figsize=(0.6 + 2.7 * n, 4.6),
+        sharex=True,
+        sharey="row",
+        squeeze=False,
+        gridspec_kw={"height_ratios": [3, 1]},
     )
-    ax.plot([0, 1], [0, 1], "k-", lw=1, label="perfectly calibrated")
     edges = np.linspace(0, 1, CALIBRATION_BINS + 1)
-    for i, s in enumerate(ev.scores.values()):
+    centres = (edges[:-1] + edges[1:]) / 2
+    top = max((np.histogram(s.probabilities, edges)[0].max() for s in scores), default=1)
+    for i, s in enumerate(scores):
+        ax, counts = axes[0, i], axes[1, i]
+        ax.plot([0, 1], [0, 1], "k-", lw=0.8)
         bins = calibration_bins(s.probabilities, ev.outcomes, ev.true_successes, ev.n_real)
-        color = f"C{i}"
         error = np.stack([bins.frequency - bins.low, bins.high - bins.frequency])
-        ax.errorbar(bins.forecast, bins.frequency, error, color=color, lw=1, capsize=2, alpha=0.6)
+        ax.errorbar(bins.forecast, bins.frequency, error, color="C0", lw=1, capsize=2, ls="none")
         ax.scatter(
             bins.forecast,
             bins.frequency,
-            s=12 + 120 * bins.count / bins.count.max(),
-            color=color,
+            s=10 + 90 * bins.count / bins.count.max(),
+            color="C0",
             zorder=3,
-            label=f"{model_name(s.model)} ({s.brier:.3f})",
         )
-        ax.plot(bins.forecast, bins.rerun_frequency, "--", color=color, lw=1.5)
-        counts.hist(s.probabilities, bins=edges, histtype="step", color=color, lw=1.5)
-    ax.plot([], [], "k--", lw=1.5, label=f"dashed: in the {ev.n_real} re-runs")
-    ax.set(
-        ylabel="observed frequency of success",
-        xlim=(0, 1),
-        ylim=(-0.02, 1.02),
-        title=f"Calibration: {ev.task}\nbars: 95% Wilson intervals; area: instances per bin",
-    )
-    ax.legend(loc="upper left", fontsize=7)
-    counts.set(xlabel="forecast probability of success", ylabel="instances")
+        ax.plot(bins.forecast, bins.rerun_frequency, "--", color="C1", lw=1.5)
+        ax.set_title(f"{model_name(s.model)}\nBrier {s.brier:.3f}, ECE {s.ece:.3f}", fontsize=9)
+        ax.set(xlim=(0, 1), ylim=(-0.02, 1.02))
+        hist = np.histogram(s.probabilities, edges)[0]
+        counts.bar(centres, hist, width=1 / CALIBRATION_BINS, color="C0", alpha=0.5)
+        for c, k in zip(centres, hist, strict=True):
+            if k:
+                counts.annotate(str(k), (c, k), ha="center", va="bottom", fontsize=6)
+        counts.set_ylim(0, 1.3 * top)
+        counts.set_xlabel("forecast P(success)", fontsize=8)
+    axes[0, 0].set_ylabel("observed frequency", fontsize=8)
+    axes[1, 0].set_ylabel("instances", fontsize=8)
+    axes[0, 0].plot([], [], "o", color="C0", label="scored runs, 95% Wilson")
+    axes[0, 0].plot([], [], "--", color="C1", label=f"the {ev.n_real} re-runs")
+    axes[0, 0].legend(loc="lower right", fontsize=6)
+    fig.suptitle(f"Calibration: {ev.task}", fontsize=10)
     fig.tight_layout()
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
     return path
 
@@ -368,14 +355,18 @@ def assessment_lines(
     return lines
 
 
-def statement_lines(items: list[InstanceStatements]) -> list[str]:
-    """Each model's statement about each instance, then what the real runs did."""
+def statement_lines(items: list[InstanceStatements], by_seed: bool = False) -> list[str]:
+    """Each model's statement about each instance (headed by its starting state, or
+    ``by_seed`` by its reset seed), then what the real runs did."""
     lines = []
     for item in items:
-        lines.append(f"Starting state {item.index}: {state_text(item.s0, item.params)}:")
+        if by_seed:
+            lines.append(f"Instance {item.seed}:")
+        else:
+            lines.append(f"Starting state {item.index}: {state_text(item.s0, item.params)}:")
         lines += [f"  {model_name(k)}: {s}" for k, s in item.models.items()]
         lines.append(
-            f"  Real environment: {item.real.text.replace('confidence', 'of runs')}; "
+            f"  Real environment: {item.real}; "
             f"the scored run {'succeeded' if item.succeeded else 'failed'}"
         )
     return lines
@@ -453,8 +444,9 @@ def _oa(x: np.ndarray, std: Standard) -> str:
 def write_report(
     ev: Evaluation, out: str | Path, header: str = "", statements: Sequence[str] = ()
 ) -> Path:
-    """Write ``report.md``, ``calibration.png``, ``true_probabilities.png`` and
-    ``results.json`` into the folder ``out``; returns the Markdown file.
+    """Write ``report.md``, the same as one self-contained ``report.html``,
+    ``calibration.png``, ``true_probabilities.png`` and ``results.json`` into the folder
+    ``out``; returns the Markdown file.
 
     Args:
         header: a paragraph after the title (the command, its seed and device).
@@ -483,21 +475,83 @@ def write_report(
         if x
     )
     write_results(ev, out / "results.json")
+    page = html_page(md + "\n", out, f"competency evaluate: {ev.task}")
+    atomic_write(out / "report.html", lambda tmp: tmp.write_text(page))
     return atomic_write(out / "report.md", lambda tmp: tmp.write_text(md + "\n"))
+
+
+def html_page(markdown: str, out: Path, title: str) -> str:
+    """A self-contained HTML page titled ``title`` of our own Markdown (tables, images,
+    headings, code blocks, paragraphs), the images (PNGs under ``out``) embedded."""
+    parts, in_code, table = [], False, []
+
+    def flush_table() -> None:
+        if not table:
+            return
+        cells = [[c.strip() for c in r.strip("|").split("|")] for r in table]
+        body = "".join(
+            "<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>" for r in cells[2:]
+        )
+        head = "".join(f"<th>{_inline(c)}</th>" for c in cells[0])
+        parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+        table.clear()
+
+    def _inline(text: str) -> str:
+        text = html.escape(text)
+        text = re.sub(r"\*\*(.+?)\*\*", r"<b>\1</b>", text)
+        return re.sub(r"`(.+?)`", r"<code>\1</code>", text)
+
+    for line in markdown.splitlines():
+        if line.startswith("```"):
+            flush_table()
+            parts.append("</pre>" if in_code else "<pre>")
+            in_code = not in_code
+            continue
+        if in_code:
+            parts.append(html.escape(line))
+            continue
+        if line.startswith("|"):
+            table.append(line)
+            continue
+        flush_table()
+        image = re.fullmatch(r"!\[(.*?)\]\((.+?)\)", line.strip())
+        if image:
+            data = base64.b64encode((out / image.group(2)).read_bytes()).decode()
+            parts.append(
+                f'<figure><img alt="{html.escape(image.group(1))}" '
+                f'src="data:image/png;base64,{data}"><figcaption>'
+                f"{html.escape(image.group(1))}</figcaption></figure>"
+            )
+        elif line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            parts.append(f"<h{level}>{_inline(line.lstrip('#').strip())}</h{level}>")
+        elif line.strip():
+            parts.append(f"<p>{_inline(line)}</p>")
+    flush_table()
+    style = (
+        "body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
+        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;"
+        "padding:4px 8px;text-align:right}td:first-child,th:first-child{text-align:left}"
+        "img{max-width:100%;height:auto}figure{display:inline-block;max-width:100%;margin:0.5em;"
+        "vertical-align:top}"
+        "figcaption{font-size:small;color:#555}pre{background:#f6f6f6;padding:1em;"
+        "overflow-x:auto;white-space:pre-wrap}"
+    )
+    body = "\n".join(parts).replace("<pre>\n", "<pre>").replace("\n</pre>", "</pre>")
+    return (
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
+        f"</title><style>{style}</style></head><body>\n{body}\n</body></html>\n"
+    )
 
 
 def results(ev: Evaluation) -> dict[str, object]:
     """The raw numbers of ``ev`` for ``results.json``: sizes, the oracle, each model's Brier
     (against the scored run and the R re-runs, with intervals), ECE, and the paired
     differences ``RVAE - other``."""
-    reruns = rerun_scores(ev)
-    intervals = {k: bootstrap_interval(v) for k, v in reruns.items()}
+    stats = statistics(ev)
 
-    def paired(per_instance: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
-        return {
-            k: {"mean": d.mean, "low": d.low, "high": d.high}
-            for k, d in paired_differences(per_instance, ev.scores).items()
-        }
+    def paired(diffs: dict[str, Paired]) -> dict[str, dict[str, float]]:
+        return {k: {"mean": d.mean, "low": d.low, "high": d.high} for k, d in diffs.items()}
 
     return {
         "task": ev.task,
@@ -514,8 +568,8 @@ def results(ev: Evaluation) -> dict[str, object]:
                 "interval": list(s.brier_interval),
                 "ece": s.ece,
                 "seconds": s.seconds,
-                "rerun_brier": float(reruns[k].mean()),
-                "rerun_interval": list(intervals[k]),
+                "rerun_brier": stats.rerun_brier[k].mean,
+                "rerun_interval": [stats.rerun_brier[k].low, stats.rerun_brier[k].high],
                 "epistemic_share": s.epistemic_share,
             }
             for k, s in ev.scores.items()
@@ -523,9 +577,9 @@ def results(ev: Evaluation) -> dict[str, object]:
         "paired": {
             "description": f"{REFERENCE} minus each other model, per instance: the mean and "
             "its 95% paired bootstrap interval (low, high)",
-            "reference": REFERENCE,
-            "rerun_brier": paired(reruns),
-            "brier": paired(scored_errors(ev)),
+            "reference": stats.reference,
+            "rerun_brier": paired(stats.paired_rerun),
+            "brier": paired(stats.paired_scored),
         },
         "seconds": ev.seconds,
     }

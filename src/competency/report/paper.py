@@ -8,10 +8,7 @@ PNGs beside it, and one self-contained HTML file with the same content (figures 
 
 from __future__ import annotations
 
-import base64
-import html
 import platform
-import re
 from pathlib import Path
 from typing import NamedTuple
 
@@ -19,25 +16,24 @@ import numpy as np
 import torch
 
 from competency._io import atomic_write
-from competency.evaluate import Evaluation, bootstrap_interval
-from competency.experiment import VariantResult
-from competency.outcomes import statement
+from competency.evaluate import REFERENCE, statistics
+from competency.experiment import VariantResult, stored_statements
+from competency.metrics import mean_interval, paired_differences
 from competency.presets import Preset
 from competency.report import (
     COLUMNS,
     PAIRED_TEXT,
-    REFERENCE,
     RERUN_TEXT,
     calibration_plot,
+    html_page,
     model_name,
     model_order,
     outcome_figure,
-    paired_differences,
+    paired_cell,
     paired_label,
-    rerun_scores,
-    scored_errors,
     self_confidence_lines,
     spread_plot,
+    statement_lines,
     uncertain_text,
     write_results,
 )
@@ -76,9 +72,9 @@ def _env_tables(results: dict[str, VariantResult], env: str, variants: list[str]
     oracle = []
     for v, ev in zip(variants, evs, strict=True):
         row, row_ece, row_dec, row_rerun = [v], [v], [v], [v]
-        reruns, scored = rerun_scores(ev), scored_errors(ev)
+        stats = statistics(ev)
         best = min((s.brier for s in ev.scores.values()), default=None)
-        best_rerun = min((x.mean() for x in reruns.values()), default=None)
+        best_rerun = min((x.mean for x in stats.rerun_brier.values()), default=None)
         for k in columns:
             s = ev.scores.get(k)
             if s is None:
@@ -87,9 +83,9 @@ def _env_tables(results: dict[str, VariantResult], env: str, variants: list[str]
                 row_dec += ["-"]
                 row_rerun += ["-"]
                 continue
-            lo, hi = bootstrap_interval(reruns[k])
-            cell = f"{reruns[k].mean():.3f} [{lo:.3f}-{hi:.3f}]"
-            row_rerun.append(f"**{cell}**" if reruns[k].mean() == best_rerun else cell)
+            rb = stats.rerun_brier[k]
+            cell = f"{rb.mean:.3f} [{rb.low:.3f}-{rb.high:.3f}]"
+            row_rerun.append(f"**{cell}**" if rb.mean == best_rerun else cell)
             cell = f"{s.brier:.3f} [{s.brier_interval[0]:.3f}-{s.brier_interval[1]:.3f}]"
             row.append(f"**{cell}**" if s.brier == best else cell)
             share = s.epistemic_share
@@ -98,10 +94,11 @@ def _env_tables(results: dict[str, VariantResult], env: str, variants: list[str]
             )
             rel, res, unc = s.decomposition
             row_dec.append(f"{rel:.3f} / {res:.3f} / {unc:.3f}")
-            pooled[k].append(scored[k])
-        for table, per_instance in ((paired_rerun, reruns), (paired_brier, scored)):
-            diffs = paired_differences(per_instance, others)
-            table.append([v, *(diffs[k].cell(bold=True) if k in diffs else "-" for k in others)])
+            pooled[k].append(stats.scored[k])
+        for table, per_instance in ((paired_rerun, stats.rerun), (paired_brier, stats.scored)):
+            diffs = paired_differences(per_instance, others, REFERENCE)
+            cells = (paired_cell(diffs[k], bold=True) if k in diffs else "-" for k in others)
+            table.append([v, *cells])
         row.append(f"{ev.oracle:.3f}")
         row_rerun.append(f"{ev.oracle:.3f}")
         oracle.append(ev.oracle)
@@ -113,9 +110,8 @@ def _env_tables(results: dict[str, VariantResult], env: str, variants: list[str]
         avg = [f"{env} average"]
         for k in columns:
             if len(pooled[k]) == len(variants):
-                sq = np.concatenate(pooled[k])
-                lo, hi = bootstrap_interval(sq)
-                avg.append(f"{sq.mean():.3f} [{lo:.3f}-{hi:.3f}]")
+                m = mean_interval(np.concatenate(pooled[k]))
+                avg.append(f"{m.mean:.3f} [{m.low:.3f}-{m.high:.3f}]")
             else:
                 avg.append("-")
         avg.append(f"{np.mean(oracle):.3f}")
@@ -127,87 +123,6 @@ def _markdown_table(rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(rows[0]) + " |", "|---" * len(rows[0]) + "|"]
     lines += ["| " + " | ".join(r) + " |" for r in rows[1:]]
     return "\n".join(lines)
-
-
-def _statements(ev: Evaluation, description: str, n: int = 2) -> list[str]:
-    """Each model's statement for the ``n`` instances with true p nearest a half."""
-    lines = []
-    which = np.argsort(np.abs(ev.true_p - 0.5), kind="stable")[:n]
-    for i in which:
-        lines.append(f"Instance {int(ev.instance_seeds[i])}:")
-        for k, s in ev.scores.items():
-            hits = int(round(s.probabilities[i] * ev.n_samples))
-            text = statement(hits, ev.n_samples, description).text
-            lines.append(f"  {model_name(k)}: {text}")
-        real = statement(int(ev.true_successes[i]), ev.n_real, description, runs="real runs")
-        lines.append(
-            f"  Real environment: {real.text.replace('confidence', 'of runs')}; the scored "
-            f"run {'succeeded' if ev.outcomes[i] else 'failed'}"
-        )
-    return lines
-
-
-def _html(markdown: str, out: Path) -> str:
-    """A self-contained HTML rendering of our own Markdown (tables, images, headings,
-    code blocks, paragraphs), with the images embedded."""
-    parts, in_code, table = [], False, []
-
-    def flush_table() -> None:
-        if not table:
-            return
-        cells = [[c.strip() for c in r.strip("|").split("|")] for r in table]
-        body = "".join(
-            "<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in r) + "</tr>" for r in cells[2:]
-        )
-        head = "".join(f"<th>{_inline(c)}</th>" for c in cells[0])
-        parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
-        table.clear()
-
-    def _inline(text: str) -> str:
-        text = html.escape(text)
-        text = re.sub(r"\*\*(.+?)\*\*", r"<b>\1</b>", text)
-        return re.sub(r"`(.+?)`", r"<code>\1</code>", text)
-
-    for line in markdown.splitlines():
-        if line.startswith("```"):
-            flush_table()
-            parts.append("</pre>" if in_code else "<pre>")
-            in_code = not in_code
-            continue
-        if in_code:
-            parts.append(html.escape(line))
-            continue
-        if line.startswith("|"):
-            table.append(line)
-            continue
-        flush_table()
-        image = re.fullmatch(r"!\[(.*?)\]\((.+?)\)", line.strip())
-        if image:
-            data = base64.b64encode((out / image.group(2)).read_bytes()).decode()
-            parts.append(
-                f'<figure><img alt="{html.escape(image.group(1))}" '
-                f'src="data:image/png;base64,{data}"><figcaption>'
-                f"{html.escape(image.group(1))}</figcaption></figure>"
-            )
-        elif line.startswith("#"):
-            level = len(line) - len(line.lstrip("#"))
-            parts.append(f"<h{level}>{_inline(line.lstrip('#').strip())}</h{level}>")
-        elif line.strip():
-            parts.append(f"<p>{_inline(line)}</p>")
-    flush_table()
-    style = (
-        "body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
-        "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;"
-        "padding:4px 8px;text-align:right}td:first-child,th:first-child{text-align:left}"
-        "img{width:100%}figure{display:inline-block;width:47%;margin:0.5em;vertical-align:top}"
-        "figcaption{font-size:small;color:#555}pre{background:#f6f6f6;padding:1em;"
-        "overflow-x:auto;white-space:pre-wrap}"
-    )
-    body = "\n".join(parts).replace("<pre>\n", "<pre>").replace("\n</pre>", "</pre>")
-    return (
-        f"<!doctype html><html><head><meta charset='utf-8'><title>competency reproduce"
-        f"</title><style>{style}</style></head><body>\n{body}\n</body></html>\n"
-    )
 
 
 def write_paper_report(
@@ -290,10 +205,11 @@ def write_paper_report(
                 md.append(f"![outcomes {v}]({v}/{figure.name})")
                 confidence = self_confidence_lines(r.setup.task, r.outcomes)
                 md += ["```\n" + "\n".join(confidence) + "\n```"] if confidence else []
-            lines = _statements(ev, r.setup.task.success.description)
+            said = stored_statements(ev, 2, r.setup.task.success.description)
+            lines = statement_lines(said, by_seed=True)
             md.append("```\n" + "\n".join(lines) + "\n```")
     text = "\n\n".join(md) + "\n"
     path = atomic_write(out / "report.md", lambda tmp: tmp.write_text(text))
-    page = _html(text, out)
+    page = html_page(text, out, "competency reproduce")
     atomic_write(out / "report.html", lambda tmp: tmp.write_text(page))
     return path
