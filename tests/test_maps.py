@@ -59,10 +59,27 @@ def test_map_on_the_command_line(trained, tmp_path, capsys, monkeypatch):
         cli.main()
     out = capsys.readouterr().out
     assert e.value.code in (0, None)
-    assert "4 x 4 cells x 2 forecasts" in out and "real check at" in out and "forecast" in out
+    assert "4 x 4 cells, N = 2" in out and "real check at" in out and "forecast" in out
     assert png.stat().st_size > 10_000
     monkeypatch.setattr(sys, "argv", [*argv[:4], "pole", *argv[5:]])
     with pytest.raises(SystemExit) as e:
         cli.main()
     err = capsys.readouterr().err.strip().splitlines()
     assert e.value.code == 1 and len(err) == 1 and "names 2 state dimensions" in err[0]
+
+
+def test_a_refined_map_spends_its_forecasts_where_they_tell(trained):
+    task = cp.get_task("cartpole-stochastic")
+    agent, model = task.make_agent("lqr"), trained["mlp"]
+    args = {"grid": 8, "x_range": WIDE, "y_range": WIDE, "seed": 0}
+    flat = competency_map(model, task, agent, 2, 3, n_samples=8, refine=False, **args)
+    assert (flat.samples == 8).all()
+    fine = competency_map(model, task, agent, 2, 3, n_samples=8, **args)
+    n, p = fine.samples, fine.probability
+    assert set(np.unique(n)) <= {2, 8, 16} and (n == 2).any()
+    settled = n == 2  # unanimous in 2 forecasts, as all eight neighbours are
+    assert set(np.unique(p[settled])) <= {0.0, 1.0}
+    share = p[n == 8]  # refined once: outside the uncertain band
+    assert ((share < 0.2) | (share > 0.8)).all() and n.sum() < flat.samples.sum()
+    agree = np.abs(p - flat.probability)[settled]  # the flat map mostly says the same there
+    assert agree.mean() < 0.2

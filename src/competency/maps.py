@@ -18,12 +18,13 @@ from sklearn.tree import DecisionTreeRegressor
 from competency.errors import InputError
 from competency.forecast import forecast
 from competency.models import WorldModel
-from competency.outcomes import interval, met, probability
+from competency.outcomes import interval, met, successes
 from competency.policies import Policy
 from competency.rollout import rollout
 from competency.seeds import calibration_seeds
 from competency.tasks import Task
 from competency.trust import SAMPLES, flagged
+from competency.types import Forecast
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,9 @@ class CompetencyMap:
     probability: np.ndarray
     flagged: np.ndarray
     n_samples: int
+    """N, the forecasts of a cell that is neither settled nor uncertain (`refined`)."""
+    samples: np.ndarray
+    """``[G_y, G_x]`` the forecasts each cell got (all N without refinement)."""
     checks: tuple[Check, ...]
     rules: tuple[Rule, ...]
     seconds: float
@@ -145,6 +149,7 @@ def competency_map(
     y_range: tuple[float, float] | None = None,
     state: np.ndarray | None = None,
     n_samples: int = 20,
+    refine: bool = True,
     checks: int = 0,
     n_real: int = 20,
     depth: int = 2,
@@ -161,6 +166,8 @@ def competency_map(
         state: ``[S]`` the other dimensions' values; default: each cell's drawn from the
             start distribution (with its task parameters), so the map averages over them.
         n_samples: forecasts per cell, N.
+        refine: spend the forecasts where they tell (`refined`): a quarter of N first, N
+            where that is not settled, 2N where the cell is uncertain.
         checks: grid points (spread over the map, the most uncertain first) checked with
             ``n_real`` real runs each (envs that start from an exact state: ours).
         depth: the rules' tree depth.
@@ -193,10 +200,8 @@ def competency_map(
     params = {k: v[:C] for k, v in start_params.items()} if state is None else {}
     gy, gx = np.meshgrid(yv, xv, indexing="ij")  # [G_y, G_x]
     s0[:, x_dim], s0[:, y_dim] = gx.ravel(), gy.ravel()
-    keep = min(n_samples, SAMPLES)
-    fc = forecast(model, policy, s0, task.horizon, n_samples, seed, device=device,
-                  params=params, evaluate=[task.success], keep=keep)  # fmt: skip
-    p = probability(fc, task.success)  # [C]
+    k, n, fc = refined(model, policy, task, s0, params, grid, n_samples, refine, seed, device)
+    p = k / n  # [C]
     low = flagged(model, fc, task.dt, task.success)  # [C]
     done = _checks(task, policy, s0, params, p, xv, yv, (x_dim, y_dim), checks, n_real, device)
     names = (dim_name(task, x_dim), dim_name(task, y_dim))
@@ -204,9 +209,66 @@ def competency_map(
     return CompetencyMap(
         task=task.name, agent=agent, model=model.name,
         x_name=names[0], y_name=names[1], x=xv, y=yv, probability=p.reshape(grid, grid),
-        flagged=low.reshape(grid, grid), n_samples=n_samples, checks=tuple(done),
+        flagged=low.reshape(grid, grid), n_samples=n_samples, samples=n.reshape(grid, grid),
+        checks=tuple(done),
         rules=rules, seconds=time.perf_counter() - t0,
     )  # fmt: skip
+
+
+SETTLED_SHARE = 4
+"""A refined map forecasts N / 4 samples per cell first."""
+UNCERTAIN = (0.2, 0.8)
+"""A cell whose N forecasts' success share lies here gets N more."""
+
+
+def refined(
+    model: WorldModel,
+    policy: Policy,
+    task: Task,
+    s0: np.ndarray,
+    params: dict[str, np.ndarray],
+    grid: int,
+    n_samples: int,
+    refine: bool,
+    seed: int,
+    device: str,
+) -> tuple[np.ndarray, np.ndarray, Forecast]:
+    """Each cell's forecast successes ``k [C]`` of ``n [C]`` samples, and the first pass's
+    `Forecast` (the trajectories the trust check reads).
+
+    Refined, every cell first gets N / `SETTLED_SHARE` forecasts; a cell is settled where
+    they all agree (all succeed or all fail) and so do its eight neighbours', the same way
+    (deep inside a region the agent surely holds or surely loses); every other cell gets N
+    in all, and one whose share lies in `UNCERTAIN` N more. Unrefined: N everywhere."""
+    first = max(1, n_samples // SETTLED_SHARE) if refine else n_samples
+
+    def run(rows: np.ndarray, n: int, salt: int, keep: int = 1):
+        sub = {key: v[rows] for key, v in params.items()}
+        return forecast(model, policy, s0[rows], task.horizon, n, seed + salt, device=device,
+                        params=sub, evaluate=[task.success], keep=keep)  # fmt: skip
+
+    every = np.arange(len(s0))
+    fc = run(every, first, 0, min(first, SAMPLES))
+    k, n = successes(fc, task.success).astype(np.int64), np.full(len(s0), first)
+    if first == n_samples:
+        return k, n, fc
+    share = (k / first).reshape(grid, grid)
+    sure = (share == 0) | (share == 1)
+    padded = np.pad(np.where(sure, share, np.nan), 1, mode="edge")
+    settled = sure.copy()
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            settled &= padded[1 + di : 1 + di + grid, 1 + dj : 1 + dj + grid] == share
+    rest = np.flatnonzero(~settled.ravel())
+    if len(rest):
+        k[rest] += successes(run(rest, n_samples - first, 1), task.success)
+        n[rest] = n_samples
+    p = k / n
+    mid = np.flatnonzero((n == n_samples) & (p >= UNCERTAIN[0]) & (p <= UNCERTAIN[1]))
+    if len(mid):
+        k[mid] += successes(run(mid, n_samples, 2), task.success)
+        n[mid] += n_samples
+    return k, n, fc
 
 
 def _checks(task, policy, s0, params, p, xv, yv, dims, n, n_real, device) -> list[Check]:

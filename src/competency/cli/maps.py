@@ -59,6 +59,9 @@ def map_cmd(
         str | None, typer.Option(help="The other dimensions' values (default: drawn per cell).")
     ] = None,
     samples: Annotated[int, typer.Option(help="Forecasts per cell (N).")] = 20,
+    refine: Annotated[
+        bool, typer.Option(help="N / 4 where a region is settled, 2N where a cell is uncertain.")
+    ] = True,
     checks: Annotated[int, typer.Option(help="Grid points checked with real runs.")] = 5,
     real: Annotated[int, typer.Option(help="Real runs per checked point.")] = 20,
     depth: Annotated[int, typer.Option(help="Depth of the rules' tree.")] = 2,
@@ -76,7 +79,7 @@ def map_cmd(
     from competency.maps import competency_map
     from competency.models import load_model
     from competency.presets import get_preset
-    from competency.report.maps import map_figure
+    from competency.report.maps import map_figure, samples_text
     from competency.stages import store
 
     inputs.seed_everything(seed)
@@ -91,11 +94,13 @@ def map_cmd(
     cmap = competency_map(
         m, the_task, setup.policy, xd, yd, agent=setup.agent, grid=grid,
         x_range=x_span, y_range=y_span, state=s0,
-        n_samples=samples, checks=checks, n_real=real, depth=depth, seed=seed, device=str(dev),
+        n_samples=samples, refine=refine, checks=checks, n_real=real, depth=depth, seed=seed,
+        device=str(dev),
     )  # fmt: skip
     _say(
-        f"{cmap.model} on {the_task.name} with agent {setup.agent}: {grid} x {grid} cells x "
-        f"{samples} forecasts in {cmap.seconds:.1f} s ({time.perf_counter() - t0:.0f} s in all); "
+        f"{cmap.model} on {the_task.name} with agent {setup.agent}: {grid} x {grid} cells, "
+        f"{samples_text(cmap)}, {int(cmap.samples.sum())} forecasts in {cmap.seconds:.1f} s "
+        f"({time.perf_counter() - t0:.0f} s in all); "
         f"{cmap.flagged.mean():.0%} of the cells low trust"
     )
     for rule in cmap.rules:

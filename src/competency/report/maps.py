@@ -15,6 +15,16 @@ from competency._io import atomic_write  # noqa: E402
 from competency.maps import CompetencyMap  # noqa: E402
 
 
+def samples_text(cmap: CompetencyMap) -> str:
+    """``"N = 20"``, or with refinement ``"N = 20 (5 where settled, 40 where uncertain)"``."""
+    low, high = int(cmap.samples.min()), int(cmap.samples.max())
+    if low == high == cmap.n_samples:
+        return f"N = {cmap.n_samples}"
+    parts = [f"{low} where settled"] if low < cmap.n_samples else []
+    parts += [f"{high} where uncertain"] if high > cmap.n_samples else []
+    return f"N = {cmap.n_samples} ({', '.join(parts)})"
+
+
 def map_figure(cmap: CompetencyMap, path: Path) -> Path:
     """The forecast P(success) per cell, the cells the trust check flags hatched, and each
     real check as a marker coloured by its real success rate, labelled with its count."""
@@ -35,7 +45,7 @@ def map_figure(cmap: CompetencyMap, path: Path) -> Path:
     ax.set(
         xlabel=cmap.x_name,
         ylabel=cmap.y_name,
-        title=f"{cmap.task}, agent {cmap.agent or '?'}: {cmap.model}, N = {cmap.n_samples}\n"
+        title=f"{cmap.task}, agent {cmap.agent or '?'}: {cmap.model}, {samples_text(cmap)}\n"
         "hatched: low trust; circles: real runs (colour: their success rate)",
     )
     fig.tight_layout()
