@@ -8,7 +8,8 @@ by the monitor). Per row and alpha:
 
 - the false-alarm rate on the successful test runs, against alpha plus two Monte Carlo
   standard errors ``sqrt(alpha (1 - alpha) / n)``;
-- the share of failing test runs alarmed before they fail, and the median lead time: the
+- the share of failing test runs alarmed before they fail (and of those the start's forecast
+  did not expect, P >= 0.5: where the world surprised the model), and the median lead time: the
   failure is the first step after which the run, held where it is, fails for good (a fall);
   where that holds from the start (a deadline missed, not a fall), the horizon;
 - the Brier against the real outcomes of P(success) reassessed at mid-horizon (the real path
@@ -19,7 +20,9 @@ by the monitor). Per row and alpha:
   measured in the same run (an estimate: a forecast step is not all matmul).
 
 Run ``python benchmarks/monitor.py --rows cartpole-stochastic,pusher-partially-observable,invpend
---store DIR --json OUT.json``. The last line printed is the JSON.
+--store DIR --json OUT.json``; ``--trained`` then reuses the checkpoints that run left in the
+store even where the code has changed since (a stage's key hashes the package's source).
+The last line printed is the JSON.
 """
 
 from __future__ import annotations
@@ -100,17 +103,14 @@ def one_row(name: str, args: argparse.Namespace) -> dict:
     task = suite_task(name) if name not in cp.TASKS else cp.get_task(name)
     preset = get_preset(args.preset)
     t0 = time.perf_counter()
+    folder = args.store / name / task.name
+    given = Given(agent=AGENTS.get(name))
+    if args.trained and (folder / "rvae.pt").exists():  # the checkpoints a first run trained
+        planner = folder / "planner.pt"
+        given = Given(AGENTS.get(name), [folder / "rvae.pt"], planner if planner.exists() else None)
     with store(args.store / name, print) as cache:
-        setup = prepare(
-            task,
-            preset,
-            cache,
-            seed=0,
-            device="cpu",
-            kinds=["rvae"],
-            given=Given(agent=AGENTS.get(name)),
-        )
-    model, policy = setup.models["rvae"], setup.policy
+        setup = prepare(task, preset, cache, seed=0, device="cpu", kinds=["rvae"], given=given)
+    model, policy = next(iter(setup.models.values())), setup.policy
     trained = time.perf_counter() - t0
     env = task.make_env()
     cal = rollout(env, policy, monitor_seeds(0, args.calibration, 0), task.horizon)
@@ -141,6 +141,7 @@ def one_row(name: str, args: argparse.Namespace) -> dict:
         se = float(np.sqrt(alpha * (1 - alpha) / max(n_good, 1)))
         caught = (first <= fails) & ~ok_test
         lead = (fails - first)[caught] * task.dt
+        unexpected = ~ok_test & (start >= 0.5)  # failures the start's forecast did not expect
         alphas.append(
             {
                 "alpha": alpha,
@@ -152,6 +153,10 @@ def one_row(name: str, args: argparse.Namespace) -> dict:
                 "failures": n_bad,
                 "failures_alarmed": float(caught.sum() / n_bad) if n_bad else float("nan"),
                 "median_lead_s": float(np.median(lead)) if len(lead) else float("nan"),
+                "unexpected_failures": int(unexpected.sum()),
+                "unexpected_failures_alarmed": float(caught[unexpected].mean())
+                if unexpected.any()
+                else float("nan"),
             }
         )
     one = test.subset(np.arange(1))
@@ -178,6 +183,13 @@ def one_row(name: str, args: argparse.Namespace) -> dict:
         "brier_mid": float(b_mid.mean()),
         "brier_mid_minus_start": [d, lo, hi],
         "reassess_s": times,
+        "runs": {  # per test run, for other analyses
+            "success": ok_test.tolist(),
+            "start": start.tolist(),
+            "mid": half.tolist(),
+            "failure_step": fails.tolist(),
+            "largest_surprise": run_scores(z).tolist(),
+        },
         "seconds": {"train": trained, "rollouts": rolled, "reassessments": reassessed},
     }
 
@@ -185,9 +197,9 @@ def one_row(name: str, args: argparse.Namespace) -> dict:
 def markdown(rows: list[dict], rate: float) -> str:
     out = [
         "| row | agent | alpha | false alarms on successes (n) | alpha + 2 SE | failures "
-        "alarmed (n) | median lead | Brier at start | Brier reassessed at T/2 | "
-        "difference [95%] |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "alarmed (n) | of them unexpected: alarmed (n) | median lead | Brier at start | "
+        "Brier reassessed at T/2 | difference [95%] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         d, lo, hi = r["brier_mid_minus_start"]
@@ -195,7 +207,9 @@ def markdown(rows: list[dict], rate: float) -> str:
             out.append(
                 f"| {r['row']} | {r['agent']} | {a['alpha']:g} | {a['false_alarm_rate']:.3f} "
                 f"({a['successes']}) | {a['alpha'] + 2 * a['se']:.3f} | "
-                f"{a['failures_alarmed']:.2f} ({a['failures']}) | {a['median_lead_s']:.2f} s | "
+                f"{a['failures_alarmed']:.2f} ({a['failures']}) | "
+                f"{a['unexpected_failures_alarmed']:.2f} ({a['unexpected_failures']}) | "
+                f"{a['median_lead_s']:.2f} s | "
                 f"{r['brier_start']:.4f} | {r['brier_mid']:.4f} | "
                 f"{d:+.4f} [{lo:+.4f}, {hi:+.4f}] |"
             )
@@ -215,6 +229,11 @@ def main() -> None:
     ap.add_argument("--rows", default="cartpole-stochastic,pusher-partially-observable,invpend")
     ap.add_argument("--store", type=Path, default=Path("monitor-store"))
     ap.add_argument("--preset", default="demo")
+    ap.add_argument(
+        "--trained",
+        action="store_true",
+        help="use the checkpoints a first run left in --store (rvae.pt, planner.pt)",
+    )
     ap.add_argument("--calibration", type=int, default=200)
     ap.add_argument("--test", type=int, default=200)
     ap.add_argument("--samples", type=int, default=100)
