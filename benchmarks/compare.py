@@ -61,6 +61,8 @@ def main() -> None:
     ap.add_argument("--variant", default="cartpole-stochastic")
     ap.add_argument("--store", type=Path, default=Path("compare-store"))
     ap.add_argument("--preset", default="demo")
+    ap.add_argument("--model", type=Path, help="a default RVAE checkpoint (default: train one)")
+    ap.add_argument("--planner", type=Path, help="the MPC agent's RNN (default: train one)")
     ap.add_argument("--starts", type=int, default=200)
     ap.add_argument("--real", type=int, default=20, help="re-runs per start and agent (R)")
     ap.add_argument("--samples", type=int, default=50, help="forecasts per start and agent (N)")
@@ -72,19 +74,20 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
     task, preset = cp.get_task(args.variant), get_preset(args.preset)
+    given = Given("mpc", [args.model] if args.model else None, args.planner)
     with store(args.store / task.name, print) as cache:
-        setup = prepare(task, preset, cache, seed=0, device="cpu", kinds=["rvae"],
-                        given=Given(agent="mpc"))  # fmt: skip
+        setup = prepare(task, preset, cache, seed=0, device="cpu", kinds=["rvae"], given=given)
     lqr = task.make_agent("lqr")
-    agents = {"lqr": lqr, "mpc": setup.policy, "weak": WeakLQR(lqr, args.weak)}
+    # the weak agent first: where forecasts tie, the choice goes to the agent given first
+    agents = {"weak": WeakLQR(lqr, args.weak), "mpc": setup.policy, "lqr": lqr}
     trained = time.perf_counter() - t0
     truth = {n: ground_truth(task, a, args.starts, args.real, seed=0) for n, a in agents.items()}
-    s0 = truth["lqr"].s0
+    s0 = truth["weak"].s0
     assert all(np.array_equal(t.s0, s0) for t in truth.values())  # the same starts
     rates = np.stack([t.true_p for t in truth.values()])  # [G, B]
     real_s = time.perf_counter() - t0 - trained
     t1 = time.perf_counter()
-    c = compare(setup.models["rvae"], task, agents, s0, args.samples, seed=0)
+    c = compare(next(iter(setup.models.values())), task, agents, s0, args.samples, seed=0)
     forecast_s = time.perf_counter() - t1
     B = s0.shape[0]
     best = rates.max(0)
