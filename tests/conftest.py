@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import importlib.util
+import io
+import os
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -88,6 +92,42 @@ class TrueCartPole(WorldModel):
         )
         s = torch.as_tensor(nxt.astype(np.float32))
         return s, s
+
+
+@dataclass(frozen=True)
+class Ran:
+    """What a command did: its exit code, its stdout and its stderr."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def competency(*args, cwd: Path | None = None) -> Ran:
+    """``competency ARGS`` run in this process from the folder ``cwd``, as the script runs it
+    (`competency.cli.main`), without a fixture: ``sys.argv``, the working folder,
+    ``sys.path`` (``--task module:attr`` adds the folder) and the modules imported from
+    ``cwd`` are as before afterwards."""
+    from competency import cli
+
+    out, err = io.StringIO(), io.StringIO()
+    argv, path, modules, here = sys.argv, list(sys.path), set(sys.modules), os.getcwd()
+    sys.argv, code = ["competency", *map(str, args)], 0
+    try:
+        os.chdir(cwd or here)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                cli.main()
+            except SystemExit as e:
+                code = e.code if isinstance(e.code, int) else int(e.code is not None)
+    finally:
+        sys.argv, sys.path[:] = argv, path
+        folder = os.getcwd()
+        os.chdir(here)
+        for name in set(sys.modules) - modules:  # a user's task module, say
+            if (getattr(sys.modules[name], "__file__", None) or "").startswith(folder + os.sep):
+                del sys.modules[name]
+    return Ran(code, out.getvalue(), err.getvalue())
 
 
 def cli_run(capsys, monkeypatch, *args) -> tuple[int, str, str]:

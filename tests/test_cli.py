@@ -1,6 +1,10 @@
-"""The command line on the tiny preset, in subprocesses, as a user runs it."""
+"""The command line on the tiny preset, as a user runs it: in this process
+(`competency.cli.main`, as the script calls it), but for two true end-to-end runs in a
+subprocess (the demo, and a training killed with SIGKILL)."""
 
 import json
+import os
+import re
 import subprocess
 import sys
 from dataclasses import replace
@@ -10,15 +14,17 @@ import pytest
 import torch
 
 import competency as cp
+from conftest import competency as run
 
 
-def run(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+def run_in_a_subprocess(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "competency.cli", *args],
         cwd=cwd,
         capture_output=True,
         text=True,
         timeout=300,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},  # one torch thread, as this process's
     )
 
 
@@ -89,6 +95,35 @@ def test_an_ensemble_trains_its_members_on_every_episode_unless_bootstrap(workdi
     assert first[0].shape == first[1].shape and not torch.equal(*first)
 
 
+def test_a_training_whose_output_is_not_a_terminal_prints_a_line_per_epoch(workdir):
+    args = ["--model", "rnn", "--preset", "tiny", "--epochs", "3", "--out", "lines.pt"]
+    r = run("train", "data.npz", *args, cwd=workdir)
+    assert r.returncode == 0, r.stderr
+    lines = [line for line in r.stdout.splitlines() if line.startswith("rnn ")]
+    assert [line.split()[1:3] for line in lines] == [["1/3", "epochs"], ["2/3", "epochs"],
+                                                     ["3/3", "epochs"]]  # fmt: skip
+    assert all(re.search(r"  val \d+\.\d{3}  \[\d+\.\d s", line) for line in lines), lines
+
+
+def test_a_bar_of_steps_prints_a_line_every_few_seconds_and_one_at_the_end(capsys, monkeypatch):
+    from competency import _progress
+
+    with _progress.progress_bar("forecast x", 3) as advance:
+        advance()
+        advance()
+        advance()
+    assert re.fullmatch(r"forecast x 3/3 steps  \[\d+\.\d s\]\n", capsys.readouterr().out)
+    monkeypatch.setattr(_progress, "EVERY", 0.0)
+    with _progress.progress_bar("forecast x", 3) as advance:
+        for _ in range(3):
+            advance()
+    done = [line.split()[2] for line in capsys.readouterr().out.splitlines()]
+    assert done == ["1/3", "2/3", "3/3"]
+    with _progress.progress_bar("forecast x", 3, enabled=False) as advance:
+        advance()
+    assert capsys.readouterr().out == ""
+
+
 def test_validate_prints_the_table_and_writes_the_plot(workdir):
     r = run("validate", "rvae.pt", "--data", "data.npz", "--samples", "4", cwd=workdir)
     assert r.returncode == 0, r.stderr
@@ -116,6 +151,8 @@ def test_evaluate_scores_given_checkpoints_and_writes_a_report(workdir):
     assert r.returncode == 0, r.stderr
     for name in ("Recurrent VAE", "Deterministic RNN", "Probabilistic MLP", "Oracle"):
         assert name in r.stdout
+    for bar in ("real rollouts", "forecast rvae", "forecast rnn", "forecast mlp"):  # progress
+        assert re.search(rf"^{bar} (\d+)/\1 steps  \[\d+\.\d s\]$", r.stdout, re.M), bar
     said = "(FaMSeC outcome assessment, -1 to 1) that time_upright >= 3 s"
     assert r.stdout.count(said) == 6  # each model's statement about each of two instances
     assert said in (workdir / "report" / "report.md").read_text()
@@ -141,7 +178,7 @@ def test_evaluate_scores_given_checkpoints_and_writes_a_report(workdir):
 
 
 def test_demo_runs_end_to_end_on_the_tiny_preset(tmp_path):
-    r = run("demo", "--preset", "tiny", "--out", "rep", cwd=tmp_path)
+    r = run_in_a_subprocess("demo", "--preset", "tiny", "--out", "rep", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert r.stdout.count("Starting state") == 2 and "Real environment" in r.stdout
     assert (tmp_path / "rep" / "calibration.png").exists()
@@ -238,7 +275,6 @@ def test_bad_agent_input_gives_one_line(workdir, args, message):
 
 
 def test_a_killed_training_resumes_and_ends_as_an_unbroken_run(tmp_path):
-    import os
     import signal
     import time
 
@@ -255,6 +291,7 @@ def test_a_killed_training_resumes_and_ends_as_an_unbroken_run(tmp_path):
         cwd=tmp_path,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},  # one torch thread, as this process's
     )
     deadline = time.time() + 120
     while not state.exists() and time.time() < deadline and proc.poll() is None:

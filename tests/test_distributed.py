@@ -15,6 +15,7 @@ import pytest
 
 from competency import reproduce as rp
 from competency.presets import get_preset
+from conftest import competency
 
 ray = pytest.importorskip("ray")
 from competency.distributed import RayBackend  # noqa: E402
@@ -45,6 +46,7 @@ def arrays(folder: Path) -> dict[str, list[np.ndarray] | bytes]:
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:
+    """``competency ARGS`` end to end, in a subprocess (and the local Ray it starts)."""
     return subprocess.run(
         [sys.executable, "-m", "competency.cli", *args], capture_output=True, text=True, timeout=600
     )
@@ -53,7 +55,7 @@ def cli(*args: str) -> subprocess.CompletedProcess:
 def test_ray_gives_the_local_backends_artefacts_bit_for_bit(tmp_path):
     out, variants = tmp_path / "ray", [a for v in VARIANTS for a in ("--variant", v)]
     common = ["reproduce", "--preset", "tiny", *variants, "--threads", "1"]
-    result = cli(*common, "--out", str(tmp_path / "local"))
+    result = competency(*common, "--out", tmp_path / "local")  # in this process
     assert result.returncode == 0, result.stderr
     result = cli(*common, "--backend", "ray", "--out", str(out))  # a local Ray of 2 CPUs
     assert result.returncode == 0, result.stderr
@@ -71,6 +73,24 @@ def test_ray_gives_the_local_backends_artefacts_bit_for_bit(tmp_path):
     # the same figures in both reports
     table = [line for line in (out / "report.md").read_text().splitlines() if "| pusher" in line]
     assert table and all(line in (tmp_path / "local" / "report.md").read_text() for line in table)
+
+
+def test_a_bad_ray_address_is_one_line(tmp_path):
+    # in this process, before the module's own Ray (`backend`) starts: a Ray already
+    # running here would be used whatever the address
+    assert not ray.is_initialized()
+    args = ["reproduce", "--preset", "tiny", "--out", str(tmp_path / "r")]
+    result = competency(*args, "--backend", "ray", "--ray-address", "127.0.0.1:1")
+    assert result.returncode == 1
+    assert result.stderr.strip().splitlines() == [
+        "error: cannot start or reach Ray at 127.0.0.1:1: Connection refused (is the cluster up?)"
+    ]
+    result = competency(*args, "--ray-address", "127.0.0.1:1")
+    assert result.returncode == 1 and "--ray-address needs --backend ray" in result.stderr
+    result = competency(*args, "--backend", "dask")
+    assert result.returncode == 1
+    assert "unknown backend 'dask'; choose one of: local, ray" in result.stderr
+    assert not (tmp_path / "r").exists()  # nothing written
 
 
 KILLED_RUN = """
@@ -153,18 +173,3 @@ def test_a_killed_ray_run_redoes_only_the_unfinished_chunks(tmp_path, backend):
     assert redone and not redone & skipped  # the rest ran once, on Ray
     assert all(len(np.load(out / "cartpole-stochastic" / f"forecast-{k}-n8.npy")) == 24
                for k in ("rvae", "rnn", "mlp"))  # fmt: skip
-
-
-def test_a_bad_ray_address_is_one_line(tmp_path):
-    args = ["reproduce", "--preset", "tiny", "--out", str(tmp_path / "r")]
-    result = cli(*args, "--backend", "ray", "--ray-address", "127.0.0.1:1")
-    assert result.returncode == 1
-    assert result.stderr.strip().splitlines() == [
-        "error: cannot start or reach Ray at 127.0.0.1:1: Connection refused (is the cluster up?)"
-    ]
-    result = cli(*args, "--ray-address", "127.0.0.1:1")
-    assert result.returncode == 1 and "--ray-address needs --backend ray" in result.stderr
-    result = cli(*args, "--backend", "dask")
-    assert result.returncode == 1
-    assert "unknown backend 'dask'; choose one of: local, ray" in result.stderr
-    assert not (tmp_path / "r").exists()  # nothing written
