@@ -4,8 +4,10 @@ grid points, and plain rules read from a shallow decision tree fitted on the for
 (Acharya et al., arXiv 2011.09004, explain outcomes with a tree over trajectory features;
 here the tree is over the starting state, so its rules say where the agent fails).
 
-Every cell is one forecast batch: the G x G starts are forecast together, N samples each,
-in `forecast`'s row chunks."""
+A cell's probability averages over the dimensions the map does not show: each of its
+forecasts (and each real check) starts from its own draw of them from the start distribution,
+unless they are fixed. All the cells' forecasts of a pass step together in `forecast`'s row
+chunks; a refined map (the default) spends them where they tell (`refined`)."""
 
 from __future__ import annotations
 
@@ -23,8 +25,7 @@ from competency.policies import Policy
 from competency.rollout import rollout
 from competency.seeds import calibration_seeds
 from competency.tasks import Task
-from competency.trust import SAMPLES, flagged
-from competency.types import Forecast
+from competency.trust import flagged
 
 
 @dataclass(frozen=True)
@@ -193,17 +194,13 @@ def competency_map(
             raise InputError(f"the range of dimension {dim} is empty: {low:g} to {high:g}")
         ranges.append(np.linspace(low, high, grid))
     xv, yv = ranges
-    C = grid * grid
-    s0 = starts[:C].copy() if state is None else np.repeat(np.asarray(state, float)[None], C, 0)
-    if s0.shape[1] != S:
-        raise InputError(f"--state has {s0.shape[1]} values, the model's states {S}")
-    params = {k: v[:C] for k, v in start_params.items()} if state is None else {}
+    if state is not None and np.asarray(state).shape != (S,):
+        raise InputError(f"--state has {np.asarray(state).size} values, the model's states {S}")
     gy, gx = np.meshgrid(yv, xv, indexing="ij")  # [G_y, G_x]
-    s0[:, x_dim], s0[:, y_dim] = gx.ravel(), gy.ravel()
-    k, n, fc = refined(model, policy, task, s0, params, grid, n_samples, refine, seed, device)
+    cells = Cells(gx.ravel(), gy.ravel(), (x_dim, y_dim), starts, start_params, state, seed)
+    k, n, low = refined(model, policy, task, cells, grid, n_samples, refine, seed, device)
     p = k / n  # [C]
-    low = flagged(model, fc, task.dt, task.success)  # [C]
-    done = _checks(task, policy, s0, params, p, xv, yv, (x_dim, y_dim), checks, n_real, device)
+    done = _checks(task, policy, cells, p, xv, yv, checks, n_real, device)
     names = (dim_name(task, x_dim), dim_name(task, y_dim))
     rules = _rules(np.stack([gx.ravel(), gy.ravel()], 1), p, names, depth, done)
     return CompetencyMap(
@@ -221,37 +218,77 @@ UNCERTAIN = (0.2, 0.8)
 """A cell whose N forecasts' success share lies here gets N more."""
 
 
+@dataclass(frozen=True)
+class Cells:
+    """The starting states of a map's cells: the grid's two values, and the other dims
+    fixed (``state``) or drawn from the start distribution for every forecast and every real
+    run anew (a pool of its starts), so that a cell's probability is the average over them."""
+
+    x: np.ndarray
+    """``[C]`` each cell's value of the map's x dim."""
+    y: np.ndarray
+    dims: tuple[int, int]
+    pool: np.ndarray
+    """``[P, S]`` starts of the task's start distribution."""
+    pool_params: dict[str, np.ndarray]
+    state: np.ndarray | None
+    seed: int
+
+    def rows(self, cells: np.ndarray, n: int, salt: int) -> tuple[np.ndarray, dict]:
+        """``[len(cells) n, S]`` starts, ``n`` per cell in turn, and their task parameters."""
+        at = np.repeat(cells, n)
+        if self.state is None:
+            pick = np.random.default_rng([self.seed, salt]).integers(0, len(self.pool), len(at))
+            s0, params = self.pool[pick].copy(), {k: v[pick] for k, v in self.pool_params.items()}
+        else:
+            s0, params = np.repeat(np.asarray(self.state, float)[None], len(at), 0), {}
+        s0[:, self.dims[0]], s0[:, self.dims[1]] = self.x[at], self.y[at]
+        return s0, params
+
+
+SETTLED_SHARE = 4
+"""A refined map forecasts N / 4 samples per cell first."""
+UNCERTAIN = (0.2, 0.8)
+"""A cell whose N forecasts' success share lies here gets N more."""
+
+
 def refined(
     model: WorldModel,
     policy: Policy,
     task: Task,
-    s0: np.ndarray,
-    params: dict[str, np.ndarray],
+    cells: Cells,
     grid: int,
     n_samples: int,
     refine: bool,
     seed: int,
     device: str,
-) -> tuple[np.ndarray, np.ndarray, Forecast]:
-    """Each cell's forecast successes ``k [C]`` of ``n [C]`` samples, and the first pass's
-    `Forecast` (the trajectories the trust check reads).
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each cell's forecast successes ``k [C]`` of ``n [C]`` samples, and whether the trust
+    check flags it ``[C]`` (on the first pass's forecasts: half of them or more flagged).
 
     Refined, every cell first gets N / `SETTLED_SHARE` forecasts; a cell is settled where
     they all agree (all succeed or all fail) and so do its eight neighbours', the same way
     (deep inside a region the agent surely holds or surely loses); every other cell gets N
-    in all, and one whose share lies in `UNCERTAIN` N more. Unrefined: N everywhere."""
+    in all, and one whose share lies in `UNCERTAIN` N more. Unrefined: N everywhere. Each
+    forecast starts from its own draw of the other dims (`Cells.rows`)."""
     first = max(1, n_samples // SETTLED_SHARE) if refine else n_samples
+    C = grid * grid
 
-    def run(rows: np.ndarray, n: int, salt: int, keep: int = 1):
-        sub = {key: v[rows] for key, v in params.items()}
-        return forecast(model, policy, s0[rows], task.horizon, n, seed + salt, device=device,
-                        params=sub, evaluate=[task.success], keep=keep)  # fmt: skip
+    def count(at: np.ndarray, n: int, salt: int, keep: bool = False):
+        s0, params = cells.rows(at, n, salt)
+        fc = forecast(model, policy, s0, task.horizon, 1, seed + salt, device=device,
+                      params=params, evaluate=[task.success], keep=1)  # fmt: skip
+        hits = successes(fc, task.success).reshape(len(at), n).sum(1)
+        if not keep:
+            return hits, None
+        low = flagged(model, fc, task.dt, task.success).reshape(len(at), n).mean(1) >= 0.5
+        return hits, low
 
-    every = np.arange(len(s0))
-    fc = run(every, first, 0, min(first, SAMPLES))
-    k, n = successes(fc, task.success).astype(np.int64), np.full(len(s0), first)
+    every = np.arange(C)
+    k, low = count(every, first, 0, keep=True)
+    k, n = k.astype(np.int64), np.full(C, first)
     if first == n_samples:
-        return k, n, fc
+        return k, n, low
     share = (k / first).reshape(grid, grid)
     sure = (share == 0) | (share == 1)
     padded = np.pad(np.where(sure, share, np.nan), 1, mode="edge")
@@ -261,19 +298,19 @@ def refined(
             settled &= padded[1 + di : 1 + di + grid, 1 + dj : 1 + dj + grid] == share
     rest = np.flatnonzero(~settled.ravel())
     if len(rest):
-        k[rest] += successes(run(rest, n_samples - first, 1), task.success)
+        k[rest] += count(rest, n_samples - first, 1)[0]
         n[rest] = n_samples
     p = k / n
     mid = np.flatnonzero((n == n_samples) & (p >= UNCERTAIN[0]) & (p <= UNCERTAIN[1]))
     if len(mid):
-        k[mid] += successes(run(mid, n_samples, 2), task.success)
+        k[mid] += count(mid, n_samples, 2)[0]
         n[mid] += n_samples
-    return k, n, fc
+    return k, n, low
 
 
-def _checks(task, policy, s0, params, p, xv, yv, dims, n, n_real, device) -> list[Check]:
+def _checks(task, policy, cells, p, xv, yv, n, n_real, device) -> list[Check]:
     """Real runs at ``n`` grid cells: the most uncertain forecasts first, no two cells
-    within a tenth of the grid of each other."""
+    within a tenth of the grid of each other; each run's other dims drawn as a forecast's."""
     if n == 0:
         return []
     G = len(xv)
@@ -284,10 +321,9 @@ def _checks(task, policy, s0, params, p, xv, yv, dims, n, n_real, device) -> lis
             chosen.append(int(c))
         if len(chosen) == n:
             break
-    at = np.repeat(np.array(chosen), n_real)
-    runs = rollout(task.make_env(), policy, calibration_seeds(0, len(at), 2), task.horizon,
-                   states=s0[at], params={k: v[at] for k, v in params.items()},
-                   device=device)  # fmt: skip
+    s0, params = cells.rows(np.array(chosen), n_real, 3)
+    runs = rollout(task.make_env(), policy, calibration_seeds(0, len(s0), 2), task.horizon,
+                   states=s0, params=params, device=device)  # fmt: skip
     k = met(task.success, runs).reshape(len(chosen), n_real).sum(1)
     out = []
     for c, k_c in zip(chosen, k, strict=True):
