@@ -81,3 +81,19 @@ def test_no_private_name_crosses_a_module_in_src_or_benchmarks():
         for hit in private_imports(path.read_text(), str(path.relative_to(ROOT)))
     ]
     assert not found, "private names imported across modules:\n" + "\n".join(found)
+
+
+def long_positional_calls(source: str, most: int = 3) -> list[str]:
+    """``line: call`` of every call in ``source`` that passes more than ``most`` arguments
+    by position."""
+    return [
+        f"{node.lineno}: {ast.unparse(node.func)}"
+        for node in ast.walk(ast.parse(source))
+        if isinstance(node, ast.Call) and len(node.args) > most
+    ]
+
+
+def test_the_experiment_names_the_arguments_of_every_call_of_more_than_three():
+    assert long_positional_calls("f(a, b, c)\ng(a, b, c, d)\nh(a, b, c, d=1)\n") == ["2: g"]
+    source = (ROOT / "src" / "competency" / "experiment.py").read_text()
+    assert long_positional_calls(source) == []
