@@ -41,3 +41,27 @@ def test_the_map_of_a_task_without_a_chosen_pair_spans_the_widest_starts():
     s0, _ = task.instances(range(1_000_000, 1_000_200))
     spread = s0.std(0)
     assert spread[x] >= spread[y] >= sorted(spread)[-2] - 1e-12
+
+
+def test_evaluates_report_shows_the_map_the_monitored_runs_and_the_agents(trained, tmp_path):
+    from conftest import competency
+
+    paths = [str(trained[k].save(tmp_path / f"{k}.pt")) for k in ("rvae", "rnn", "mlp")]
+    planner = str(trained["rnn"].save(tmp_path / "planner.pt"))
+    given = [a for p in paths for a in ("--model", p)]
+    sizes = ["--preset", "tiny", "--instances", "3", "--real", "2"]
+    r = competency("evaluate", *sizes, *given, "--agent", "mpc", "--planner", planner, "--out",
+                   "rep", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    report = (tmp_path / "rep" / "report.md").read_text()
+    for heading in ("## Where the agent is competent", "## Which agent to send"):
+        assert heading in report
+    assert "| mpc | " in report and "| lqr | " in report and (tmp_path / "rep" / "map.png").exists()
+    assert "## Is it still on track?" in report
+    html = (tmp_path / "rep" / "report.html").read_text()
+    assert "Which agent to send" in html and html.count("data:image/png;base64,") >= 3
+    r = competency("evaluate", "--preset", "tiny", *given, "--instances", "3", "--real", "2",
+                   "--out", "plain", "--no-overview", cwd=tmp_path)  # fmt: skip
+    assert (
+        r.returncode == 0 and "## Which agent" not in (tmp_path / "plain" / "report.md").read_text()
+    )

@@ -10,7 +10,8 @@ import numpy as np
 
 from competency.agent import Policy
 from competency.compare import Comparison, compare
-from competency.errors import InputError
+from competency.errors import CompetencyError, InputError
+from competency.evaluate import Evaluation
 from competency.maps import CompetencyMap, competency_map
 from competency.models import WorldModel
 from competency.monitor import MonitoredRun, Threshold, calibrate_threshold, monitor
@@ -37,16 +38,17 @@ class Sizes:
 
 
 def sizes(preset: Preset) -> Sizes:
-    """A report's sizes: a 20 x 20 map and 200 calibration runs at a CPU preset (quick), a
-    few cells and runs at ``tiny``."""
+    """A report's sizes: a 12 x 12 map of up to 10 forecasts a cell and 100 calibration runs
+    at a CPU preset (quick: a minute or so beside its evaluation), a few cells and runs at
+    ``tiny``."""
     small = preset.n_instances < 50
     return Sizes(
-        grid=5 if small else 20,
-        samples=preset.n_samples,
-        checks=2 if small else 4,
-        real=preset.n_real,
-        calibration=30 if small else 200,
-        starts=preset.n_instances if small else 40,
+        grid=5 if small else 12,
+        samples=min(preset.n_samples, 10),
+        checks=2 if small else 3,
+        real=min(preset.n_real, 10),
+        calibration=30 if small else 100,
+        starts=preset.n_instances if small else 20,
     )
 
 
@@ -61,6 +63,13 @@ class Overview:
     comparison: Comparison | None
     why: dict[str, str]
     """Section -> why it is missing."""
+
+
+def best_model(ev: Evaluation) -> str:
+    """The model with the lowest Brier against the re-runs in ``ev``."""
+    return min(
+        ev.scores, key=lambda k: float(np.mean((ev.scores[k].probabilities - ev.true_p) ** 2))
+    )
 
 
 def map_dims(task: Task, dims: int, seed: int = 0) -> tuple[int, int]:
@@ -82,13 +91,25 @@ def overview(
     seed: int = 0,
     device: str = "cpu",
 ) -> Overview:
-    """The map, a monitored run and the comparison of ``task``'s agents that need no planner
-    of their own (beside ``agent``), for ``model`` (the one the evaluation scored best)."""
+    """The map (for a task that names its state dims), a monitored run and the comparison of
+    ``task``'s agents that need no planner of their own (beside ``agent``), for ``model``
+    (the one the evaluation scored best)."""
     n, why = sizes(preset), {}
-    x, y = map_dims(task, model.state_dim, seed)
-    cmap = competency_map(model, task, policy, x, y, agent=agent, grid=n.grid,
-                          n_samples=n.samples, checks=n.checks, n_real=n.real, seed=seed,
-                          device=device)  # fmt: skip
+    cmap = None
+    if task.state_names:
+        x, y = map_dims(task, model.state_dim, seed)
+        args = {"agent": agent, "grid": n.grid, "n_samples": n.samples, "n_real": n.real,
+                "seed": seed, "device": device}  # fmt: skip
+        try:
+            cmap = competency_map(model, task, policy, x, y, checks=n.checks, **args)
+        except CompetencyError as e:  # an env that cannot start at a map's states
+            why["checks"] = f"no real checks: {e}"
+            cmap = competency_map(model, task, policy, x, y, checks=0, **args)
+    else:
+        why["map"] = (
+            f"{task.name} names no state dims (Task.state_names), so the report does not "
+            "guess which two to map: `competency map MODEL --x DIM --y DIM` maps any two"
+        )
     threshold, watched = None, []
     env = task.make_env()
     cal = rollout(env, policy, monitor_seeds(seed, n.calibration, 0), task.horizon, device=device)

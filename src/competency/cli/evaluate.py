@@ -34,6 +34,9 @@ def evaluate(
     device: opt.Device = "cpu",
     stages: opt.StagesOpt = None,
     planner_precision: opt.PlannerPrecision = None,
+    overview: Annotated[
+        bool, typer.Option(help="With --out: a map, monitored runs and the agents compared.")
+    ] = True,
 ) -> None:
     """The Brier table of the three world models on one task variant."""
     opt.check(preset=preset, variant=None if task else variant, seed=seed)
@@ -69,7 +72,18 @@ def evaluate(
             f"Command: `competency {' '.join(sys.argv[1:])}`; preset `{preset}`, seed "
             f"{seed}, device {dev}, wall time {wall:.0f} s."
         )
-        _say(f"report -> {report.write_report(ev, out, header, lines)}")
+        sections = []
+        if overview:
+            from competency.overview import best_model
+            from competency.overview import overview as where_when_which
+            from competency.report.where import overview_sections
+
+            best = best_model(ev)
+            ov = where_when_which(setup.models[best], the_task, setup.agent, setup.policy, p,
+                                  seed, str(dev))  # fmt: skip
+            Path(out).mkdir(parents=True, exist_ok=True)
+            sections = overview_sections(ov, the_task, Path(out))
+        _say(f"report -> {report.write_report(ev, out, header, lines, sections)}")
 
 
 def histogram(

@@ -442,7 +442,11 @@ def _oa(x: np.ndarray, std: Standard) -> str:
 
 
 def write_report(
-    ev: Evaluation, out: str | Path, header: str = "", statements: Sequence[str] = ()
+    ev: Evaluation,
+    out: str | Path,
+    header: str = "",
+    statements: Sequence[str] = (),
+    sections: Sequence[str] = (),
 ) -> Path:
     """Write ``report.md``, the same as one self-contained ``report.html``,
     ``calibration.png``, ``true_probabilities.png`` and ``results.json`` into the folder
@@ -451,6 +455,8 @@ def write_report(
     Args:
         header: a paragraph after the title (the command, its seed and device).
         statements: lines of competency statements (`statement_lines`) for their section.
+        sections: Markdown sections of their own after the statements (the map, monitored
+            runs and the agents compared: `competency.report.where`).
     """
     out = Path(out)
     extra = "## Competency statements\n\n```\n" + "\n".join(statements) + "\n```"
@@ -470,6 +476,7 @@ def write_report(
             epistemic_text(ev),
             "![calibration](calibration.png)\n\n![true probabilities](true_probabilities.png)",
             extra if statements else "",
+            *sections,
             "Wall time: " + ", ".join(f"{k} {v:.1f} s" for k, v in ev.seconds.items()),
         ]
         if x

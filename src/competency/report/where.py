@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from competency.overview import Overview
-from competency.report.maps import map_figure
+from competency.report.maps import map_figure, samples_text
 from competency.report.monitor import monitor_figure
 from competency.tasks import Task
 
@@ -25,17 +25,19 @@ def overview_sections(ov: Overview, task: Task, out: Path) -> list[str]:
             f"({100 * c.low:.0f}-{100 * c.high:.0f}%), forecast {c.forecast:.0%}"
             for c in m.checks
         ]
-        sections.append(
-            "\n\n".join([
-                "## Where the agent is competent",
-                f"The {m.model}'s P(success) over {m.x_name} and {m.y_name} ({len(m.x)} x "
-                f"{len(m.y)} cells, {m.n_samples} forecasts each, the other dims drawn from the "
-                f"start distribution); {m.flagged.mean():.0%} of the cells low trust (hatched). "
-                "Rules from a depth-2 tree on the forecasts, and real checks:",
-                "\n".join(rules + checks),
-                "![map](map.png)",
-            ])
-        )  # fmt: skip
+        parts = [
+            "## Where the agent is competent",
+            f"The {m.model}'s P(success) over {m.x_name} and {m.y_name} ({len(m.x)} x "
+            f"{len(m.y)} cells, {samples_text(m)}, the other dims drawn from the "
+            f"start distribution); {m.flagged.mean():.0%} of the cells low trust (hatched). "
+            "Rules from a depth-2 tree on the forecasts, and real checks:",
+            "\n".join(rules + checks),
+            f"{ov.why['checks']}." if "checks" in ov.why else "",
+            "![map](map.png)",
+        ]
+        sections.append("\n\n".join(part for part in parts if part))
+    elif "map" in ov.why:
+        sections.append(f"## Where the agent is competent\n\n{ov.why['map']}.")
     if ov.threshold is not None:
         t = ov.threshold
         title = f"{task.name}: {ov.model}"
