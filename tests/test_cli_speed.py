@@ -44,6 +44,44 @@ def test_competency_help_exits_0_and_lists_every_command():
         assert name in r.stdout and short_help[:30] in r.stdout
 
 
+REFUSED_AT_ONCE = [
+    (["evaluate", "--preset", "huge"], "unknown preset 'huge'"),
+    (["collect", "--variant", "cartpole-windy"], "unknown variant 'cartpole-windy'"),
+    (["train", "data.npz", "--model", "gan"], "unknown model 'gan'"),
+    (["collect", "--seed", "-3"], "--seed must lie in"),
+    (["collect", "--noise", "0.1"], "give --agent"),
+    (["assess", "missing.pt"], "checkpoint missing.pt does not exist"),
+    (["map", "missing.pt", "--x", "0", "--y", "1"], "checkpoint missing.pt does not exist"),
+    (["calibrate", "m.pt", "--confidence", "2"], "--confidence must be in (0, 1)"),
+    (["reproduce", "--variant", "pusher-windy"], "unknown variant 'pusher-windy'"),
+]
+
+
+def test_an_argument_the_command_line_can_refuse_alone_is_refused_before_torch_loads(tmp_path):
+    code = (
+        "import contextlib, io, json, sys\n"
+        "from competency.cli import main\n"
+        "said = []\n"
+        f"for args in {[args for args, _ in REFUSED_AT_ONCE]!r}:\n"
+        "    sys.argv, err = ['competency', *args], io.StringIO()\n"
+        "    with contextlib.redirect_stderr(err):\n"
+        "        try:\n"
+        "            main()\n"
+        "        except SystemExit as e:\n"
+        "            said.append([e.code, err.getvalue(), 'torch' in sys.modules])\n"
+        "print(json.dumps(said))\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path
+    )
+    assert r.returncode == 0, r.stderr
+    said = json.loads(r.stdout)
+    assert len(said) == len(REFUSED_AT_ONCE)
+    for (args, message), (exit_code, err, torch_loaded) in zip(REFUSED_AT_ONCE, said, strict=True):
+        assert exit_code == 1 and message in err and len(err.strip().splitlines()) == 1, args
+        assert not torch_loaded, args
+
+
 def test_our_envs_are_registered_once_gymnasium_is_imported_after_competency():
     r = _python(
         "import competency, sys\n"

@@ -97,7 +97,8 @@ def assess(
     stages: opt.StagesOpt = None,
 ) -> None:
     """Competency statements for one starting state."""
-    opt.check(preset=preset, variant=variant if variant and not task else None, seed=seed)
+    opt.check(preset=preset, variant=variant if variant and not task else None, seed=seed,
+              checkpoints=[model])  # fmt: skip
     from competency import inputs, outcomes, report, trust
     from competency.experiment import Given, prepare
     from competency.forecast import forecast

@@ -80,13 +80,23 @@ def say(text: str) -> None:
 
 
 def check(
-    *, preset: str | None = None, variant: str | None = None, seed: int | None = None
+    *,
+    preset: str | None = None,
+    variant: str | None = None,
+    seed: int | None = None,
+    checkpoints: list[Path | None] | None = None,
 ) -> None:
-    """Refuse an unknown preset or variant and a seed out of range before the library is
-    imported, with the library's own messages."""
+    """Refuse an unknown preset or variant, a seed out of range and a checkpoint that is not
+    there before the library is imported, with the library's own messages."""
     if preset is not None and preset not in PRESETS:
         raise unknown("preset", preset, PRESETS)
     if variant is not None and variant not in VARIANTS:
         raise unknown("variant", variant, VARIANTS)
     if seed is not None and not 0 <= seed < 2**32:
         raise InputError(f"--seed must lie in [0, 2^32), got {seed}")
+    if any(path is not None for path in checkpoints or []):
+        from competency._io import existing_file  # what `load_model` reads them with
+
+        for path in checkpoints or []:
+            if path is not None:
+                existing_file(path, "checkpoint")

@@ -23,6 +23,7 @@ def validate_cmd(
     seed: opt.Seed = 0,
 ) -> None:
     """Open-loop k-step errors, interval coverage and MMD of a model on held-out data."""
+    opt.check(checkpoints=[model])
     from competency import validate as validation
     from competency.data import load_trajectories
     from competency.models import load_model
