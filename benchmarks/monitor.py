@@ -7,7 +7,8 @@ runs (the successful ones set the conformal threshold) and ``--test`` fresh runs
 by the monitor). Per row and alpha:
 
 - the false-alarm rate on the successful test runs, against alpha plus two Monte Carlo
-  standard errors ``sqrt(alpha (1 - alpha) / n)``;
+  standard errors (`monte_carlo_se`: the guarantee is over the draw of both the calibration
+  and the test runs, so both spreads count);
 - the share of failing test runs alarmed before they fail (and of those the start's forecast
   did not expect, P >= 0.5: where the world surprised the model), and the median lead time: the
   failure is the first step after which the run, held where it is, fails for good (a fall);
@@ -82,6 +83,13 @@ def suite_task(name: str) -> Task:
     )
 
 
+def monte_carlo_se(alpha: float, n_test: int, n_calibration: int) -> float:
+    """The Monte Carlo standard error of one split's false-alarm rate about alpha: the test
+    runs' binomial spread and the calibration runs' (the rate a conformal threshold of n
+    runs leaves is Beta-distributed about alpha with variance about alpha (1 - alpha) / (n + 1))."""
+    return float(np.sqrt(alpha * (1 - alpha) * (1 / max(n_test, 1) + 1 / (n_calibration + 1))))
+
+
 def failure_steps(task: Task, runs: cp.Trajectories) -> np.ndarray:
     """``[E]`` the step each run fails for good (see the module's doc); T where it succeeds."""
     E, T = len(runs), runs.horizon
@@ -138,7 +146,7 @@ def one_row(name: str, args: argparse.Namespace) -> dict:
         first = np.where(alarmed.any(1), alarmed.argmax(1) + 1, np.iinfo(int).max)
         n_good, n_bad = int(ok_test.sum()), int((~ok_test).sum())
         false = float((first[ok_test] < np.iinfo(int).max).mean()) if n_good else float("nan")
-        se = float(np.sqrt(alpha * (1 - alpha) / max(n_good, 1)))
+        se = monte_carlo_se(alpha, n_good, int(ok_cal.sum()))
         caught = (first <= fails) & ~ok_test
         lead = (fails - first)[caught] * task.dt
         unexpected = ~ok_test & (start >= 0.5)  # failures the start's forecast did not expect
@@ -204,11 +212,13 @@ def markdown(rows: list[dict], rate: float) -> str:
     for r in rows:
         d, lo, hi = r["brier_mid_minus_start"]
         for a in r["alphas"]:
+            a = {**a, "se": monte_carlo_se(a["alpha"], a["successes"], r["calibration_successes"])}
             out.append(
                 f"| {r['row']} | {r['agent']} | {a['alpha']:g} | {a['false_alarm_rate']:.3f} "
                 f"({a['successes']}) | {a['alpha'] + 2 * a['se']:.3f} | "
                 f"{a['failures_alarmed']:.2f} ({a['failures']}) | "
-                f"{a['unexpected_failures_alarmed']:.2f} ({a['unexpected_failures']}) | "
+                f"{a.get('unexpected_failures_alarmed', float('nan')):.2f} "
+                f"({a.get('unexpected_failures', '?')}) | "
                 f"{a['median_lead_s']:.2f} s | "
                 f"{r['brier_start']:.4f} | {r['brier_mid']:.4f} | "
                 f"{d:+.4f} [{lo:+.4f}, {hi:+.4f}] |"
@@ -242,7 +252,18 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     ap.add_argument("--json", type=Path)
+    ap.add_argument(
+        "--render",
+        type=Path,
+        nargs="+",
+        help="print the tables of rows that runs logged (their JSON lines) and stop",
+    )
     args = ap.parse_args()
+    if args.render:
+        logged = [json.loads(line) for path in args.render for line in path.read_text().splitlines()
+                  if line.startswith('{"row"')]  # fmt: skip
+        print(markdown(logged, flop_rate(torch.device("cpu"))))
+        return
     if args.threads:
         torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
