@@ -939,15 +939,15 @@ def quick_variants(folder: Path) -> tuple[list[dict[str, Any]], str]:
     """The scores of every variant of a ``competency reproduce`` output ``folder`` that
     holds its ground truth and forecasts, and a note on what could not be read."""
     from competency.experiment import stored_run
-    from competency.reproduce import _load_truth
+    from competency.store import load_truth
 
     found, missing = [], []
-    for meta in sorted(folder.glob("*/results.json")):
+    for meta in sorted(folder.glob("*/run.json")):
         run = stored_run(meta.parent)
         if not run.truth.exists() or not run.forecasts:
             missing.append(meta.parent.name)
             continue
-        ev = _load_truth(run.truth)
+        ev = load_truth(run.truth)
         o, k, R = ev.outcomes, ev.true_successes, ev.n_real
         kinds = sorted(run.forecasts)
         probabilities = {
