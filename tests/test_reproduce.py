@@ -244,6 +244,6 @@ def test_ray_and_local_at_default_threads_write_the_same_store(tmp_path):
     assert any(n.startswith("outcomes-") for n in names)  # Figure 5's samples
     assert "rvae.pt" in names and "planner.pt" in names and "run.json" in names
     for name in names:
-        if name != "results.json":  # its stage seconds differ
+        if name != "results.json" and not name.endswith(".stage.json"):  # their seconds differ
             same = (folder["local"] / name).read_bytes() == (folder["ray"] / name).read_bytes()
             assert same, name
