@@ -37,7 +37,7 @@ base did not see coming (a contact) cannot outweigh it; from the raw changes alo
 have to learn the dynamics first and then subtract them, and it did not (on Pendulum with
 a hidden motor strength its latent learned whether the pole hung or spun, which the state
 already says, and nothing of the strength). It reads the residuals alone, not the states
-beside them (`RVAEConfig.encoder_reads`): what ``c`` learns of the states is how an
+beside them (CHANGELOG.md, 0.8.0): what ``c`` learns of the states is how an
 episode went, which a forecast's ``c``, drawn whatever the start, then contradicts. No
 gradient flows from the GRU into the base.
 
