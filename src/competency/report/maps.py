@@ -28,7 +28,7 @@ def samples_text(cmap: CompetencyMap) -> str:
 def map_figure(cmap: CompetencyMap, path: Path) -> Path:
     """The forecast P(success) per cell, the cells the trust check flags hatched, and each
     real check as a marker coloured by its real success rate, labelled with its count."""
-    fig, ax = plt.subplots(figsize=(6.4, 5.2))
+    fig, ax = plt.subplots(figsize=(6.8, 5.6))
     dx, dy = np.diff(cmap.x[:2])[0] / 2, np.diff(cmap.y[:2])[0] / 2
     extent = (cmap.x[0] - dx, cmap.x[-1] + dx, cmap.y[0] - dy, cmap.y[-1] + dy)
     image = ax.imshow(cmap.probability, origin="lower", extent=extent, aspect="auto",
@@ -45,8 +45,11 @@ def map_figure(cmap: CompetencyMap, path: Path) -> Path:
     ax.set(
         xlabel=cmap.x_name,
         ylabel=cmap.y_name,
-        title=f"{cmap.task}, agent {cmap.agent or '?'}: {cmap.model}, {samples_text(cmap)}\n"
+    )
+    ax.set_title(
+        f"{cmap.task}, agent {cmap.agent or '?'}: {cmap.model}; {samples_text(cmap)}\n"
         "hatched: low trust; circles: real runs (colour: their success rate)",
+        fontsize=9,
     )
     fig.tight_layout()
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
