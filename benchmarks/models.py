@@ -48,6 +48,8 @@ seed adds most of that again); ``--size tiny`` runs in seconds. Writes a Markdow
 ``--out`` and, with ``--json``, every number including the per-instance probabilities.
 ``--quick DIR`` adds the same scores for the variants of ``competency reproduce --preset
 quick --out DIR`` (each variant's ground truth and forecasts, `competency.experiment.stored_run`).
+The rows live in ``suite_rows.py`` and the pipeline in ``suite_run.py``, beside this script;
+this one holds the tables, the verdicts, the merging and the command line.
 """
 
 from __future__ import annotations
@@ -61,8 +63,8 @@ import platform
 import shlex
 import sys
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, replace
+from collections.abc import Sequence
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -71,25 +73,8 @@ import torch
 
 import competency as cp
 from competency._io import atomic_write
-from competency.evaluate import (
-    bootstrap_interval,
-    expected_calibration_error,
-    oracle_seeds,
-    real_successes,
-)
 from competency.models import ENSEMBLE_NAME
 from competency.report import paired_label
-from competency.trust import SAMPLES as TRUST_SAMPLES
-from competency.trust import trust
-
-INSTANCE_OFFSET = 1_000_000
-"""Instance ``i`` is the reset seed ``INSTANCE_OFFSET + i`` (as `ground_truth` with seed 0)."""
-
-MAX_ENVS = 2000
-"""Real env copies stepped at once (``--max-envs``)."""
-
-UNCERTAIN = (0.05, 0.95)
-"""A start is uncertain when its true probability lies strictly between these."""
 
 QUICK_SECTION = ("<!-- quick variants: start -->", "<!-- quick variants: end -->")
 """Markers around the section filled from ``--quick``, so other tools can replace it."""
@@ -101,364 +86,26 @@ from suite_rows import (  # noqa: E402  (HEALTHY, SPEED, HiddenActionNoise: read
     ROWS,
     SPEED,  # noqa: F401
     HiddenActionNoise,  # noqa: F401
-    NoisyController,
-    Row,
 )
-
-# ---------------------------------------------------------------------------------------
-# Sizes
-
-
-@dataclass(frozen=True)
-class Sizes:
-    """How much of everything; the same for every row."""
-
-    episodes: int = 1500
-    """Random-action training episodes."""
-    collect_horizon: int = 80
-    """Steps per training episode (fewer where the env ends an episode)."""
-    epochs: int = cp.models.TrainConfig().epochs
-    """Training epochs (the library's default; early stopping may end sooner)."""
-    instances: int = 200
-    """``B``, starting states scored."""
-    reruns: int = 20
-    """``R``, real re-runs per instance for its true probability."""
-    samples: int = 100
-    """``N``, forecasts per instance (cheap beside training; fewer would add their sampling
-    noise, p (1 - p) / N, to every model's Brier score)."""
-
-
-SIZES = {
-    "default": Sizes(),
-    "tiny": Sizes(episodes=24, collect_horizon=12, epochs=1, instances=6, reruns=3, samples=3),
-}
-"""Named sizes (``--size``); single flags override them."""
-
-
-# ---------------------------------------------------------------------------------------
-# Scores
-
-
-def scores(f: np.ndarray, o: np.ndarray, k: np.ndarray, R: int) -> dict[str, Any]:
-    """One model's scores from its forecast probabilities ``f [B]``, the scored outcomes
-    ``o [B]`` and the re-runs' successes ``k [B]`` out of ``R``."""
-    per_instance = cp.rerun_brier(f, k, R)  # [B]
-    low, high = bootstrap_interval(per_instance)
-    return {
-        "brier_reruns": float(per_instance.mean()),
-        "brier_reruns_low": low,
-        "brier_reruns_high": high,
-        "brier_scored": cp.brier_score(f, o),
-        "ece_reruns": expected_calibration_error(f, k / R),
-        "per_instance": per_instance,
-    }
-
-
-def truth_summary(o: np.ndarray, k: np.ndarray, R: int) -> dict[str, float]:
-    """The row's success rates, uncertain share, oracle and base-rate Brier."""
-    q = k / R
-    base = float(k.sum() / (len(k) * R))
-    return {
-        "success_scored": float(o.mean()),
-        "success_reruns": base,
-        "uncertain": float(np.mean((q > UNCERTAIN[0]) & (q < UNCERTAIN[1]))),
-        "oracle": cp.oracle_brier(k, R),
-        "base_rate_brier": float(cp.rerun_brier(np.full(len(k), base), k, R).mean()),
-    }
-
-
-def paired(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
-    mean, low, high = cp.paired_interval(a, b)
-    return {"mean": mean, "low": low, "high": high}
-
-
-def pairs(kinds: Sequence[str]) -> list[tuple[str, str]]:
-    """(rvae, other) for every other kind run, where the rvae is run."""
-    return [("rvae", k) for k in kinds if k != "rvae"] if "rvae" in kinds else []
-
-
-# ---------------------------------------------------------------------------------------
-# The pipeline
-
-
-def log(message: str) -> None:
-    print(message, file=sys.stderr, flush=True)
-
-
-def rerun_successes(
-    row: Row,
-    policy: NoisyController,
-    s0: np.ndarray,
-    params: dict[str, np.ndarray],
-    seeds: np.ndarray,
-    R: int,
-    max_envs: int = MAX_ENVS,
-) -> np.ndarray:
-    """``[B]`` successes in R re-runs of the row from each start ``s0 [B, S]`` (re-run
-    streams from ``seeds [B]``, `oracle_seeds`), stepped ``max_envs`` env copies at a time
-    (a MuJoCo copy holds its own model and data)."""
-    k = np.zeros(len(s0), np.int64)
-    step = max(1, max_envs // R)
-    for i in range(0, len(s0), step):
-        j = min(len(s0), i + step)
-        part = {name: v[i:j] for name, v in params.items()}
-        k[i:j] = real_successes(
-            row.make_env, policy, row.success, s0[i:j], seeds[i:j], R, row.horizon, params=part
-        )
-    return k
-
-
-def ground_truth(row: Row, sizes: Sizes, max_envs: int = MAX_ENVS) -> dict[str, Any]:
-    """Scored outcomes and re-run successes of the row's instances, as
-    `competency.evaluate.ground_truth` draws them (`rerun_successes`)."""
-    B, R, T = sizes.instances, sizes.reruns, row.horizon
-    policy = row.policy()
-    seeds = np.arange(B, dtype=np.int64) + INSTANCE_OFFSET
-    real = cp.rollout(row.make_env, policy, seeds, T)
-    o = cp.met(row.success, real)
-    s0 = real.obs[:, 0]
-    k = rerun_successes(row, policy, s0, real.params, seeds, R, max_envs)
-    out = {"seeds": seeds, "s0": s0, "params": real.params, "outcomes": o, "successes": k}
-    rerun_seeds = oracle_seeds(seeds, R)  # [B, R]
-    factors = row.factors(rerun_seeds)
-    if factors is not None:
-        # each re-run's success is not kept by real_successes: run them once more, by factor
-        out["factor_check"] = factor_check(row, policy, s0, real.params, rerun_seeds, factors)
-    return out
-
-
-def factor_check(
-    row: Row,
-    policy: NoisyController,
-    s0: np.ndarray,
-    params: dict[str, np.ndarray],
-    rerun_seeds: np.ndarray,
-    factors: np.ndarray,
-    max_instances: int = 50,
-) -> dict[str, float]:
-    """Success rate of re-runs whose hidden factor lies below and above its median, on the
-    first ``max_instances`` instances with 4 re-runs each (``rerun_seeds [B, R]``)."""
-    n = min(len(s0), max_instances)
-    r = min(4, rerun_seeds.shape[1])
-    seeds = rerun_seeds[:n, :r].reshape(-1)
-    runs = cp.rollout(
-        row.make_env,
-        policy,
-        seeds,
-        row.horizon,
-        states=np.repeat(s0[:n], r, 0),
-        params={name: np.repeat(v[:n], r, 0) for name, v in params.items()},
-    )
-    ok = cp.met(row.success, runs)
-    f = factors[:n, :r].reshape(-1)
-    low = f <= np.median(f)
-    return {
-        "runs": int(len(ok)),
-        "success_low_factor": float(ok[low].mean()),
-        "success_high_factor": float(ok[~low].mean()),
-    }
-
-
-@dataclass(frozen=True)
-class DataSpec:
-    """What the training data of every row is (``--data``): random actions, or the row's
-    agent in the loop with exploration noise and a share of random-action episodes."""
-
-    agent: bool = False
-    """Collect with the row's agent (its own action noise included) in the loop."""
-    noise: float = 0.0
-    """The exploration noise's std on the agent's actions, x half the action range."""
-    mix: float = 0.0
-    """The share of the episodes that take random actions instead."""
-
-    @classmethod
-    def parse(cls, text: str) -> DataSpec:
-        """``random``, or ``agent:NOISE`` / ``agent:NOISE:MIX`` (``agent:0.3:0.5``: the
-        agent with noise 0.3 in half the episodes, random actions in the other half)."""
-        parts = text.split(":")
-        try:
-            if parts == ["random"]:
-                return cls()
-            if parts[0] == "agent" and len(parts) in (2, 3):
-                values = [float(p) for p in parts[1:]] + [0.0]
-                spec = cls(True, values[0], values[1])
-                if spec.noise >= 0 and 0 <= spec.mix <= 1:
-                    return spec
-        except ValueError:
-            pass
-        raise SystemExit(f"--data must be random or agent:NOISE[:MIX], got {text!r}")
-
-    def text(self) -> str:
-        if not self.agent:
-            return "random actions"
-        mixed = f", {self.mix:.0%} of the episodes random actions" if self.mix else ""
-        return f"the row's agent with exploration noise {self.noise:g} (x half range){mixed}"
-
-    def collect(self, row: Row, sizes: Sizes) -> cp.Trajectories:
-        """The row's training data (seed 0)."""
-        if not self.agent:
-            return cp.collect(row.make_env, sizes.episodes, sizes.collect_horizon, seed=0)
-        return cp.collect(
-            row.make_env, sizes.episodes, sizes.collect_horizon, seed=0, policy=row.policy(),
-            noise=self.noise, mix=self.mix,
-        )  # fmt: skip
-
-
-MISS = 0.3
-"""A forecast misses where its probability is more than this from the re-runs' frequency
-(as `benchmarks/trust.py` counts a miss)."""
-
-
-def trust_check(
-    model: torch.nn.Module, fc: cp.Forecast, row: Row, f: np.ndarray, q: np.ndarray
-) -> dict[str, Any]:
-    """The trust warning on one model's forecasts: how many instances miss (``|f - q| >
-    MISS``, ``q [B]`` the re-runs' frequency), the AUROC of `competency.trust.trust`'s
-    score for picking them out (None where none or all miss), the share of instances the
-    low-trust warning flags, and how many of the flagged miss; the share of the checked
-    forecasts that trust sees end (``trust_ended``, from the data) and that the env's own
-    rule ends (``rule_ended``); of an ensemble also the AUROC of its members'
-    disagreement and of the forecast's own spread ``f (1 - f)``."""
-    from sklearn.metrics import roc_auc_score
-
-    def auroc(score: np.ndarray | None) -> float | None:
-        ok = score is not None and 0 < miss.sum() < len(miss)
-        return float(roc_auc_score(miss, score)) if ok else None
-
-    # seconds a step, for `Trust.leaves_at` alone (MountainCar has none: there, steps)
-    dt = float(getattr(row.make_env().unwrapped, "dt", 1.0))
-    miss = np.abs(f - q) > MISS
-    out: dict[str, Any] = {"misses": int(miss.sum()), "spread_auroc": auroc(f * (1 - f))}
-    forecasts = {"": fc}
-    if row.ends is not None:
-        forecasts["_ended"] = held = ended(fc, row.ends)
-        # the row's criterion is its env's end, so holding the states changes no outcome
-        assert np.array_equal(cp.probability(held, row.success), f)
-        n = min(fc.obs.shape[1], TRUST_SAMPLES)
-        out["rule_ended"] = float(row.ends(fc.obs[:, :n, 1:-1]).any(-1).mean())
-    for suffix, each in forecasts.items():
-        t = trust(model, each, dt, row.success)
-        out.update(
-            {
-                f"trust_auroc{suffix}": auroc(t.score),
-                f"warned{suffix}": float(t.low.mean()),
-                f"warned_misses{suffix}": int((t.low & miss).sum()),
-                f"trust_score{suffix}": t.score,
-                f"trust_ended{suffix}": None if t.ended is None else float(t.ended.mean()),
-                f"disagree_auroc{suffix}": auroc(t.disagreement),
-            }
-        )
-    return out
-
-
-def ended(fc: cp.Forecast, ends: Callable[[np.ndarray], np.ndarray]) -> cp.Forecast:
-    """``fc`` with each trajectory held from the first state at which the env's rule
-    ``ends`` would end the episode: that state repeated, zero actions, as `competency.rollout`
-    pads a real episode that ended (the forecast stops where the env would)."""
-    B, N, T1, S = fc.obs.shape
-    done = ends(fc.obs)  # [B, N, T+1]
-    first = np.where(done.any(-1), done.argmax(-1), T1)  # [B, N] the state it ends at
-    t = np.arange(T1)
-    last = np.minimum(first, T1 - 1)[..., None, None]  # [B, N, 1, 1]
-    held = np.take_along_axis(fc.obs, np.broadcast_to(last, (B, N, 1, S)), 2)  # [B, N, 1, S]
-    obs = np.where((t > first[..., None])[..., None], held, fc.obs)
-    actions = np.where((t[:-1] >= first[..., None])[..., None], 0.0, fc.actions)
-    return replace(fc, obs=obs.astype(fc.obs.dtype), actions=actions.astype(fc.actions.dtype))
-
-
-def run_row(
-    row: Row,
-    sizes: Sizes,
-    kinds: Sequence[str],
-    seeds: Sequence[int],
-    max_envs: int,
-    spec: DataSpec = DataSpec(),
-) -> dict[str, Any]:
-    """Everything of one row: data, ground truth, and every model of every seed scored."""
-    t_row = time.perf_counter()
-    timing: dict[str, float] = {}
-    t0 = time.perf_counter()
-    data = spec.collect(row, sizes)
-    timing["collect"] = time.perf_counter() - t0
-    log(
-        f"[{row.name}] collected {sizes.episodes} x {sizes.collect_horizon} steps of "
-        f"{spec.text()} (mean episode {data.lengths.mean():.0f} steps): "
-        f"{timing['collect']:.1f} s"
-    )
-    t0 = time.perf_counter()
-    truth = ground_truth(row, sizes, max_envs)
-    timing["ground truth"] = time.perf_counter() - t0
-    o, k, R = truth["outcomes"], truth["successes"], sizes.reruns
-    summary = truth_summary(o, k, R)
-    log(
-        f"[{row.name}] ground truth {sizes.instances} x (1 + {R}) real runs: "
-        f"{timing['ground truth']:.1f} s; success {summary['success_reruns']:.0%}, uncertain "
-        f"starts {summary['uncertain']:.0%}, oracle {summary['oracle']:.4f}"
-    )
-    policy = row.policy()
-    runs: list[dict[str, Any]] = []
-    for seed in seeds:
-        probabilities, model_scores = {}, {}
-        for kind in kinds:
-            t0 = time.perf_counter()
-            model = cp.make_model(kind, data, seed=seed)
-            result = cp.train(model, data, epochs=sizes.epochs, seed=seed, progress=False)
-            t_train = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            fc = cp.forecast(
-                model, policy, truth["s0"], row.horizon, sizes.samples, seed, params=truth["params"]
-            )
-            f = cp.probability(fc, row.success)
-            t_forecast = time.perf_counter() - t0
-            probabilities[kind] = f
-            s = scores(f, o, k, R)
-            s.update(trust_check(model, fc, row, f, k / R))
-            s.update(
-                train_seconds=t_train,
-                forecast_seconds=t_forecast,
-                epochs_run=len(result.history),
-                best_epoch=result.best_epoch,
-            )
-            model_scores[kind] = s
-            log(
-                f"[{row.name}] seed {seed} {kind}: trained {len(result.history)} epochs in "
-                f"{t_train:.1f} s, forecast {t_forecast:.1f} s; Brier {s['brier_reruns']:.4f} "
-                f"(oracle {summary['oracle']:.4f})"
-            )
-        diffs = {
-            f"{a}-{b}": paired(model_scores[a]["per_instance"], model_scores[b]["per_instance"])
-            for a, b in pairs(kinds)
-        }
-        runs.append(
-            {"seed": seed, "scores": model_scores, "paired": diffs, "probabilities": probabilities}
-        )
-    timing["row"] = time.perf_counter() - t_row
-    return {
-        "name": row.name,
-        "env_id": row.env_id,
-        "env_kwargs": dict(row.env_kwargs),
-        "hidden": row.hidden_text(),
-        "controller": row.controller,
-        "criterion": row.success.description,
-        "horizon": row.horizon,
-        "data": asdict(spec),
-        "mean_episode": float(data.lengths.mean()),
-        **summary,
-        "factor_check": truth.get("factor_check"),
-        "instance_seeds": truth["seeds"],
-        "s0": truth["s0"],
-        "outcomes": o,
-        "successes": k,
-        "runs": runs,
-        "seconds": timing,
-    }
-
-
-def spread(row: dict[str, Any], kind: str) -> tuple[float, float, float]:
-    """Mean, min and max over seeds of ``kind``'s Brier against the re-runs."""
-    values = [run["scores"][kind]["brier_reruns"] for run in row["runs"]]
-    return float(np.mean(values)), float(np.min(values)), float(np.max(values))
-
+from suite_run import (  # noqa: E402
+    INSTANCE_OFFSET,
+    MAX_ENVS,
+    MISS,
+    SIZES,
+    UNCERTAIN,  # noqa: F401
+    DataSpec,
+    Sizes,
+    ended,  # noqa: F401
+    ground_truth,  # noqa: F401
+    log,
+    paired,
+    pairs,
+    rerun_successes,  # noqa: F401
+    run_row,
+    scores,
+    spread,
+    truth_summary,
+)
 
 # ---------------------------------------------------------------------------------------
 # --quick: the paper variants of `competency reproduce`
