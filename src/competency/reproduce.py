@@ -33,9 +33,6 @@ from competency.tasks import ENVIRONMENTS, VARIANTS, Task
 
 __all__ = ["ENVIRONMENTS", "VARIANTS", "load_truth", "reproduce", "save_truth"]
 
-_load_truth = load_truth
-"""Only until `benchmarks/models.py` imports `load_truth` (`competency.store`) instead."""
-
 
 def reproduce(
     preset: Preset,
