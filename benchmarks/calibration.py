@@ -58,7 +58,7 @@ def population(f: np.ndarray, o: np.ndarray, k: np.ndarray, R: int) -> np.ndarra
 def quick_rows(folder: Path, model: str) -> list[dict[str, Any]]:
     """The variants of a reproduce store, each a row of ``model``'s forecasts."""
     rows = []
-    for variant in sorted(p.parent for p in folder.glob("*/results.json")):
+    for variant in sorted(p.parent for p in folder.glob("*/run.json")):
         run = stored_run(variant)
         truth = load_truth(run.truth)
         f = np.load(run.forecasts[model])

@@ -178,7 +178,7 @@ def main() -> None:
     for v in variants:
         if v not in VARIANTS:
             sys.exit(f"hidden_factor.py: {v!r} has no hidden factor to redraw ({VARIANTS})")
-        if not (args.store / v / "results.json").exists():
+        if not (args.store / v / "run.json").exists():
             sys.exit(f"hidden_factor.py: {args.store / v} holds no run of reproduce")
     for r in rows:
         if r not in SUITE_ROWS:

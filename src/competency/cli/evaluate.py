@@ -148,7 +148,9 @@ def reproduce_cmd(
     ] = None,
     threads: Annotated[
         int | None,
-        typer.Option(help="Torch threads (per Ray task: its CPUs); default: torch's, Ray's 1."),
+        typer.Option(
+            help="Torch threads (per Ray task: its CPUs); default: torch's, on either backend."
+        ),
     ] = None,
     planner_precision: opt.PlannerPrecision = None,
 ) -> None:
