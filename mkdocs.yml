@@ -65,6 +65,7 @@ nav:
       - Validation: how-to/validation.md
       - Check your model, policy or task: how-to/conformance.md
       - Calibrate on your real runs: how-to/calibration.md
+      - Where, when and which: how-to/where-when-which.md
   - Reference:
       - Python API: reference/api.md
       - Command line: reference/cli.md
@@ -75,6 +76,7 @@ nav:
       - The Pusher's forecasts: results/pusher.md
       - Speed and scale: results/speed.md
       - Calibration on real runs: results/calibration.md
+      - Where, when and which: results/where-when-which.md
       - The model suite: results/models.md
       - Hidden factors: results/hidden-factor.md
       - Ensembles on the suite: results/models-ensemble.md

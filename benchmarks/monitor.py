@@ -202,7 +202,9 @@ def one_row(name: str, args: argparse.Namespace) -> dict:
     }
 
 
-def markdown(rows: list[dict], rate: float) -> str:
+def markdown(rows: list[dict], rate: float | None) -> str:
+    """The tables of ``rows``; the reassessment's time scaled by ``rate`` (the matmul rate
+    measured in the same run; None: rows logged by another run, left unscaled)."""
     out = [
         "| row | agent | alpha | false alarms on successes (n) | alpha + 2 SE | failures "
         "alarmed (n) | of them unexpected: alarmed (n) | median lead | Brier at start | "
@@ -223,14 +225,13 @@ def markdown(rows: list[dict], rate: float) -> str:
                 f"{r['brier_start']:.4f} | {r['brier_mid']:.4f} | "
                 f"{d:+.4f} [{lo:+.4f}, {hi:+.4f}] |"
             )
-    out += ["", "| row | reassessment from T/2 | from step 1 | from step 1, scaled to 67 GFLOP/s |",
-            "|---|---|---|---|"]  # fmt: skip
+    scaled = " from step 1, scaled to 67 GFLOP/s |" if rate else ""
+    out += ["", f"| row | reassessment from T/2 | from step 1 |{scaled}",
+            "|---|---|---|" + ("---|" if rate else "")]  # fmt: skip
     for r in rows:
         t = r["reassess_s"]
-        out.append(
-            f"| {r['row']} | {t['mid']:.3f} s | {t['first']:.3f} s | "
-            f"{t['first'] * rate / SLOW_MACHINE:.3f} s |"
-        )
+        line = f"| {r['row']} | {t['mid']:.3f} s | {t['first']:.3f} s |"
+        out.append(line + (f" {t['first'] * rate / SLOW_MACHINE:.3f} s |" if rate else ""))
     return "\n".join(out)
 
 
@@ -262,7 +263,7 @@ def main() -> None:
     if args.render:
         logged = [json.loads(line) for path in args.render for line in path.read_text().splitlines()
                   if line.startswith('{"row"')]  # fmt: skip
-        print(markdown(logged, flop_rate(torch.device("cpu"))))
+        print(markdown(logged, None))
         return
     if args.threads:
         torch.set_num_threads(args.threads)
