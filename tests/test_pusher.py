@@ -305,9 +305,9 @@ def test_the_planner_trains_with_its_own_settings(tiny, tmp_path, monkeypatch):
 
     trained = {}
 
-    def spy(model, data, settings, **kw):
-        trained[model.kind, settings.epochs] = trained.get((model.kind, settings.epochs), 0) + 1
-        return cp.train(model, data, settings, **kw)
+    def spy(model, data, config, **kw):  # experiment passes the settings as config=
+        trained[model.kind, config.epochs] = trained.get((model.kind, config.epochs), 0) + 1
+        return cp.train(model, data, config, **kw)
 
     monkeypatch.setattr(experiment, "train", spy)
     preset = replace(tiny, planner_train=replace(tiny.train, epochs=1))
