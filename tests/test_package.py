@@ -6,7 +6,8 @@ import sys
 
 def test_a_submodule_imported_first_does_not_hide_its_function():
     code = (
-        "import competency.monitor, competency.compare, competency.rollout, competency.forecast as f\n"
+        "import competency.monitor, competency.compare, competency.rollout\n"
+        "import competency.forecast as f\n"
         "import competency as cp\n"
         "print(callable(cp.forecast), callable(cp.rollout), cp.forecast is f,\n"
         "      callable(cp.monitor) and callable(cp.compare),\n"
