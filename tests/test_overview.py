@@ -65,3 +65,34 @@ def test_evaluates_report_shows_the_map_the_monitored_runs_and_the_agents(traine
     assert (
         r.returncode == 0 and "## Which agent" not in (tmp_path / "plain" / "report.md").read_text()
     )
+
+
+def test_map_monitor_and_compare_take_a_task_of_ones_own(tmp_path):
+    from pathlib import Path
+
+    from conftest import competency
+
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    block = readme.split("<!-- user task: start -->")[1].split("<!-- user task: end -->")[0]
+    (tmp_path / "my_task.py").write_text(
+        block.split("```python\n")[1].split("```")[0]
+        + "\n\ndef idle(obs):\n    return obs[:, :1] * 0\n"
+    )
+    task, tiny = ("--task", "my_task:pendulum"), ("--preset", "tiny")
+    for args in [
+        ("collect", *task, "--out", "p.npz", *tiny),
+        ("train", "p.npz", "--model", "mlp", "--out", "p.pt", *tiny),
+    ]:
+        assert competency(*args, cwd=tmp_path).returncode == 0
+    r = competency("map", "p.pt", *task, *tiny, "--x", "0", "--y", "2", "--grid", "3",
+                   "--samples", "2", "--checks", "0", "--out", "m.png", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "3 x 3 cells" in r.stdout and (tmp_path / "m.png").exists()
+    r = competency("monitor", "p.pt", *task, *tiny, "--alpha", "0.5", "--calibration", "8",
+                   "--runs", "2", "--samples", "2", "--particles", "2", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count("real outcome: ") == 2
+    r = competency("compare", "p.pt", *task, *tiny, "--agent", "pd", "--policy", "my_task:idle",
+                   "--starts", "2", "--samples", "2", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "pd: mean P(success)" in r.stdout and "idle: mean P(success)" in r.stdout
