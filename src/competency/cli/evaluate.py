@@ -180,10 +180,15 @@ def reproduce_cmd(
 def demo(
     out: Annotated[Path, typer.Option(help="Report folder.")] = Path("demo-report"),
     preset: opt.PresetOpt = "demo",
-    agent: opt.Agent = None,
+    agent: Annotated[
+        str,
+        typer.Option(help="Agent to assess: lqr (about 4 min), or mpc, the paper's (twice that)."),
+    ] = "lqr",
     seed: opt.Seed = 0,
     device: opt.Device = "cpu",
 ) -> None:
     """What `make demo` runs: train the three models on cartpole-stochastic, print the Brier
-    table with the oracle, statements for two starting states, and write a report."""
+    table with the oracle, statements for two starting states, and write a report with a
+    map, monitored runs and the agents compared. The LQR agent keeps it within a few
+    minutes on a 2-core CPU; `--agent mpc` assesses the paper's planner."""
     evaluate("cartpole-stochastic", preset=preset, out=out, agent=agent, seed=seed, device=device)
