@@ -121,7 +121,7 @@ def overview(
         runs = rollout(env, policy, monitor_seeds(seed, 8, 1), task.horizon, device=device)
         watched = monitor(model, task, policy, runs, threshold, n.samples, seed)
         failed = [r for r in watched if not r.success]
-        watched = (failed + [r for r in watched if r.success])[:3]  # a failure first, if any
+        watched = (failed + [r for r in watched if r.success])[:3]  # failures first, if any
     others = {
         name: task.make_agent(name)
         for name in task.agents
