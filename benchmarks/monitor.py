@@ -48,6 +48,7 @@ from competency.monitor import (
     floor_of,
     reassess,
     run_scores,
+    step_levels,
     surprise,
 )
 from competency.presets import get_preset
@@ -129,7 +130,7 @@ def one_row(name: str, args: argparse.Namespace) -> dict:
     floor = floor_of(good)
     cal_scores = run_scores(surprise(model, good, floor, args.particles, 0))
     z = surprise(model, test, floor, args.particles, 0)
-    level = np.where(np.isnan(z), -np.inf, z).max(-1)  # [E, T]
+    level = step_levels(z)  # [E, T]
     fails = failure_steps(task, test)
     mid = task.horizon // 2
     t1 = time.perf_counter()

@@ -158,6 +158,35 @@ def floor_of(runs: Trajectories) -> np.ndarray:
     return FLOOR * floored_std(d if len(d) else np.zeros((1, runs.state_dim)))
 
 
+def _particle_step(
+    model: WorldModel,
+    state: object,
+    a: torch.Tensor,
+    real: torch.Tensor,
+    K: int,
+    scale2: torch.Tensor,
+    bounds: tuple[torch.Tensor, torch.Tensor],
+    generator: torch.Generator,
+) -> tuple[object, torch.Tensor]:
+    """One real step of ``e`` runs, K particles each: the particles step with the real
+    actions ``a [e, A]`` (clamped to ``bounds``, the model's `action_bounds`), the z-score
+    ``[e, S]`` of the real states ``real [e, S]`` under their spread (with the floor's square
+    ``scale2``), and the particles' state put on the real states."""
+    e, S = real.shape
+    x = torch.clamp(a, *bounds).repeat_interleave(K, 0)
+    state, s = check_step(model.step(state, x, generator), e * K, S, f"the {model.name}")
+    pred = s.view(e, K, S)
+    var = pred.var(1, unbiased=False) if K > 1 else torch.zeros_like(pred[:, 0])
+    z = (real - pred.mean(1)).abs() / torch.sqrt(var + scale2)
+    return map_state_s(state, real.repeat_interleave(K, 0)), z
+
+
+def step_levels(z: np.ndarray) -> np.ndarray:
+    """``[E, T]`` each step's surprise, the largest z-score over the dims of ``surprise``'s
+    ``[E, T, S]`` (-inf past a run's end)."""
+    return np.where(np.isnan(z), -np.inf, z).max(-1)
+
+
 @torch.inference_mode()
 def surprise(
     model: WorldModel,
@@ -179,8 +208,8 @@ def surprise(
     K = particles if model.stochastic else 1
     device = model.device
     model.eval()
-    low, high = action_bounds(model, device)
     scale2 = torch.as_tensor(np.asarray(floor, np.float32), device=device) ** 2
+    bounds = action_bounds(model, device)
     out = np.full((E, T, S), np.nan, np.float32)
     per = max(1, CPU_CHUNK // K)  # runs stepped together
     for i in range(0, E, per):
@@ -191,13 +220,10 @@ def surprise(
         state = init_model_state(model, obs[:, 0].repeat_interleave(K, 0), generator)
         steps = int(runs.lengths[i : i + per].max())
         for t in range(steps):
-            a = torch.clamp(act[:, t], low, high).repeat_interleave(K, 0)
-            state, s = check_step(model.step(state, a, generator), e * K, S, f"the {model.name}")
-            pred = s.view(e, K, S)
-            var = pred.var(1, unbiased=False) if K > 1 else torch.zeros_like(pred[:, 0])
-            z = (obs[:, t + 1] - pred.mean(1)).abs() / torch.sqrt(var + scale2)
+            state, z = _particle_step(
+                model, state, act[:, t], obs[:, t + 1], K, scale2, bounds, generator
+            )
             out[i : i + e, t] = z.cpu().numpy()
-            state = map_state_s(state, obs[:, t + 1].repeat_interleave(K, 0))
     out[np.arange(T)[None, :] >= runs.lengths[:, None]] = np.nan
     return out
 
@@ -211,7 +237,7 @@ def check_alpha(alpha: float) -> float:
 
 def run_scores(z: np.ndarray) -> np.ndarray:
     """``[E]`` each run's largest surprise, of ``surprise``'s ``[E, T, S]``."""
-    return np.where(np.isnan(z), -np.inf, z).max(axis=(1, 2))
+    return step_levels(z).max(-1)
 
 
 def conformal_threshold(scores: np.ndarray, alpha: float, of: str = "") -> float:
@@ -349,7 +375,7 @@ def monitor(
         )
     E, T = len(runs), runs.horizon
     z = surprise(model, runs, threshold.floor, threshold.particles, seed)  # [E, T, S]
-    level = np.where(np.isnan(z), -np.inf, z).max(-1)  # [E, T], -inf past the end
+    level = step_levels(z)
     over = level > threshold.value
     rise = over & ~np.concatenate([np.zeros((E, 1), bool), over[:, :-1]], 1)
     start = reassess(model, task, policy, runs, np.zeros(E, np.int64), n_samples, seed)
@@ -409,6 +435,9 @@ class Watcher:
         self.model, self.task, self.policy, self.threshold = model, task, policy, threshold
         self.n_samples, self.seed = n_samples, seed
         self.K = threshold.particles if model.stochastic else 1
+        self.bounds = action_bounds(model, model.device)
+        floor = np.asarray(threshold.floor, np.float32)
+        self.scale2 = torch.as_tensor(floor, device=model.device) ** 2
 
     @torch.inference_mode()
     def start(self, s0: np.ndarray, params: dict[str, np.ndarray] | None = None) -> float:
@@ -441,17 +470,12 @@ class Watcher:
                 f"{self.model.state_dim} values, got {a.shape} and {s.shape}"
             )
         device = self.model.device
-        low, high = action_bounds(self.model, device)
-        x = torch.clamp(torch.as_tensor(a, device=device)[None], low, high)
-        self.state, pred = check_step(
-            self.model.step(self.state, x.repeat_interleave(self.K, 0), self.generator),
-            self.K, self.model.state_dim, f"the {self.model.name}",
+        self.state, z = _particle_step(
+            self.model, self.state, torch.as_tensor(a, device=device)[None],
+            torch.as_tensor(s, device=device)[None], self.K, self.scale2, self.bounds,
+            self.generator,
         )  # fmt: skip
-        var = pred.var(0, unbiased=False) if self.K > 1 else torch.zeros_like(pred[0])
-        floor = torch.as_tensor(np.asarray(self.threshold.floor, np.float32), device=device)
-        real = torch.as_tensor(s, device=device)
-        z = ((real - pred.mean(0)).abs() / torch.sqrt(var + floor**2)).cpu().numpy()
-        self.state = map_state_s(self.state, real[None].repeat_interleave(self.K, 0))
+        z = z[0].cpu().numpy()
         self.obs.append(s)
         self.actions.append(a)
         over = bool(z.max() > self.threshold.value)

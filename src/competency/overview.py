@@ -11,7 +11,7 @@ import numpy as np
 from competency.agent import Policy
 from competency.compare import Comparison, compare
 from competency.errors import CompetencyError, InputError
-from competency.evaluate import Evaluation
+from competency.evaluate import Evaluation, rerun_scores
 from competency.maps import CompetencyMap, competency_map
 from competency.models import WorldModel
 from competency.monitor import MonitoredRun, Threshold, calibrate_threshold, monitor
@@ -67,9 +67,8 @@ class Overview:
 
 def best_model(ev: Evaluation) -> str:
     """The model with the lowest Brier against the re-runs in ``ev``."""
-    return min(
-        ev.scores, key=lambda k: float(np.mean((ev.scores[k].probabilities - ev.true_p) ** 2))
-    )
+    scores = rerun_scores(ev)
+    return min(scores, key=lambda k: float(scores[k].mean()))
 
 
 def map_dims(task: Task, dims: int, seed: int = 0) -> tuple[int, int]:
