@@ -54,6 +54,18 @@ REFUSED_AT_ONCE = [
     (["map", "missing.pt", "--x", "0", "--y", "1"], "checkpoint missing.pt does not exist"),
     (["calibrate", "m.pt", "--confidence", "2"], "--confidence must be in (0, 1)"),
     (["reproduce", "--variant", "pusher-windy"], "unknown variant 'pusher-windy'"),
+    (["evaluate", "--instances", "0"], "--instances must be >= 1, got 0"),
+    (["evaluate", "--real", "1"], "--real must be >= 2, got 1"),
+    (["evaluate", "--ensemble", "0"], "--ensemble needs at least one member"),
+    (["evaluate", "--agent", "nosuch"], "unknown agent for cartpole-stochastic 'nosuch'"),
+    (["evaluate", "--planner-precision", "fp8"], "--planner-precision must be one of"),
+    (["histogram", "--agent", "lqr"], "unknown agent for pusher-stochastic 'lqr'"),
+    (["collect", "--episodes", "0"], "--episodes must be >= 1, got 0"),
+    (["train", "data.npz", "--epochs", "0"], "--epochs must be >= 1, got 0"),
+    (["assess", "m.pt", "--samples", "0"], "--samples must be >= 1, got 0"),
+    (["reproduce", "--backend", "slurm"], "unknown backend 'slurm'"),
+    (["reproduce", "--threads", "0"], "--threads must be >= 1, got 0"),
+    (["reproduce", "--ray-address", "auto"], "--ray-address needs --backend ray"),
 ]
 
 
@@ -93,10 +105,11 @@ def test_our_envs_are_registered_once_gymnasium_is_imported_after_competency():
     assert int(r.stdout) > 0
 
 
-def test_the_help_lists_the_librarys_names():
+def test_the_help_and_the_early_checks_use_the_librarys_names():
     from competency import calibration
     from competency.cli import options
     from competency.models import MODELS
+    from competency.policies.mpc import PRECISIONS
     from competency.presets import PRESETS
     from competency.tasks import TASKS, VARIANTS
 
@@ -104,6 +117,8 @@ def test_the_help_lists_the_librarys_names():
     assert options.PRESETS == tuple(PRESETS)
     assert options.MODELS == tuple(MODELS)
     assert options.BINS == calibration.BINS
+    assert options.AGENTS == {name: tuple(task.agents) for name, task in TASKS.items()}
+    assert options.PRECISIONS == tuple(PRECISIONS)
 
 
 @pytest.mark.parametrize("name", ["MODELS", "Trajectories", "calibration", "envs", "load_model"])

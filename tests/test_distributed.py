@@ -22,6 +22,9 @@ from competency.distributed import RayBackend  # noqa: E402
 
 VARIANTS = ("cartpole-stochastic", "pusher-stochastic")
 
+# both tests on one pytest-xdist worker, so that one local Ray of 2 CPUs serves them
+pytestmark = pytest.mark.xdist_group("ray")
+
 
 @pytest.fixture(scope="module")
 def backend():

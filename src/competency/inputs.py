@@ -18,7 +18,6 @@ from competency.errors import InputError, unknown
 from competency.models import COMPARED
 from competency.models.base import WorldModel
 from competency.policies.base import SB3Model, from_callable, from_sb3, from_torch
-from competency.policies.mpc import PRECISIONS
 from competency.presets import Preset
 from competency.stages import Backend
 from competency.tasks import Task, get_task
@@ -102,24 +101,16 @@ def start(
 
 
 def sized(preset: Preset, **sizes: int | None) -> Preset:
-    """``preset`` with the sizes a user gave (``n_instances=None``: the preset's)."""
-    given = {k: v for k, v in sizes.items() if v is not None}
-    for k, v in given.items():
-        least = 2 if k == "n_real" else 1  # the oracle needs two re-runs
-        if v < least:
-            raise InputError(f"--{k.removeprefix('n_')} must be >= {least}, got {v}")
-    return replace(preset, **given)
+    """``preset`` with the sizes a user gave (``n_instances=None``: the preset's), which
+    `competency.cli.options.check` has checked."""
+    return replace(preset, **{k: v for k, v in sizes.items() if v is not None})
 
 
 def planning(preset: Preset, precision: str | None) -> Preset:
     """``preset`` with its planner's candidates rolled out in ``precision`` (None: the
-    preset's), or a one-line error naming an unknown precision."""
+    preset's; checked by `competency.cli.options.check`)."""
     if precision is None:
         return preset
-    if precision not in PRECISIONS:
-        raise InputError(
-            f"--planner-precision must be one of {', '.join(PRECISIONS)}, got {precision!r}"
-        )
     return replace(preset, mpc=replace(preset.mpc, precision=precision))
 
 
@@ -200,25 +191,14 @@ def kinds(ensemble: int | None) -> tuple[str, ...]:
     """The compared kinds, and with ``--ensemble E`` an ensemble of E of each."""
     if ensemble is None:
         return COMPARED
-    if ensemble < 1:
-        raise InputError(f"--ensemble needs at least one member, got {ensemble}")
     return (*COMPARED, *(f"{k}-x{ensemble}" for k in COMPARED))
-
-
-BACKENDS = ("local", "ray")
-"""Where `competency reproduce` runs its stages."""
 
 
 def backend(name: str, address: str | None, threads: int | None) -> Backend | None:
     """The stage backend of ``--backend`` (None: local), after setting torch's threads
-    (``--threads``) for the stages run here."""
-    if name not in BACKENDS:
-        raise unknown("backend", name, BACKENDS)
-    if threads is not None and threads < 1:
-        raise InputError(f"--threads must be >= 1, got {threads}")
+    (``--threads``) for the stages run here; the names and numbers are checked by
+    `competency.cli.options.check`."""
     if name == "local":
-        if address is not None:
-            raise InputError("--ray-address needs --backend ray")
         if threads is not None:
             torch.set_num_threads(threads)
         return None

@@ -121,7 +121,7 @@ def calibrate_cmd(
     if save_runs is not None and runs is not None:
         raise InputError("--save-runs keeps runs made with --real; --runs are yours already")
     opt.check(preset=preset, variant=variant if variant and not task else None, seed=seed,
-              checkpoints=[model])  # fmt: skip
+              checkpoints=[model], sizes={"samples": samples}, agent=agent)  # fmt: skip
     from competency import calibration, inputs
     from competency.data import save_trajectories
     from competency.experiment import Given, prepare

@@ -39,7 +39,8 @@ def collect(
 ) -> None:
     """Collect random-action episodes (task-independent training data), or episodes of an
     agent with exploration noise (--agent, --noise)."""
-    opt.check(preset=preset, variant=None if task else variant, seed=seed)
+    opt.check(preset=preset, variant=None if task else variant, seed=seed,
+              sizes={"episodes": episodes, "horizon": horizon}, agent=agent)  # fmt: skip
     if noise is not None and agent is None:
         raise InputError("--noise is the exploration noise of an agent's actions: give --agent")
     if noise is not None and not noise >= 0:

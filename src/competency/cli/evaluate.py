@@ -39,7 +39,9 @@ def evaluate(
     ] = True,
 ) -> None:
     """The Brier table of the three world models on one task variant."""
-    opt.check(preset=preset, variant=None if task else variant, seed=seed)
+    opt.check(preset=preset, variant=None if task else variant, seed=seed,
+              sizes={"instances": instances, "samples": samples, "real": real},
+              ensemble=ensemble, agent=agent, precision=planner_precision)  # fmt: skip
     from competency import inputs, outcomes, report
     from competency.experiment import Given, instance_statements, prepare, run_variant
     from competency.presets import get_preset
@@ -103,7 +105,8 @@ def histogram(
 ) -> None:
     """Histograms of every outcome for one starting state: R real rollouts beside each
     model's N forecasts, the deterministic RNN as a single marker (paper Figure 5)."""
-    opt.check(preset=preset, variant=None if task else variant, seed=seed)
+    opt.check(preset=preset, variant=None if task else variant, seed=seed,
+              sizes={"samples": samples}, agent=agent)  # fmt: skip
     if not 0 <= instance < 2**32:
         raise InputError(f"--instance is a reset seed in [0, 2^32), got {instance}")
     from competency import inputs, report
@@ -159,7 +162,9 @@ def reproduce_cmd(
     Stages are cached under OUT: a rerun (after a kill, say) skips what is finished. Runs
     with the same --threads give the same artefacts on either backend. A run at another
     --samples or --real keeps the first's artefacts beside its own and reuses the rest."""
-    opt.check(preset=preset, seed=seed)
+    opt.check(preset=preset, seed=seed, sizes={"instances": instances, "samples": samples,
+              "real": real}, ensemble=ensemble, precision=planner_precision, backend=backend,
+              threads=threads, ray_address=ray_address)  # fmt: skip
     for name in variant or []:
         opt.check(variant=name)
     from competency import inputs

@@ -73,7 +73,7 @@ def map_cmd(
     """Where the agent is competent: a heat map of the forecast P(success) over two state
     dimensions, low-trust cells marked, real-run checks, and rules read from a tree."""
     opt.check(preset=preset, variant=variant if variant and not task else None, seed=seed,
-              checkpoints=[model])  # fmt: skip
+              checkpoints=[model], sizes={"samples": samples}, agent=agent)  # fmt: skip
     x_span, y_span = _range(x_range, "--x-range"), _range(y_range, "--y-range")
     from competency import inputs
     from competency.experiment import Given, prepare

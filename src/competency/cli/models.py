@@ -44,7 +44,7 @@ def train_cmd(
 
     The full training state is written to OUT.train-state after every epoch, so that
     --resume continues a killed run; it is removed when training finishes."""
-    opt.check(preset=preset, seed=seed)
+    opt.check(preset=preset, seed=seed, sizes={"epochs": epochs})
     if model not in opt.MODELS:
         raise unknown("model", model, opt.MODELS)
     if bootstrap and ensemble is None:
@@ -98,7 +98,7 @@ def assess(
 ) -> None:
     """Competency statements for one starting state."""
     opt.check(preset=preset, variant=variant if variant and not task else None, seed=seed,
-              checkpoints=[model])  # fmt: skip
+              checkpoints=[model], sizes={"samples": samples}, agent=agent)  # fmt: skip
     from competency import inputs, outcomes, report, trust
     from competency.experiment import Given, prepare
     from competency.forecast import forecast

@@ -44,7 +44,8 @@ def monitor_cmd(
 ) -> None:
     """Watch the agent's real runs: the surprise of each step under the model, and P(success)
     forecast again whenever it crosses a conformal threshold."""
-    opt.check(preset=preset, variant=variant if variant and not task else None, seed=seed)
+    opt.check(preset=preset, variant=variant if variant and not task else None, seed=seed,
+              agent=agent)  # fmt: skip
     if not 0 < alpha < 1:
         raise InputError(f"--alpha is a false-alarm rate in (0, 1), got {alpha}")
     if min(calibration, runs, samples, particles) < 1:

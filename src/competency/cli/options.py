@@ -27,6 +27,12 @@ MODELS = ("rvae", "rnn", "mlp", "rvae-paper")
 """`competency.models.MODELS`."""
 BINS = 10
 """`competency.calibration.BINS`."""
+AGENTS = {v: ("lqr", "mpc") if v.startswith("cartpole") else ("mpc",) for v in VARIANTS}
+"""Each variant's `competency.tasks.Task.agents`."""
+PRECISIONS = ("float32", "bfloat16", "float16")
+"""`competency.policies.mpc.PRECISIONS`."""
+BACKENDS = ("local", "ray")
+"""Where `competency reproduce` runs its stages (`competency.inputs.backend`)."""
 
 Variant = Annotated[str, typer.Option(help=f"Task variant: {', '.join(VARIANTS)}.")]
 TaskRef = Annotated[
@@ -85,15 +91,43 @@ def check(
     variant: str | None = None,
     seed: int | None = None,
     checkpoints: list[Path | None] | None = None,
+    sizes: dict[str, int | None] | None = None,
+    ensemble: int | None = None,
+    agent: str | None = None,
+    precision: str | None = None,
+    backend: str | None = None,
+    threads: int | None = None,
+    ray_address: str | None = None,
 ) -> None:
-    """Refuse an unknown preset or variant, a seed out of range and a checkpoint that is not
-    there before the library is imported, with the library's own messages."""
+    """Refuse what the arguments alone show to be wrong before the library is imported, so
+    that the answer comes at once: an unknown preset, variant, agent of a variant, planner
+    precision or backend; a seed out of range; a size (``sizes``: ``{"instances": n}``)
+    below one (``real`` below two: the oracle needs two re-runs); an ensemble of none; a
+    checkpoint that is not there."""
     if preset is not None and preset not in PRESETS:
         raise unknown("preset", preset, PRESETS)
     if variant is not None and variant not in VARIANTS:
         raise unknown("variant", variant, VARIANTS)
     if seed is not None and not 0 <= seed < 2**32:
         raise InputError(f"--seed must lie in [0, 2^32), got {seed}")
+    for name, value in (sizes or {}).items():
+        least = 2 if name == "real" else 1
+        if value is not None and value < least:
+            raise InputError(f"--{name} must be >= {least}, got {value}")
+    if ensemble is not None and ensemble < 1:
+        raise InputError(f"--ensemble needs at least one member, got {ensemble}")
+    if agent is not None and variant is not None and agent not in AGENTS[variant]:
+        raise unknown(f"agent for {variant}", agent, AGENTS[variant])
+    if precision is not None and precision not in PRECISIONS:
+        raise InputError(
+            f"--planner-precision must be one of {', '.join(PRECISIONS)}, got {precision!r}"
+        )
+    if backend is not None and backend not in BACKENDS:
+        raise unknown("backend", backend, BACKENDS)
+    if threads is not None and threads < 1:
+        raise InputError(f"--threads must be >= 1, got {threads}")
+    if backend == "local" and ray_address is not None:
+        raise InputError("--ray-address needs --backend ray")
     if any(path is not None for path in checkpoints or []):
         from competency._io import existing_file  # what `load_model` reads them with
 
