@@ -33,7 +33,17 @@ def _imports(path: Path, modules: set[str]) -> set[str]:
         else:
             continue
         found |= set(targets) & modules
+    # importing a.b.c from outside a.b runs a.b's __init__ first (the top package's is
+    # left out: it gathers the public API)
+    outside = {p for t in found for p in _parents(t) if not name.startswith(p + ".")}
+    found |= outside & modules
     return found - {name}
+
+
+def _parents(module: str) -> list[str]:
+    """The packages Python imports before ``module``, the top package left out."""
+    parts = module.split(".")
+    return [".".join(parts[:i]) for i in range(2, len(parts))]
 
 
 def _graph() -> dict[str, set[str]]:
@@ -63,6 +73,11 @@ def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
     return None
 
 
+def test_a_subpackages_init_runs_before_its_module():
+    assert _parents("competency.models.ensemble") == ["competency.models"]
+    assert _parents("competency.trust") == []
+
+
 def test_the_graph_finds_a_lazy_circle():
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}
     assert _cycle(graph) == ["a", "b", "c", "a"]
@@ -72,7 +87,7 @@ def test_the_graph_finds_a_lazy_circle():
 def test_no_import_circle_in_the_package_lazy_imports_included():
     graph = _graph()
     assert "competency.experiment" in graph["competency.report"]  # the walk sees imports
-    # the modules named, not the parent packages Python runs first: the package's
+    # the modules named and the subpackages Python runs first, not the top package: its
     # __init__ gathers the public API, and a module naming ``competency`` itself would
     # close a circle through it
     cycle = _cycle(graph)

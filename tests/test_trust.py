@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 import competency as cp
-from competency.trust import attach_support, has_support, trust
+from competency.support import attach_support
+from competency.trust import has_support, trust
 from competency.types import Forecast
 
 ENV = "InvertedPendulum-v5"  # ends where the pole leaves +-0.2 rad (obs[1])

@@ -2,15 +2,14 @@
 data the world model was trained on, and how far an ensemble's members disagree.
 
 `train` keeps a sample of the training transitions' normalised ``[s_t, a_t]`` in the
-model (`attach_support`, saved in its checkpoint) and the radius within which held-out
-training transitions find their k-th nearest neighbour in it (the `QUANTILE` of their
-distances). A forecast step whose ``[s, a]`` lies farther than that radius from the sample
-is off the data: there the model extrapolates, and nothing it was shown says how well.
-`trust` scores each instance by how far its forecasts go beyond the radius and says when
-the forecast leaves the data.
+model (`competency.support.attach_support`, saved in its checkpoint) and the radius within
+which held-out training transitions find their k-th nearest neighbour in it. A forecast
+step whose ``[s, a]`` lies farther than that radius from the sample is off the data: there
+the model extrapolates, and nothing it was shown says how well. `trust` scores each
+instance by how far its forecasts go beyond the radius and says when the forecast leaves the data.
 
-Where the data's episodes end before the horizon (a robot that falls), `attach_support`
-also keeps where they end: the range of the states the episodes ran through, on each side
+Where the data's episodes end before the horizon (a robot that falls), the support also
+keeps where they end: the range of the states the episodes ran through, on each side
 of each dim beyond which the states they ended at lie (a hopper's height below 0.7). A
 forecast does not stop there: past a fall it goes on into states no data hold, whether or
 not the fall was right, and a score over the whole forecast calls every falling forecast
@@ -38,92 +37,15 @@ from torch import Tensor
 from competency.errors import InputError
 from competency.models.ensemble import Ensemble
 from competency.outcomes import Criterion, CriterionFn, uncertainty
-from competency.types import Forecast, Trajectories
+from competency.support import NEIGHBOURS, knn, transitions
+from competency.types import Forecast
 
-SUPPORT_POINTS = 4096
-"""Training transitions kept as the data's support (fewer where the data hold fewer)."""
-NEIGHBOURS = 5
-"""A point's distance to the data is to its k-th nearest support point."""
-QUANTILE = 0.99
-"""The support's radius: this quantile of held-out training transitions' distances."""
 DISAGREE = 0.15
 """An ensemble's members disagree where the std of their probabilities, beyond the part
 their sampling explains, exceeds this."""
-ENDS_SHARE = 0.1
-"""A side of a dim is one where the data's episodes end if this share of the states they
-ended at lie beyond the range of the states they ran through."""
-STILL = 1e-3
-"""A dim whose states range over less than this (normalised) is one the data hold still
-(InvertedDoublePendulum's constraint force, nonzero only at the end): it says nothing of
-where episodes end."""
 SAMPLES, CHECKS = 20, 25
 """`trust` checks the first SAMPLES forecasts of each instance at CHECKS evenly spaced
 steps: enough to see a forecast leave the data, at a small share of the forecast's cost."""
-
-
-def _points(model: torch.nn.Module, obs: Tensor, actions: Tensor) -> Tensor:
-    """``[..., S + A]`` normalised ``[s_t, a_t]`` of ``obs [..., T+1, S]``, ``actions
-    [..., T, A]`` (the last state has no action and is left out)."""
-    return model.norm.inputs(obs[..., :-1, :], actions)
-
-
-def _knn(points: Tensor, support: Tensor, k: int, chunk: int = 8192) -> Tensor:
-    """``[P]`` distance of each of ``points [P, D]`` to its k-th nearest ``support`` row."""
-    out = []
-    for i in range(0, len(points), chunk):
-        d = torch.cdist(points[i : i + chunk], support)
-        out.append(d.topk(min(k, support.shape[0]), largest=False).values[:, -1])
-    return torch.cat(out) if out else points.new_zeros(0)
-
-
-def _states(model: torch.nn.Module, obs: Tensor) -> Tensor:
-    """``[..., S]`` normalised states ``obs [..., S]``."""
-    return (obs - model.norm.s_mean) / model.norm.s_std
-
-
-@torch.no_grad()
-def attach_support(model: torch.nn.Module, data: Trajectories, seed: int = 0) -> None:
-    """Keep a sample of ``data``'s transitions in ``model`` (buffers ``support [M, S+A]``
-    and ``support_radius []``, saved with its weights) for `trust`, and where episodes end
-    before the horizon the normalised range beyond which they end (``support_ends [2, S]``:
-    the low and high ends of each dim, -inf or inf where no episode ends beyond it)."""
-    T = data.horizon
-    real = np.arange(T)[None, :] < data.lengths[:, None]  # [E, T]
-    obs = torch.as_tensor(data.obs, device=model.device)
-    actions = torch.as_tensor(data.actions, device=model.device)
-    points = _points(model, obs, actions)[torch.as_tensor(real, device=model.device)]
-    rng = np.random.default_rng(seed)
-    order = torch.as_tensor(rng.permutation(len(points)), device=model.device)
-    held = min(len(points) // 5, SUPPORT_POINTS // 4)
-    kept = points[order[held : held + SUPPORT_POINTS]]
-    if len(kept) <= NEIGHBOURS or held < 1:
-        return  # too little data to say where it ends
-    radius = torch.quantile(_knn(points[order[:held]], kept, NEIGHBOURS), QUANTILE)
-    model.register_buffer("support", kept)  # replaces one kept by an earlier training
-    model.register_buffer("support_radius", radius)
-    model._buffers.pop("support_ends", None)  # one kept by an earlier training
-    early = np.flatnonzero(data.lengths < T)  # episodes the env ended
-    if len(early):
-        ran = _states(model, obs[:, :-1][torch.as_tensor(real, device=model.device)])
-        ends = _states(model, obs[torch.as_tensor(early), torch.as_tensor(data.lengths[early])])
-        low, high = ran.min(0).values, ran.max(0).values  # [S]
-        varied = high - low > STILL
-        below = varied & ((ends < low).float().mean(0) >= ENDS_SHARE)
-        above = varied & ((ends > high).float().mean(0) >= ENDS_SHARE)
-        inf = torch.full_like(low, torch.inf)
-        bounds = torch.stack([torch.where(below, low, -inf), torch.where(above, high, inf)])
-        model.register_buffer("support_ends", bounds)
-
-
-def make_room_for_support(model: torch.nn.Module, tensors: dict[str, Tensor]) -> None:
-    """Register the support buffers a checkpoint's ``tensors`` hold (``support``,
-    ``support_ends``, or ``members.<i>.support`` of an ensemble) on ``model``, so that they
-    load with it."""
-    for key, value in tensors.items():
-        path, _, name = key.rpartition(".")
-        if name in ("support", "support_radius", "support_ends"):
-            owner = model.get_submodule(path) if path else model
-            owner.register_buffer(name, torch.empty_like(value))
 
 
 def _owner(model: torch.nn.Module) -> torch.nn.Module:
@@ -252,8 +174,8 @@ def _distance(
     device = owner.device
     obs = torch.as_tensor(np.ascontiguousarray(fc.obs[:, :n]), device=device)
     actions = torch.as_tensor(np.ascontiguousarray(fc.actions[:, :n]), device=device)
-    points = _points(owner, obs, actions)[:, :, steps]  # [B, n, C, S+A]
-    d = _knn(points.reshape(-1, points.shape[-1]), owner.support, NEIGHBOURS)
+    points = transitions(owner, obs, actions)[:, :, steps]  # [B, n, C, S+A]
+    d = knn(points.reshape(-1, points.shape[-1]), owner.support, NEIGHBOURS)
     r = (d / owner.support_radius.clamp_min(1e-12)).reshape(B, n, C).cpu().numpy()
     ended = None
     if "support_ends" in owner._buffers:

@@ -19,7 +19,7 @@ from competency.models.rvae import RecurrentVAE, RVAEConfig
 from competency.models.rvae_paper import PaperRVAE, PaperRVAEConfig
 from competency.models.train import DivergenceError, TrainConfig, TrainResult, train
 from competency.seeds import member_seed
-from competency.trust import make_room_for_support
+from competency.support import make_room_for_support
 from competency.types import Trajectories
 
 MODELS: dict[str, type[WorldModel]] = {

@@ -22,7 +22,7 @@ from competency.errors import CompetencyError, FileFormatError, InputError
 from competency.models.base import Batch, WarmedUp, WorldModel
 from competency.models.ensemble import Ensemble
 from competency.seeds import bootstrap_rng, member_seed
-from competency.trust import attach_support, make_room_for_support
+from competency.support import attach_support, make_room_for_support
 from competency.types import Trajectories
 
 
