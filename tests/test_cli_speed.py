@@ -64,6 +64,7 @@ REFUSED_AT_ONCE = [
     (["train", "data.npz", "--epochs", "0"], "--epochs must be >= 1, got 0"),
     (["assess", "m.pt", "--samples", "0"], "--samples must be >= 1, got 0"),
     (["reproduce", "--backend", "slurm"], "unknown backend 'slurm'"),
+    (["evaluate", "--data", "expert"], "unknown training data 'expert'"),
     (["reproduce", "--threads", "0"], "--threads must be >= 1, got 0"),
     (["reproduce", "--ray-address", "auto"], "--ray-address needs --backend ray"),
 ]
@@ -106,7 +107,7 @@ def test_our_envs_are_registered_once_gymnasium_is_imported_after_competency():
 
 
 def test_the_help_and_the_early_checks_use_the_librarys_names():
-    from competency import calibration
+    from competency import calibration, experiment
     from competency.cli import options
     from competency.models import MODELS
     from competency.policies.mpc import PRECISIONS
@@ -119,6 +120,7 @@ def test_the_help_and_the_early_checks_use_the_librarys_names():
     assert options.BINS == calibration.BINS
     assert options.AGENTS == {name: tuple(task.agents) for name, task in TASKS.items()}
     assert options.PRECISIONS == tuple(PRECISIONS)
+    assert options.DATA == experiment.DATA
 
 
 @pytest.mark.parametrize("name", ["MODELS", "Trajectories", "calibration", "envs", "load_model"])

@@ -217,3 +217,54 @@ def test_a_forecast_that_stands_up_again_after_a_fall_still_fails(suite, name):
     held = suite.ended(wander, row.ends)
     assert np.array_equal(held.obs[:, 0], real.obs)
     assert np.array_equal(held.actions[:, 0], real.actions)
+
+
+def _upright(obs, actions):
+    """[...] the pole within InvertedPendulum-v5's own 0.2 rad at every step."""
+    return np.abs(obs[..., 1]).max(-1) < 0.2
+
+
+FALLING_TASK = cp.Task(
+    name="invpend-law",
+    env_id=ENV,
+    env_kwargs={},
+    horizon=20,
+    dt=0.04,
+    success=cp.Criterion("upright", _upright, "the pole stays up for 0.8 s"),
+    outcomes=(),
+    agents={"law": lambda task, planner, options: Law()},
+)
+
+
+def test_models_train_on_the_agents_episodes_where_random_ones_end_early(tmp_path, tiny):
+    from competency.data import load_trajectories
+    from competency.experiment import Given, prepare
+    from competency.stages import Stages
+
+    stages = Stages(tmp_path, log=lambda line: None)
+    setup = prepare(FALLING_TASK, tiny, stages, kinds=("mlp",))
+    random = load_trajectories(tmp_path / "invpend-law" / "data.npz")
+    agent = load_trajectories(tmp_path / "invpend-law" / "agent-data.npz")
+    # random actions drop the pole within a few steps; the law holds it up for longer
+    assert random.lengths.mean() < 0.5 * tiny.collect_horizon < agent.lengths.mean()
+    assert agent.meta["agent"] == "law" and agent.meta["noise"] == cp.data.AGENT_NOISE
+    assert setup.data.startswith("the agent law's episodes with exploration noise 0.1")
+    assert f"of {tiny.collect_horizon} steps on average" in setup.data
+    # the model trained on the agent's episodes, not on the random ones
+    redo = Stages(tmp_path, log=lambda line: None)
+    again = prepare(FALLING_TASK, tiny, redo, kinds=("mlp",), given=Given(data="random"))
+    assert again.data == "random actions" and "invpend-law/mlp.pt" in redo.ran
+    assert again.model_keys["mlp"] != setup.model_keys["mlp"]
+
+
+def test_the_paper_variants_keep_random_actions(tmp_path, tiny):
+    from competency.experiment import Given, prepare
+    from competency.stages import Stages
+
+    setup = prepare(
+        "cartpole-stochastic", tiny, Stages(tmp_path, log=lambda line: None), kinds=("mlp",)
+    )
+    assert setup.data == "random actions"
+    assert not (tmp_path / "cartpole-stochastic" / "agent-data.npz").exists()
+    with pytest.raises(cp.UnknownNameError, match="unknown training data 'expert'"):
+        prepare("cartpole-stochastic", tiny, Stages(tmp_path), given=Given(data="expert"))

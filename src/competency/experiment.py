@@ -25,8 +25,8 @@ import torch
 from competency import native
 from competency import seeds as streams
 from competency.calibration import Calibration, calibrated_text
-from competency.data import collect, load_trajectories, save_trajectories
-from competency.errors import FileFormatError
+from competency.data import AGENT_NOISE, collect, load_trajectories, save_trajectories
+from competency.errors import FileFormatError, unknown
 from competency.evaluate import Evaluation, ground_truth, outcome_samples, score_probabilities
 from competency.forecast import forecast
 from competency.metrics import nearest_half, oracle_brier
@@ -96,6 +96,10 @@ class Given:
     """Trained world models to score instead of training the kinds asked for."""
     planner: Path | None = None
     """A trained planning model for a planning agent, instead of training one."""
+    data: str = "auto"
+    """What the world models train on: ``"random"`` actions (the paper's data),
+    ``"agent"`` episodes (the agent in the loop with `AGENT_NOISE`), or ``"auto"``: the
+    agent's where random-action episodes end early (`ends_early`), else random."""
 
 
 @dataclass
@@ -122,6 +126,8 @@ class Setup:
     """Name -> the file of each checkpoint the user gave (none where the run trained them)."""
     planner_file: Path | None = None
     """The planning model's file: the store's, or the one the user gave."""
+    data: str = ""
+    """What the trained world models were trained on, in words ("" where none was trained)."""
 
 
 class OutcomeSamples(NamedTuple):
@@ -144,6 +150,22 @@ class VariantResult:
     outcomes: OutcomeSamples | None = None
 
 
+DATA = ("auto", "random", "agent")
+"""`Given.data`'s choices."""
+EARLY = 0.5
+"""Random-action episodes that last on average less than this share of the collection
+horizon end early: the world models then train on the agent's episodes instead, which
+cover the long stretches a random robot never reaches (docs/results/models.md, robots that
+fall: on InvertedDoublePendulum and both Hopper rows, whose random episodes last 6-18 of 80
+steps, the RVAE's Brier against the re-runs fell from 0.58, 0.17 and 0.22 to 0.12, 0.13
+and 0.15; the paper's variants never end early and keep the paper's random data)."""
+
+
+def ends_early(lengths: np.ndarray, horizon: int) -> bool:
+    """Whether random-action episodes of ``lengths [E]`` end early (`EARLY`)."""
+    return float(np.mean(lengths)) < EARLY * horizon
+
+
 def _env(task: Task) -> dict[str, Any]:
     return {"env_id": task.env_id, "env_kwargs": describe(task.env_kwargs)}
 
@@ -164,9 +186,11 @@ def prepare(
     agent = task.agent_name(preset, given.agent)
     checkpoints, planner = given.checkpoints, given.planner
     plans = agent in PLANNING_AGENTS
+    if given.data not in DATA:
+        raise unknown("training data", given.data, DATA)
     made: list[tuple[Path, str]] = []
 
-    def data() -> tuple[Path, str]:  # collected once, on first need
+    def data() -> tuple[Path, str]:  # random actions, collected once, on first need
         if not made:
             config = {
                 "stage": "collect",
@@ -186,8 +210,15 @@ def prepare(
             made.extend(stages.run_all([(f"{task.name}/data.npz", config, write)]))
         return made[0]
 
-    def training(name: str, kind: str, model_seed: int, config: Any, settings: TrainConfig) -> Job:
-        data_path, data_key = data()
+    def training(
+        name: str,
+        kind: str,
+        model_seed: int,
+        config: Any,
+        settings: TrainConfig,
+        on: tuple[Path, str],
+    ) -> Job:
+        data_path, data_key = on
         key = {
             "stage": "train",
             "data": data_key,
@@ -210,16 +241,30 @@ def prepare(
         )
         return f"{task.name}/{name}.pt", key, make
 
-    jobs: dict[str, Job] = {}  # by artefact: <kind>.pt, planner.pt
-    if checkpoints is None:
-        for kind in kinds:
-            jobs[kind] = training(
+    def kind_jobs(on: tuple[Path, str]) -> dict[str, Job]:
+        return {
+            kind: training(
                 name=kind,
                 kind=kind,
                 model_seed=seed,
                 config=preset.model_config(kind),
                 settings=preset.train,
+                on=on,
             )
+            for kind in kinds
+        }
+
+    # the planner trains on random actions; the world models too, unless they train on
+    # the agent's episodes, which need the agent (and so its planner) first
+    random_lengths = None
+    if checkpoints is None and given.data == "auto":
+        random_lengths = load_trajectories(data()[0], env_id=task.env_id).lengths
+    on_agent = given.data == "agent" or (
+        random_lengths is not None and ends_early(random_lengths, preset.collect_horizon)
+    )
+    jobs: dict[str, Job] = {}  # by artefact: <kind>.pt, planner.pt
+    if checkpoints is None and not on_agent:
+        jobs |= kind_jobs(data())
     if plans and planner is None:
         jobs["planner"] = training(
             name="planner",
@@ -227,19 +272,9 @@ def prepare(
             model_seed=streams.planner_seed(seed),
             config=preset.planner,
             settings=preset.planner_settings,
+            on=data(),
         )
     trained = dict(zip(jobs, stages.run_all(list(jobs.values())), strict=True))
-    models, model_keys, files = {}, {}, {}
-    if checkpoints is None:
-        for kind in kinds:
-            path, model_keys[kind] = trained[kind]
-            models[kind] = load_model(path, device=device, env_id=task.env_id)
-    else:
-        for path in checkpoints:
-            m = load_model(path, device=device, env_id=task.env_id)
-            kind = m.name  # an ensemble's: "rvae-x5"
-            name = kind if kind not in models else f"{kind}:{Path(path).name}"
-            models[name], model_keys[name], files[name] = m, file_digest(path), Path(path)
     plan, plan_key, plan_file = None, None, None
     if plans:
         plan_file, plan_key = (
@@ -260,15 +295,70 @@ def prepare(
             "planner_kernel": native.kernel_name() if plans and device.type == "cpu" else None,
         }
     )
+    said = ""
+    if checkpoints is None:
+        said = "random actions"
+        if on_agent:
+            config = {
+                "stage": "collect",
+                **_env(task),
+                "episodes": preset.n_episodes,
+                "horizon": preset.collect_horizon,
+                "seed": seed,
+                "agent": key,
+                "noise": AGENT_NOISE,
+            }
+            write = partial(
+                _collect,
+                env=task.make_env(),
+                n=preset.n_episodes,
+                horizon=preset.collect_horizon,
+                seed=seed,
+                name=task.name,
+                policy=policy,
+                noise=AGENT_NOISE,
+            )
+            (on,) = stages.run_all([(f"{task.name}/agent-data.npz", config, write)])
+            more = kind_jobs(on)
+            trained |= dict(zip(more, stages.run_all(list(more.values())), strict=True))
+            said = f"the agent {agent}'s episodes with exploration noise {AGENT_NOISE:g}"
+            if random_lengths is not None:
+                said += (
+                    f" (random-action episodes ended after {np.mean(random_lengths):.1f} of "
+                    f"{preset.collect_horizon} steps on average)"
+                )
+    models, model_keys, files = {}, {}, {}
+    if checkpoints is None:
+        for kind in kinds:
+            path, model_keys[kind] = trained[kind]
+            models[kind] = load_model(path, device=device, env_id=task.env_id)
+    else:
+        for path in checkpoints:
+            m = load_model(path, device=device, env_id=task.env_id)
+            kind = m.name  # an ensemble's: "rvae-x5"
+            name = kind if kind not in models else f"{kind}:{Path(path).name}"
+            models[name], model_keys[name], files[name] = m, file_digest(path), Path(path)
     return Setup(
         task=task, agent=agent, policy=policy, models=models, model_keys=model_keys, key=key,
         preset=preset, seed=seed, device=device, planner=plan, checkpoints=files,
-        planner_file=plan_file,
+        planner_file=plan_file, data=said,
     )  # fmt: skip
 
 
-def _collect(path: Path, *, env: Any, n: int, horizon: int, seed: int, name: str) -> None:
-    data = collect(env, n_episodes=n, horizon=horizon, seed=seed, variant=name)
+def _collect(
+    path: Path,
+    *,
+    env: Any,
+    n: int,
+    horizon: int,
+    seed: int,
+    name: str,
+    policy: Policy | None = None,
+    noise: float = 0.0,
+) -> None:
+    data = collect(
+        env, n_episodes=n, horizon=horizon, seed=seed, variant=name, policy=policy, noise=noise
+    )
     save_trajectories(data, path)
 
 

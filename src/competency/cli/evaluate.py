@@ -37,11 +37,19 @@ def evaluate(
     overview: Annotated[
         bool, typer.Option(help="With --out: a map, monitored runs and the agents compared.")
     ] = True,
+    data: Annotated[
+        str,
+        typer.Option(
+            help="What the models train on: random, agent (the agent with exploration noise) "
+            "or auto (agent where random-action episodes end early)."
+        ),
+    ] = "auto",
 ) -> None:
     """The Brier table of the three world models on one task variant."""
     opt.check(preset=preset, variant=None if task else variant, seed=seed,
               sizes={"instances": instances, "samples": samples, "real": real},
-              ensemble=ensemble, agent=agent, precision=planner_precision)  # fmt: skip
+              ensemble=ensemble, agent=agent, precision=planner_precision,
+              data=data)  # fmt: skip
     from competency import inputs, outcomes, report
     from competency.experiment import Given, instance_statements, prepare, run_variant
     from competency.presets import get_preset
@@ -54,8 +62,10 @@ def evaluate(
     p = inputs.planning(p, planner_precision)
     t0 = time.perf_counter()
     with store(stages, _say) as cache:
-        given, kinds = Given(agent, model, planner), inputs.kinds(ensemble)
+        given, kinds = Given(agent, model, planner, data), inputs.kinds(ensemble)
         setup = prepare(the_task, p, cache, seed, dev, kinds, given)
+        if setup.data:
+            _say(f"world models trained on {setup.data}")
         result = run_variant(setup, cache)
     ev, wall = result.evaluation, time.perf_counter() - t0
     opt.console.print(report.rich_table(ev))

@@ -31,6 +31,8 @@ AGENTS = {v: ("lqr", "mpc") if v.startswith("cartpole") else ("mpc",) for v in V
 """Each variant's `competency.tasks.Task.agents`."""
 PRECISIONS = ("float32", "bfloat16", "float16")
 """`competency.policies.mpc.PRECISIONS`."""
+DATA = ("auto", "random", "agent")
+"""`competency.experiment.DATA`."""
 BACKENDS = ("local", "ray")
 """Where `competency reproduce` runs its stages (`competency.inputs.backend`)."""
 
@@ -98,12 +100,13 @@ def check(
     backend: str | None = None,
     threads: int | None = None,
     ray_address: str | None = None,
+    data: str | None = None,
 ) -> None:
     """Refuse what the arguments alone show to be wrong before the library is imported, so
     that the answer comes at once: an unknown preset, variant, agent of a variant, planner
-    precision or backend; a seed out of range; a size (``sizes``: ``{"instances": n}``)
-    below one (``real`` below two: the oracle needs two re-runs); an ensemble of none; a
-    checkpoint that is not there."""
+    precision, training data or backend; a seed out of range; a size (``sizes``:
+    ``{"instances": n}``) below one (``real`` below two: the oracle needs two re-runs); an
+    ensemble of none; a checkpoint that is not there."""
     if preset is not None and preset not in PRESETS:
         raise unknown("preset", preset, PRESETS)
     if variant is not None and variant not in VARIANTS:
@@ -122,6 +125,8 @@ def check(
         raise InputError(
             f"--planner-precision must be one of {', '.join(PRECISIONS)}, got {precision!r}"
         )
+    if data is not None and data not in DATA:
+        raise unknown("training data", data, DATA)
     if backend is not None and backend not in BACKENDS:
         raise unknown("backend", backend, BACKENDS)
     if threads is not None and threads < 1:
