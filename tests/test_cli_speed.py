@@ -130,3 +130,11 @@ def test_the_packages_names_load_on_first_use(name):
     assert getattr(cp, name) is not None and name in dir(cp)
     with pytest.raises(AttributeError, match="no attribute 'nothing'"):
         cp.nothing  # noqa: B018
+
+
+def test_a_task_of_ones_own_gets_first_try_sizes_unless_it_asks_for_more():
+    from competency.cli import options
+
+    assert options.preset_for(None, own_task=True) == options.FIRST_TRY == "demo"
+    assert options.preset_for(None, own_task=False) == "quick"
+    assert options.preset_for("paper", own_task=True) == "paper"

@@ -73,7 +73,7 @@ def calibrate_cmd(
     task: opt.TaskRef = None,
     agent: opt.Agent = None,
     planner: opt.Planner = None,
-    preset: opt.PresetOpt = "quick",
+    preset: opt.TaskPreset = None,
     starts: Annotated[int, typer.Option(help="Unlabelled starts forecast (M).")] = 1000,
     samples: Annotated[int, typer.Option(help="Forecasts per start (N).")] = 100,
     holdout: Annotated[float, typer.Option(help="Share of the runs held out to certify.")] = 0.5,
@@ -120,6 +120,7 @@ def calibrate_cmd(
         )
     if save_runs is not None and runs is not None:
         raise InputError("--save-runs keeps runs made with --real; --runs are yours already")
+    preset = opt.preset_for(preset, own_task=task is not None)
     opt.check(preset=preset, variant=variant if variant and not task else None, seed=seed,
               checkpoints=[model], sizes={"samples": samples}, agent=agent)  # fmt: skip
     from competency import calibration, inputs

@@ -39,7 +39,7 @@ def compare_cmd(
     variant: Annotated[str | None, typer.Option(help="Task (default: the model's).")] = None,
     task: opt.TaskRef = None,
     planner: opt.Planner = None,
-    preset: opt.PresetOpt = "quick",
+    preset: opt.TaskPreset = None,
     samples: Annotated[int, typer.Option(help="Forecasts per start and agent (N).")] = 100,
     confidence: Annotated[float, typer.Option(help="Of every interval.")] = 0.95,
     seed: opt.Seed = 0,
@@ -48,6 +48,7 @@ def compare_cmd(
 ) -> None:
     """Every agent's P(success) from the same starts with the same forecast seeds, the paired
     differences, and the agent to send: the highest lower confidence bound."""
+    preset = opt.preset_for(preset, own_task=task is not None)
     opt.check(preset=preset, variant=variant if variant and not task else None, seed=seed)
     names, refs = list(agent or []), list(policy or [])
     if len(names) + len(refs) < 2:

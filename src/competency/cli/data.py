@@ -18,7 +18,7 @@ def collect(
     variant: opt.Variant = "cartpole-stochastic",
     task: opt.TaskRef = None,
     out: Annotated[Path, typer.Option(help="Data file to write (.npz).")] = Path("data.npz"),
-    preset: opt.PresetOpt = "quick",
+    preset: opt.TaskPreset = None,
     episodes: Annotated[int | None, typer.Option(help="Episodes (default: preset's).")] = None,
     horizon: Annotated[int | None, typer.Option(help="Steps per episode.")] = None,
     minari: Annotated[
@@ -39,6 +39,7 @@ def collect(
 ) -> None:
     """Collect random-action episodes (task-independent training data), or episodes of an
     agent with exploration noise (--agent, --noise)."""
+    preset = opt.preset_for(preset, own_task=task is not None)
     opt.check(preset=preset, variant=None if task else variant, seed=seed,
               sizes={"episodes": episodes, "horizon": horizon}, agent=agent)  # fmt: skip
     if noise is not None and agent is None:

@@ -20,7 +20,7 @@ _say = opt.say
 def evaluate(
     variant: opt.Variant = "cartpole-stochastic",
     task: opt.TaskRef = None,
-    preset: opt.PresetOpt = "quick",
+    preset: opt.TaskPreset = None,
     model: opt.Models = None,
     out: Annotated[Path | None, typer.Option(help="Report folder.")] = None,
     agent: opt.Agent = None,
@@ -46,6 +46,7 @@ def evaluate(
     ] = "auto",
 ) -> None:
     """The Brier table of the three world models on one task variant."""
+    preset = opt.preset_for(preset, own_task=task is not None)
     opt.check(preset=preset, variant=None if task else variant, seed=seed,
               sizes={"instances": instances, "samples": samples, "real": real},
               ensemble=ensemble, agent=agent, precision=planner_precision,
@@ -106,7 +107,7 @@ def histogram(
     out: Annotated[Path, typer.Option(help="PNG to write.")] = Path("outcomes.png"),
     agent: opt.Agent = None,
     planner: opt.Planner = None,
-    preset: opt.PresetOpt = "quick",
+    preset: opt.TaskPreset = None,
     real: Annotated[int, typer.Option(help="Real rollouts R.")] = 100,
     samples: Annotated[int, typer.Option(help="Forecasts per model N.")] = 100,
     seed: opt.Seed = 0,
@@ -115,6 +116,7 @@ def histogram(
 ) -> None:
     """Histograms of every outcome for one starting state: R real rollouts beside each
     model's N forecasts, the deterministic RNN as a single marker (paper Figure 5)."""
+    preset = opt.preset_for(preset, own_task=task is not None)
     opt.check(preset=preset, variant=None if task else variant, seed=seed,
               sizes={"samples": samples}, agent=agent)  # fmt: skip
     if not 0 <= instance < 2**32:

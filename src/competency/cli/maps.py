@@ -51,7 +51,7 @@ def map_cmd(
     task: opt.TaskRef = None,
     agent: opt.Agent = None,
     planner: opt.Planner = None,
-    preset: opt.PresetOpt = "quick",
+    preset: opt.TaskPreset = None,
     grid: Annotated[int, typer.Option(help="Cells per side.")] = 40,
     x_range: Annotated[str | None, typer.Option(help="LOW,HIGH of --x.")] = None,
     y_range: Annotated[str | None, typer.Option(help="LOW,HIGH of --y.")] = None,
@@ -72,6 +72,7 @@ def map_cmd(
 ) -> None:
     """Where the agent is competent: a heat map of the forecast P(success) over two state
     dimensions, low-trust cells marked, real-run checks, and rules read from a tree."""
+    preset = opt.preset_for(preset, own_task=task is not None)
     opt.check(preset=preset, variant=variant if variant and not task else None, seed=seed,
               checkpoints=[model], sizes={"samples": samples}, agent=agent)  # fmt: skip
     x_span, y_span = _range(x_range, "--x-range"), _range(y_range, "--y-range")

@@ -22,7 +22,14 @@ def train_cmd(
     ],
     model: Annotated[str, typer.Option(help=f"Model kind: {', '.join(opt.MODELS)}.")] = "rvae",
     out: Annotated[Path | None, typer.Option(help="Checkpoint to write.")] = None,
-    preset: opt.PresetOpt = "quick",
+    preset: Annotated[
+        str | None,
+        typer.Option(
+            help=f"Sizes: {', '.join(opt.PRESETS)} (default: quick; demo for the data of a "
+            "task of one's own).",
+            show_default=False,
+        ),
+    ] = None,
     epochs: Annotated[int | None, typer.Option(help="Epochs (default: preset's).")] = None,
     resume: Annotated[
         bool, typer.Option(help="Continue a killed run from its training state (OUT.train-state).")
@@ -55,8 +62,9 @@ def train_cmd(
     from competency.presets import get_preset
 
     inputs.seed_everything(seed)
-    p = get_preset(preset)
     episodes = load_data(data)
+    own = episodes.meta.get("variant") not in opt.VARIANTS
+    p = get_preset(opt.preset_for(preset, own_task=own))
     m = make_model(
         model, episodes, p.model_config(model), seed=seed, ensemble=ensemble, bootstrap=bootstrap
     )
@@ -89,7 +97,7 @@ def assess(
     task: opt.TaskRef = None,
     agent: opt.Agent = None,
     planner: opt.Planner = None,
-    preset: opt.PresetOpt = "quick",
+    preset: opt.TaskPreset = None,
     samples: Annotated[int, typer.Option(help="Forecasts (N).")] = 100,
     standard: opt.Standards = None,
     seed: opt.Seed = 0,
@@ -97,6 +105,7 @@ def assess(
     stages: opt.StagesOpt = None,
 ) -> None:
     """Competency statements for one starting state."""
+    preset = opt.preset_for(preset, own_task=task is not None)
     opt.check(preset=preset, variant=variant if variant and not task else None, seed=seed,
               checkpoints=[model], sizes={"samples": samples}, agent=agent)  # fmt: skip
     from competency import inputs, outcomes, report, trust

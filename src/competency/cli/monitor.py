@@ -21,7 +21,7 @@ def monitor_cmd(
     task: opt.TaskRef = None,
     agent: opt.Agent = None,
     planner: opt.Planner = None,
-    preset: opt.PresetOpt = "quick",
+    preset: opt.TaskPreset = None,
     alpha: Annotated[
         float, typer.Option(help="False-alarm rate on successful runs at most this.")
     ] = 0.05,
@@ -44,6 +44,7 @@ def monitor_cmd(
 ) -> None:
     """Watch the agent's real runs: the surprise of each step under the model, and P(success)
     forecast again whenever it crosses a conformal threshold."""
+    preset = opt.preset_for(preset, own_task=task is not None)
     opt.check(preset=preset, variant=variant if variant and not task else None, seed=seed,
               agent=agent)  # fmt: skip
     if not 0 < alpha < 1:

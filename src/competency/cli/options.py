@@ -42,6 +42,25 @@ TaskRef = Annotated[
     typer.Option("--task", help="A Task of your own, module:attr (instead of --variant)."),
 ]
 PresetOpt = Annotated[str, typer.Option(help=f"Sizes of the run: {', '.join(PRESETS)}.")]
+TaskPreset = Annotated[
+    str | None,
+    typer.Option(
+        help=f"Sizes of the run: {', '.join(PRESETS)} (default: quick; demo for --task).",
+        show_default=False,
+    ),
+]
+FIRST_TRY = "demo"
+"""The preset of a task of one's own unless ``--preset`` says otherwise: quick's data and
+models at half its training, about 2 minutes an RVAE on a 2-core CPU."""
+
+
+def preset_for(preset: str | None, own_task: bool) -> str:
+    """``--preset``, else `FIRST_TRY` for a task of one's own, else quick."""
+    if preset is not None:
+        return preset
+    return FIRST_TRY if own_task else "quick"
+
+
 Seed = Annotated[int, typer.Option(help="Seed of every random stream.")]
 Device = Annotated[str, typer.Option(help="Torch device for models and forecasts.")]
 Agent = Annotated[
