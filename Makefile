@@ -21,8 +21,8 @@ demo: $(STAMP)
 	$(BIN)/competency demo
 
 test: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks scripts
+	$(BIN)/ruff format --check src tests benchmarks scripts
 	$(DOCS)
 	$(BIN)/python -m pytest -q --durations=15 -n auto --dist loadgroup
 

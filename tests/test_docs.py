@@ -1,5 +1,6 @@
 """The docs site: the tutorial's code runs as written, and the README stays a front door."""
 
+import importlib.util
 import re
 from pathlib import Path
 
@@ -54,3 +55,14 @@ def test_no_docstring_cites_a_readme_section():
         if "README" in line
     ]
     assert cited == []
+
+
+def test_the_cli_reference_is_what_the_command_line_says():
+    spec = importlib.util.spec_from_file_location(
+        "cli_reference", ROOT / "scripts" / "cli_reference.py"
+    )
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    page = script.PAGE.read_text()
+    assert page.endswith(script.section()), "run python scripts/cli_reference.py"
+    assert "### `competency evaluate`" in page and "| `--data` |" in page
