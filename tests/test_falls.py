@@ -268,3 +268,14 @@ def test_the_paper_variants_keep_random_actions(tmp_path, tiny):
     assert not (tmp_path / "cartpole-stochastic" / "agent-data.npz").exists()
     with pytest.raises(cp.UnknownNameError, match="unknown training data 'expert'"):
         prepare("cartpole-stochastic", tiny, Stages(tmp_path), given=Given(data="expert"))
+
+
+def test_reproduce_says_what_a_falling_tasks_models_trained_on(tmp_path, tiny):
+    from competency.reproduce import reproduce
+
+    said = []
+    kinds = ("mlp",)
+    reproduce(tiny, tmp_path, variants=[FALLING_TASK], log=said.append, kinds=kinds)
+    lines = [line for line in said if "world models trained on" in line]
+    assert len(lines) == 1 and "invpend-law: world models trained on the agent law's" in lines[0]
+    assert (tmp_path / "invpend-law" / "agent-data.npz").exists()

@@ -64,7 +64,10 @@ def reproduce(
     def one(i: int, v: str | Task) -> tuple[str, Any]:
         name = v if isinstance(v, str) else v.name
         log(f"[{i + 1}/{len(variants)}] {name}")
-        return name, run_variant(prepare(v, preset, stages, seed, device, kinds), stages)
+        setup = prepare(v, preset, stages, seed, device, kinds)
+        if setup.data != "random actions":  # the paper's data: said by the report
+            log(f"  {name}: world models trained on {setup.data}")
+        return name, run_variant(setup, stages)
 
     if backend is not None and backend.parallel:  # each variant's stages wait on the cluster
         with ThreadPoolExecutor(len(variants)) as pool:
