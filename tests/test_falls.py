@@ -246,10 +246,11 @@ def test_models_train_on_the_agents_episodes_where_random_ones_end_early(tmp_pat
     random = load_trajectories(tmp_path / "invpend-law" / "data.npz")
     agent = load_trajectories(tmp_path / "invpend-law" / "agent-data.npz")
     # random actions drop the pole within a few steps; the law holds it up for longer
-    assert random.lengths.mean() < 0.5 * tiny.collect_horizon < agent.lengths.mean()
+    assert random.lengths.mean() < 0.5 * agent.lengths.mean()
     assert agent.meta["agent"] == "law" and agent.meta["noise"] == cp.data.AGENT_NOISE
     assert setup.data.startswith("the agent law's episodes with exploration noise 0.1")
-    assert f"of {tiny.collect_horizon} steps on average" in setup.data
+    said = f"lasted {random.lengths.mean():.1f} steps on average, the agent's "
+    assert said + f"{agent.lengths.mean():.1f})" in setup.data
     # the model trained on the agent's episodes, not on the random ones
     redo = Stages(tmp_path, log=lambda line: None)
     again = prepare(FALLING_TASK, tiny, redo, kinds=("mlp",), given=Given(data="random"))
@@ -279,3 +280,14 @@ def test_reproduce_says_what_a_falling_tasks_models_trained_on(tmp_path, tiny):
     lines = [line for line in said if "world models trained on" in line]
     assert len(lines) == 1 and "invpend-law: world models trained on the agent law's" in lines[0]
     assert (tmp_path / "invpend-law" / "agent-data.npz").exists()
+
+
+def test_random_episodes_end_early_only_beside_an_agent_that_lasts_longer():
+    from competency.experiment import EARLY, ends_early
+
+    horizon = np.full(10, 20)
+    assert not ends_early(horizon, horizon)  # no end (or a time limit that cuts both alike)
+    assert ends_early(np.full(10, 5), horizon)
+    assert not ends_early(horizon, np.full(10, 5))  # the agent ends first: it succeeds early
+    assert ends_early(np.full(10, 20 * EARLY - 1), horizon)
+    assert not ends_early(np.full(10, 20 * EARLY), horizon)

@@ -152,18 +152,22 @@ class VariantResult:
 
 DATA = ("auto", "random", "agent")
 """`Given.data`'s choices."""
-EARLY = 0.5
-"""Random-action episodes that last on average less than this share of the collection
-horizon end early: the world models then train on the agent's episodes instead, which
-cover the long stretches a random robot never reaches (docs/results/models.md, robots that
-fall: on InvertedDoublePendulum and both Hopper rows, whose random episodes last 6-18 of 80
-steps, the RVAE's Brier against the re-runs fell from 0.58, 0.17 and 0.22 to 0.12, 0.13
-and 0.15; the paper's variants never end early and keep the paper's random data)."""
+EARLY = 0.9
+"""Random-action episodes end early where they last on average less than this share of
+the agent's (with its exploration noise): the world models then train on the agent's
+episodes, which cover the long stretches a random robot never reaches. On the suite's
+rows the share is 0.10-0.80 where the robot falls (InvertedPendulum, InvertedDoublePendulum,
+Hopper, Walker2d, at 20 and 80 steps) and exactly 1 elsewhere (Pendulum, MountainCar, and
+Reacher, whose episodes a time limit cuts alike); there the agent's data took the RVAE's
+Brier against the re-runs from 0.58, 0.17, 0.22 and 0.34 to 0.12, 0.13, 0.15 and 0.24-0.27
+(docs/results/models.md, robots that fall). The paper's variants never end early: no agent
+episodes are collected and their data, keys and results are as before."""
 
 
-def ends_early(lengths: np.ndarray, horizon: int) -> bool:
-    """Whether random-action episodes of ``lengths [E]`` end early (`EARLY`)."""
-    return float(np.mean(lengths)) < EARLY * horizon
+def ends_early(random: np.ndarray, agent: np.ndarray) -> bool:
+    """Whether random-action episodes of lengths ``random [E]`` end early beside the
+    agent's ``agent [E']`` (`EARLY`)."""
+    return float(np.mean(random)) < EARLY * float(np.mean(agent))
 
 
 def _env(task: Task) -> dict[str, Any]:
@@ -254,16 +258,17 @@ def prepare(
             for kind in kinds
         }
 
-    # the planner trains on random actions; the world models too, unless they train on
-    # the agent's episodes, which need the agent (and so its planner) first
+    # the planner trains on random actions; the world models too, unless the env ends
+    # random episodes early and they train on the agent's, which need the agent (and so
+    # its planner) first
     random_lengths = None
     if checkpoints is None and given.data == "auto":
         random_lengths = load_trajectories(data()[0], env_id=task.env_id).lengths
-    on_agent = given.data == "agent" or (
-        random_lengths is not None and ends_early(random_lengths, preset.collect_horizon)
+    agent_data = given.data == "agent" or (
+        random_lengths is not None and bool(np.any(random_lengths < preset.collect_horizon))
     )
     jobs: dict[str, Job] = {}  # by artefact: <kind>.pt, planner.pt
-    if checkpoints is None and not on_agent:
+    if checkpoints is None and not agent_data:
         jobs |= kind_jobs(data())
     if plans and planner is None:
         jobs["planner"] = training(
@@ -298,35 +303,22 @@ def prepare(
     said = ""
     if checkpoints is None:
         said = "random actions"
-        if on_agent:
-            config = {
-                "stage": "collect",
-                **_env(task),
-                "episodes": preset.n_episodes,
-                "horizon": preset.collect_horizon,
-                "seed": seed,
-                "agent": key,
-                "noise": AGENT_NOISE,
-            }
-            write = partial(
-                _collect,
-                env=task.make_env(),
-                n=preset.n_episodes,
-                horizon=preset.collect_horizon,
-                seed=seed,
-                name=task.name,
-                policy=policy,
-                noise=AGENT_NOISE,
+        if agent_data:
+            found = _agent_data(
+                task=task, preset=preset, stages=stages, seed=seed, policy=policy, key=key
             )
-            (on,) = stages.run_all([(f"{task.name}/agent-data.npz", config, write)])
+            lengths = load_trajectories(found[0], env_id=task.env_id).lengths
+            on = data()  # where the agent's episodes last no longer than random ones
+            if random_lengths is None or ends_early(random_lengths, lengths):
+                on = found
+                said = f"the agent {agent}'s episodes with exploration noise {AGENT_NOISE:g}"
+                if random_lengths is not None:
+                    said += (
+                        f" (random-action episodes lasted {np.mean(random_lengths):.1f} "
+                        f"steps on average, the agent's {np.mean(lengths):.1f})"
+                    )
             more = kind_jobs(on)
             trained |= dict(zip(more, stages.run_all(list(more.values())), strict=True))
-            said = f"the agent {agent}'s episodes with exploration noise {AGENT_NOISE:g}"
-            if random_lengths is not None:
-                said += (
-                    f" (random-action episodes ended after {np.mean(random_lengths):.1f} of "
-                    f"{preset.collect_horizon} steps on average)"
-                )
     models, model_keys, files = {}, {}, {}
     if checkpoints is None:
         for kind in kinds:
@@ -343,6 +335,34 @@ def prepare(
         preset=preset, seed=seed, device=device, planner=plan, checkpoints=files,
         planner_file=plan_file, data=said,
     )  # fmt: skip
+
+
+def _agent_data(
+    *, task: Task, preset: Preset, stages: Stages, seed: int, policy: Policy, key: str
+) -> tuple[Path, str]:
+    """The stage of the agent's episodes (`AGENT_NOISE`), at the random data's sizes and
+    seed; ``key``: the agent's (`Setup.key`)."""
+    config = {
+        "stage": "collect",
+        **_env(task),
+        "episodes": preset.n_episodes,
+        "horizon": preset.collect_horizon,
+        "seed": seed,
+        "agent": key,
+        "noise": AGENT_NOISE,
+    }
+    write = partial(
+        _collect,
+        env=task.make_env(),
+        n=preset.n_episodes,
+        horizon=preset.collect_horizon,
+        seed=seed,
+        name=task.name,
+        policy=policy,
+        noise=AGENT_NOISE,
+    )
+    (found,) = stages.run_all([(f"{task.name}/agent-data.npz", config, write)])
+    return found
 
 
 def _collect(
