@@ -264,8 +264,9 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument(
         "--data",
         default="random",
-        help="training data: random, or agent:NOISE[:MIX] (the row's agent with exploration "
-        "noise NOISE x half the action range, a share MIX of the episodes random actions)",
+        help="training data: random, auto (the library's rule), or agent:NOISE[:MIX] (the "
+        "row's agent with exploration noise NOISE x half the action range, a share MIX of "
+        "the episodes random actions)",
     )
     ap.add_argument("--max-envs", type=int, default=MAX_ENVS, help="real env copies at once")
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")

@@ -15,12 +15,14 @@ import numpy as np
 import torch
 
 import competency as cp
+from competency.data import AGENT_NOISE
 from competency.evaluate import (
     bootstrap_interval,
     expected_calibration_error,
     oracle_seeds,
     real_successes,
 )
+from competency.experiment import ends_early
 from competency.trust import SAMPLES as TRUST_SAMPLES
 from competency.trust import trust
 from suite_rows import NoisyController, Row
@@ -200,15 +202,21 @@ class DataSpec:
     """The exploration noise's std on the agent's actions, x half the action range."""
     mix: float = 0.0
     """The share of the episodes that take random actions instead."""
+    auto: bool = False
+    """The library's rule (`competency.experiment.ends_early`): random actions, unless the
+    env ends random episodes early beside the agent's, then the agent's with
+    `competency.data.AGENT_NOISE`."""
 
     @classmethod
     def parse(cls, text: str) -> DataSpec:
-        """``random``, or ``agent:NOISE`` / ``agent:NOISE:MIX`` (``agent:0.3:0.5``: the
-        agent with noise 0.3 in half the episodes, random actions in the other half)."""
+        """``random``, ``auto``, or ``agent:NOISE`` / ``agent:NOISE:MIX`` (``agent:0.3:0.5``:
+        the agent with noise 0.3 in half the episodes, random actions in the other half)."""
         parts = text.split(":")
         try:
             if parts == ["random"]:
                 return cls()
+            if parts == ["auto"]:
+                return cls(auto=True)
             if parts[0] == "agent" and len(parts) in (2, 3):
                 values = [float(p) for p in parts[1:]] + [0.0]
                 spec = cls(True, values[0], values[1])
@@ -216,9 +224,14 @@ class DataSpec:
                     return spec
         except ValueError:
             pass
-        raise SystemExit(f"--data must be random or agent:NOISE[:MIX], got {text!r}")
+        raise SystemExit(f"--data must be random, auto or agent:NOISE[:MIX], got {text!r}")
 
     def text(self) -> str:
+        if self.auto:
+            return (
+                f"the library's rule (the row's agent with exploration noise {AGENT_NOISE:g} "
+                "where random episodes end early, else random actions)"
+            )
         if not self.agent:
             return "random actions"
         mixed = f", {self.mix:.0%} of the episodes random actions" if self.mix else ""
@@ -226,6 +239,15 @@ class DataSpec:
 
     def collect(self, row: Row, sizes: Sizes) -> cp.Trajectories:
         """The row's training data (seed 0)."""
+        if self.auto:
+            random = cp.collect(row.make_env, sizes.episodes, sizes.collect_horizon, seed=0)
+            if np.all(random.lengths == sizes.collect_horizon):
+                return random
+            agent = cp.collect(
+                row.make_env, sizes.episodes, sizes.collect_horizon, seed=0,
+                policy=row.policy(), noise=AGENT_NOISE,
+            )  # fmt: skip
+            return agent if ends_early(random.lengths, agent.lengths) else random
         if not self.agent:
             return cp.collect(row.make_env, sizes.episodes, sizes.collect_horizon, seed=0)
         return cp.collect(
@@ -312,7 +334,7 @@ def run_row(
     timing["collect"] = time.perf_counter() - t0
     log(
         f"[{row.name}] collected {sizes.episodes} x {sizes.collect_horizon} steps of "
-        f"{spec.text()} (mean episode {data.lengths.mean():.0f} steps): "
+        f"{spec.text()}: {data.meta['policy']} (mean episode {data.lengths.mean():.0f} steps): "
         f"{timing['collect']:.1f} s"
     )
     t0 = time.perf_counter()
@@ -365,6 +387,7 @@ def run_row(
     timing["row"] = time.perf_counter() - t_row
     return {
         "name": row.name,
+        "trained_on": data.meta["policy"],
         "env_id": row.env_id,
         "env_kwargs": dict(row.env_kwargs),
         "hidden": row.hidden_text(),
