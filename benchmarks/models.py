@@ -263,7 +263,7 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
         ap.add_argument(f"--{field}", type=int, help=f"{what} (default: from --size)")
     ap.add_argument(
         "--data",
-        default="random",
+        default="auto",
         help="training data: random, auto (the library's rule), or agent:NOISE[:MIX] (the "
         "row's agent with exploration noise NOISE x half the action range, a share MIX of "
         "the episodes random actions)",

@@ -45,12 +45,14 @@ UNCERTAIN = (0.05, 0.95)
 class Sizes:
     """How much of everything; the same for every row."""
 
-    episodes: int = 1500
-    """Random-action training episodes."""
-    collect_horizon: int = 80
+    episodes: int = 800
+    """Training episodes (docs/results/models.md, one recipe for every row: 800 x 40
+    served all eleven rows, where 400 x 80 missed Walker2d and 1,600 x 20 the hidden noise
+    of a Hopper)."""
+    collect_horizon: int = 40
     """Steps per training episode (fewer where the env ends an episode)."""
-    epochs: int = cp.models.TrainConfig().epochs
-    """Training epochs (the library's default; early stopping may end sooner)."""
+    epochs: int = 15
+    """Training epochs (early stopping may end sooner)."""
     instances: int = 200
     """``B``, starting states scored."""
     reruns: int = 20
