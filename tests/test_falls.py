@@ -248,6 +248,7 @@ def test_models_train_on_the_agents_episodes_where_random_ones_end_early(tmp_pat
     # random actions drop the pole within a few steps; the law holds it up for longer
     assert random.lengths.mean() < 0.5 * agent.lengths.mean()
     assert agent.meta["agent"] == "law" and agent.meta["noise"] == cp.data.AGENT_NOISE
+    assert setup.data_file == "agent-data.npz"
     assert setup.data.startswith("the agent law's episodes with exploration noise 0.1")
     said = f"lasted {random.lengths.mean():.1f} steps on average, the agent's "
     assert said + f"{agent.lengths.mean():.1f})" in setup.data
@@ -255,6 +256,7 @@ def test_models_train_on_the_agents_episodes_where_random_ones_end_early(tmp_pat
     redo = Stages(tmp_path, log=lambda line: None)
     again = prepare(FALLING_TASK, tiny, redo, kinds=("mlp",), given=Given(data="random"))
     assert again.data == "random actions" and "invpend-law/mlp.pt" in redo.ran
+    assert again.data_file == "data.npz"
     assert again.model_keys["mlp"] != setup.model_keys["mlp"]
 
 
@@ -280,6 +282,9 @@ def test_reproduce_says_what_a_falling_tasks_models_trained_on(tmp_path, tiny):
     lines = [line for line in said if "world models trained on" in line]
     assert len(lines) == 1 and "invpend-law: world models trained on the agent law's" in lines[0]
     assert (tmp_path / "invpend-law" / "agent-data.npz").exists()
+    from competency.store import read_manifest
+
+    assert read_manifest(tmp_path / "invpend-law").data == "agent-data.npz"
 
 
 def test_random_episodes_end_early_only_beside_an_agent_that_lasts_longer():

@@ -128,6 +128,8 @@ class Setup:
     """The planning model's file: the store's, or the one the user gave."""
     data: str = ""
     """What the trained world models were trained on, in words ("" where none was trained)."""
+    data_file: str | None = None
+    """Its file in the task's folder, ``data.npz`` or ``agent-data.npz`` (None: none)."""
 
 
 class OutcomeSamples(NamedTuple):
@@ -300,9 +302,9 @@ def prepare(
             "planner_kernel": native.kernel_name() if plans and device.type == "cpu" else None,
         }
     )
-    said = ""
+    said, data_file = "", None
     if checkpoints is None:
-        said = "random actions"
+        said, data_file = "random actions", "data.npz"
         if agent_data:
             found = _agent_data(
                 task=task, preset=preset, stages=stages, seed=seed, policy=policy, key=key
@@ -310,7 +312,7 @@ def prepare(
             lengths = load_trajectories(found[0], env_id=task.env_id).lengths
             on = data()  # where the agent's episodes last no longer than random ones
             if random_lengths is None or ends_early(random_lengths, lengths):
-                on = found
+                on, data_file = found, "agent-data.npz"
                 said = f"the agent {agent}'s episodes with exploration noise {AGENT_NOISE:g}"
                 if random_lengths is not None:
                     said += (
@@ -333,7 +335,7 @@ def prepare(
     return Setup(
         task=task, agent=agent, policy=policy, models=models, model_keys=model_keys, key=key,
         preset=preset, seed=seed, device=device, planner=plan, checkpoints=files,
-        planner_file=plan_file, data=said,
+        planner_file=plan_file, data=said, data_file=data_file,
     )  # fmt: skip
 
 
@@ -701,7 +703,7 @@ def _manifest(result: VariantResult, forecasts: dict[str, str], setup_root: Path
         outcomes=None
         if result.outcomes is None
         else outcomes_name(result.outcomes.instance, preset.n_real, preset.n_samples),
-        data="data.npz" if not setup.checkpoints else None,
+        data=setup.data_file,
     )
 
 

@@ -85,7 +85,8 @@ class RunManifest:
     outcomes: str | None = None
     """Figure 5's samples (`outcomes_name`; None: none drawn)."""
     data: str | None = None
-    """The random-action data the models trained on (None: every model was given)."""
+    """The data the models trained on, ``data.npz`` (random actions) or ``agent-data.npz``
+    (the agent's episodes; None: every model was given)."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Anything else a caller records (kept as given)."""
 
