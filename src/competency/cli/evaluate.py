@@ -84,6 +84,7 @@ def evaluate(
         header = (
             f"Command: `competency {' '.join(sys.argv[1:])}`; preset `{preset}`, seed "
             f"{seed}, device {dev}, wall time {wall:.0f} s."
+            + (f" World models trained on {setup.data}." if setup.data else "")
         )
         sections = []
         if overview:
