@@ -198,22 +198,7 @@ def prepare(
 
     def data() -> tuple[Path, str]:  # random actions, collected once, on first need
         if not made:
-            config = {
-                "stage": "collect",
-                **_env(task),
-                "episodes": preset.n_episodes,
-                "horizon": preset.collect_horizon,
-                "seed": seed,
-            }
-            write = partial(
-                _collect,
-                env=task.make_env(),
-                n=preset.n_episodes,
-                horizon=preset.collect_horizon,
-                seed=seed,
-                name=task.name,
-            )
-            made.extend(stages.run_all([(f"{task.name}/data.npz", config, write)]))
+            made.extend(stages.run_all([_collection(task, preset, seed)]))
         return made[0]
 
     def training(
@@ -306,11 +291,8 @@ def prepare(
     if checkpoints is None:
         said, data_file = "random actions", "data.npz"
         if agent_data:
-            found = _agent_data(
-                task=task, preset=preset, stages=stages, seed=seed, policy=policy, key=key
-            )
+            (found,) = stages.run_all([_collection(task, preset, seed, policy=policy, key=key)])
             lengths = load_trajectories(found[0], env_id=task.env_id).lengths
-            on = data()  # where the agent's episodes last no longer than random ones
             if random_lengths is None or ends_early(random_lengths, lengths):
                 on, data_file = found, "agent-data.npz"
                 said = f"the agent {agent}'s episodes with exploration noise {AGENT_NOISE:g}"
@@ -319,6 +301,8 @@ def prepare(
                         f" (random-action episodes lasted {np.mean(random_lengths):.1f} "
                         f"steps on average, the agent's {np.mean(lengths):.1f})"
                     )
+            else:  # the agent's episodes last no longer than random ones
+                on = data()
             more = kind_jobs(on)
             trained |= dict(zip(more, stages.run_all(list(more.values())), strict=True))
     models, model_keys, files = {}, {}, {}
@@ -339,20 +323,21 @@ def prepare(
     )  # fmt: skip
 
 
-def _agent_data(
-    *, task: Task, preset: Preset, stages: Stages, seed: int, policy: Policy, key: str
-) -> tuple[Path, str]:
-    """The stage of the agent's episodes (`AGENT_NOISE`), at the random data's sizes and
-    seed; ``key``: the agent's (`Setup.key`)."""
+def _collection(
+    task: Task, preset: Preset, seed: int, policy: Policy | None = None, key: str | None = None
+) -> Job:
+    """The stage of the task's random-action data (``data.npz``), or with ``policy`` of the
+    agent's episodes with `AGENT_NOISE` (``agent-data.npz``; ``key``: the agent's,
+    `Setup.key`), at the preset's sizes."""
     config = {
         "stage": "collect",
         **_env(task),
         "episodes": preset.n_episodes,
         "horizon": preset.collect_horizon,
         "seed": seed,
-        "agent": key,
-        "noise": AGENT_NOISE,
     }
+    if policy is not None:
+        config |= {"agent": key, "noise": AGENT_NOISE}
     write = partial(
         _collect,
         env=task.make_env(),
@@ -361,10 +346,9 @@ def _agent_data(
         seed=seed,
         name=task.name,
         policy=policy,
-        noise=AGENT_NOISE,
+        noise=0.0 if policy is None else AGENT_NOISE,
     )
-    (found,) = stages.run_all([(f"{task.name}/agent-data.npz", config, write)])
-    return found
+    return f"{task.name}/{'data' if policy is None else 'agent-data'}.npz", config, write
 
 
 def _collect(
