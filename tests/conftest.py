@@ -125,7 +125,10 @@ def competency(*args, cwd: Path | None = None) -> Ran:
         folder = os.getcwd()
         os.chdir(here)
         for name in set(sys.modules) - modules:  # a user's task module, say
-            if (getattr(sys.modules[name], "__file__", None) or "").startswith(folder + os.sep):
+            file = getattr(sys.modules[name], "__file__", None) or ""
+            # not a library the command imported first (the venv may lie in the folder: a
+            # torch module imported again registers its operators twice and fails)
+            if file.startswith(folder + os.sep) and not file.startswith(sys.prefix + os.sep):
                 del sys.modules[name]
     return Ran(code, out.getvalue(), err.getvalue())
 
