@@ -296,3 +296,17 @@ def test_random_episodes_end_early_only_beside_an_agent_that_lasts_longer():
     assert not ends_early(horizon, np.full(10, 5))  # the agent ends first: it succeeds early
     assert ends_early(np.full(10, 20 * EARLY - 1), horizon)
     assert not ends_early(np.full(10, 20 * EARLY), horizon)
+
+
+def test_a_collection_stage_shipped_to_a_worker_keeps_its_envs_id(tmp_path, tiny):
+    """A Ray task gets the stage's writer through cloudpickle, which drops a Gymnasium env's
+    spec (its id, and a MuJoCo env's reset_noise_scale): the writer makes its env there."""
+    cloudpickle = pytest.importorskip("cloudpickle")
+    from competency.data import load_trajectories
+    from competency.experiment import _collection
+
+    name, _, write = _collection(FALLING_TASK, tiny, 0)
+    assert cloudpickle.loads(cloudpickle.dumps(gym.make(ENV))).spec is None  # what it avoids
+    cloudpickle.loads(cloudpickle.dumps(write))(tmp_path / "data.npz")
+    data = load_trajectories(tmp_path / "data.npz", env_id=ENV)  # refused for another id
+    assert name == "invpend-law/data.npz" and data.n_episodes == tiny.n_episodes

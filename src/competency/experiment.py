@@ -340,7 +340,9 @@ def _collection(
         config |= {"agent": key, "noise": AGENT_NOISE}
     write = partial(
         _collect,
-        env=task.make_env(),
+        # the factory, not an env: a pickled Gymnasium env (a Ray task's) loses its spec and
+        # with it its id, and MuJoCo envs their reset_noise_scale
+        env=task.make_env,
         n=preset.n_episodes,
         horizon=preset.collect_horizon,
         seed=seed,
