@@ -137,15 +137,17 @@ def markdown(result: dict[str, Any]) -> str:
             "reads each forecast up to where the data say an episode ends) for picking them "
             "out (- where none miss); warned: the share of instances the low-trust warning "
             "flags, and how many of those miss; ended: the share of the checked forecasts "
-            "that trust sees end, and that the env's own rule ends; spread: the AUROC of the "
-            "forecast's own f (1 - f); disagreement: of an ensemble's members'. Held at the "
+            "that trust sees end, and that the env's own rule ends; risk: the AUROC of "
+            "`Trust.risk`, f (1 - f) shrunk and grown by how far the forecast leaves the data "
+            "(plus an ensemble's disagreement); spread: of the forecast's own f (1 - f); "
+            "disagreement: of an ensemble's members'. Held at the "
             "end: the trust of the same forecasts held from the state at which the env's rule "
             "would end the episode (`ended`), as a real run is padded (the outcomes are the "
             "same; rows whose env ends none show -).",
             "",
         ]
         header = ["row", "seed", "model", "misses", "trust AUROC", "warned", "warned misses"]
-        header += ["ended: trust / rule", "spread AUROC", "disagreement AUROC"]
+        header += ["ended: trust / rule", "risk AUROC", "spread AUROC", "disagreement AUROC"]
         header += ["held: AUROC", "held: warned", "held: warned misses"]
 
         def share(x: float | None) -> str:
@@ -156,7 +158,8 @@ def markdown(result: dict[str, Any]) -> str:
 
         def more(s: dict[str, Any]) -> list[str]:
             ended = f"{share(s.get('trust_ended'))} / {share(s.get('rule_ended'))}"
-            return [ended, value(s.get("spread_auroc")), value(s.get("disagree_auroc"))]
+            aurocs = [s.get(k) for k in ("risk_auroc", "spread_auroc", "disagree_auroc")]
+            return [ended] + [value(a) for a in aurocs]
 
         def cells(s: dict[str, Any], suffix: str) -> list[str]:
             if f"warned{suffix}" not in s:

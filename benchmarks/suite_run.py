@@ -271,8 +271,8 @@ def trust_check(
     score for picking them out (None where none or all miss), the share of instances the
     low-trust warning flags, and how many of the flagged miss; the share of the checked
     forecasts that trust sees end (``trust_ended``, from the data) and that the env's own
-    rule ends (``rule_ended``); of an ensemble also the AUROC of its members'
-    disagreement and of the forecast's own spread ``f (1 - f)``."""
+    rule ends (``rule_ended``); the AUROC of `competency.trust.Trust.risk` (``risk_auroc``),
+    of the forecast's own spread ``f (1 - f)`` and of an ensemble's members' disagreement."""
     from sklearn.metrics import roc_auc_score
 
     def auroc(score: np.ndarray | None) -> float | None:
@@ -295,6 +295,7 @@ def trust_check(
         out.update(
             {
                 f"trust_auroc{suffix}": auroc(t.score),
+                f"risk_auroc{suffix}": auroc(t.risk),
                 f"warned{suffix}": float(t.low.mean()),
                 f"warned_misses{suffix}": int((t.low & miss).sum()),
                 f"trust_score{suffix}": t.score,

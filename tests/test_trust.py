@@ -76,3 +76,32 @@ def test_data_that_run_to_the_horizon_keep_no_ends(trained, data):
     assert has_support(model) and "support_ends" not in model._buffers
     fc = _forecast(np.repeat(data.obs[:2, None], 2, 1))
     assert trust(model, fc, 0.02).ended is None
+
+
+def test_risk_ranks_even_odds_and_off_data_forecasts_first(falling):
+    """`Trust.risk`: an even-odds forecast outranks a sure one; leaving the data raises it,
+    and a sure forecast far off the data keeps some risk, more than a sure one on it."""
+    data, model = falling
+    rest = np.repeat(data.obs[:1, :1], data.horizon + 1, 1)  # [1, T+1, S] at rest, on the data
+    far = rest.copy()
+    far[:, 5:, 2] = 100 * np.abs(data.obs[..., 2]).max()
+    N = 10
+    # instances: sure on the data, even on the data, sure off it, even off it
+    obs = np.stack([np.repeat(x, N, 0) for x in (rest, rest, far, far)])  # [4, N, T+1, S]
+    marked = np.zeros((4, N), bool)
+    marked[[1, 3], : N // 2] = True
+    obs[marked, 0, 0] += 1e-3  # the criterion's mark: a start nudged right
+
+    def nudged(obs, actions):
+        return obs[..., 0, 0] > rest[0, 0, 0] + 5e-4
+
+    t = trust(model, _forecast(obs), 0.04, nudged)
+    assert t.probability.tolist() == [0.0, 0.5, 0.0, 0.5]
+    assert t.score[0] < 1 < t.score[2]
+    risk = t.risk
+    shrunk = (N * 0 + 0.5) / (N + 1)
+    assert risk[0] == pytest.approx(shrunk * (1 - shrunk))
+    assert risk[1] == pytest.approx(0.25)  # f~ = 1/2 exactly
+    assert risk[3] == pytest.approx(0.25 * t.score[3])
+    assert risk[1] > risk[0] and risk[3] > risk[1] and risk[2] > risk[0]
+    assert trust(model, _forecast(obs), 0.04).risk is None  # no criterion, no risk

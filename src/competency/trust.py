@@ -24,6 +24,15 @@ the forecasts that miss the re-runs is the members' disagreement (measured in
 docs/results/ensembles-trust.md). Given a criterion and an ensemble's forecast, `trust`
 also measures how far the members' own probabilities of it spread beyond what their
 sampling alone gives, and a spread above `DISAGREE` is low trust too.
+
+Neither says which forecasts are most likely wrong by much. Given a criterion, `Trust.risk`
+ranks them: a model's error moves a probability ``f`` most where ``f`` is near 1/2 (an
+error ``e`` in its log-odds moves it by about ``f (1 - f) e``), and the error grows where
+the forecast leaves the data; so ``risk = f~ (1 - f~) max(1, score)`` (``f~`` shrunk
+towards 1/2 by half a forecast, so a forecast of 0 or 1 off the data keeps some risk),
+plus the members' disagreement for an ensemble. It is a ranking, not a probability, and
+it does not warn: an even-odds forecast on the data is often right, and a warning on every
+one would mean nothing.
 """
 
 from __future__ import annotations
@@ -36,7 +45,7 @@ from torch import Tensor
 
 from competency.errors import InputError
 from competency.models.ensemble import Ensemble
-from competency.outcomes import Criterion, CriterionFn, uncertainty
+from competency.outcomes import Criterion, CriterionFn, probability, uncertainty
 from competency.support import NEIGHBOURS, knn, transitions
 from competency.types import Forecast
 
@@ -106,6 +115,10 @@ class Trust:
     """The share of the checked forecasts that end before the horizon, at a state beyond
     the range of the data's where their episodes ended (None: the data's episodes all ran
     to the horizon, or the model keeps no support)."""
+    probability: np.ndarray | None = None
+    """The forecast probability of the criterion (None without a criterion)."""
+    samples: int = 0
+    """How many forecasts of each instance the probability counts."""
 
     @property
     def disagree(self) -> np.ndarray:
@@ -118,6 +131,20 @@ class Trust:
     def low(self) -> np.ndarray:
         """``[B]`` True where half the forecasts leave the data or the members disagree."""
         return np.isfinite(self.leaves_at) | self.disagree
+
+    @property
+    def risk(self) -> np.ndarray | None:
+        """``[B]`` how likely each forecast is to be far from the truth, as a ranking (higher:
+        likelier): ``f~ (1 - f~) max(1, score)`` with ``f~ = (N f + 1/2) / (N + 1)``, plus
+        `disagreement` for an ensemble (the module's docstring says why); None without a
+        criterion."""
+        if self.probability is None:
+            return None
+        n = self.samples
+        f = (n * self.probability + 0.5) / (n + 1)
+        away = np.fmax(1.0, self.score)  # nan (no support kept): 1
+        risk = f * (1 - f) * away
+        return risk if self.disagreement is None else risk + self.disagreement
 
     def warning(self, b: int) -> str:
         """``"low trust: the forecast leaves the training data at t = 1.2 s"`` and/or ``"the
@@ -143,22 +170,25 @@ def trust(
 ) -> Trust:
     """`Trust` of the forecasts ``fc`` of ``model`` (``dt`` seconds a step): where they
     leave the data of a model trained by this version's `train`, which keeps its data's
-    support, and, given a ``criterion`` and an ensemble's forecast, how far its members
-    disagree about it."""
-    B = fc.obs.shape[0]
-    disagreement, members = None, 1
-    if criterion is not None and fc.members is not None:
-        u = uncertainty(fc, criterion)
-        disagreement, members = np.sqrt(u.beyond_sampling), u.members.shape[1]
+    support, and, given a ``criterion``, the forecasts' probability of it (for `Trust.risk`)
+    and, of an ensemble's forecast, how far its members disagree about it."""
+    B, N = fc.obs.shape[:2]
+    disagreement, members, f = None, 1, None
+    if criterion is not None:
+        f = probability(fc, criterion)
+        if fc.members is not None:
+            u = uncertainty(fc, criterion)
+            disagreement, members = np.sqrt(u.beyond_sampling), u.members.shape[1]
     if not has_support(model):
         if disagreement is None:
             raise InputError(
                 f"the {fc.model} model keeps no sample of its training data (trained before "
                 "competency 0.4): retrain it to see where its forecasts leave the data"
             )
-        return Trust(np.full(B, np.nan), np.full(B, np.inf), disagreement, members)
+        nowhere = np.full(B, np.nan), np.full(B, np.inf)
+        return Trust(*nowhere, disagreement, members, probability=f, samples=N)
     score, leaves_at, ended = _distance(_owner(model), fc, dt)
-    return Trust(score, leaves_at, disagreement, members, ended)
+    return Trust(score, leaves_at, disagreement, members, ended, probability=f, samples=N)
 
 
 def _distance(
