@@ -282,7 +282,10 @@ def trust_check(
     # seconds a step, for `Trust.leaves_at` alone (MountainCar has none: there, steps)
     dt = float(getattr(row.make_env().unwrapped, "dt", 1.0))
     miss = np.abs(f - q) > MISS
-    out: dict[str, Any] = {"misses": int(miss.sum()), "spread_auroc": auroc(f * (1 - f))}
+    out: dict[str, Any] = {
+        "misses": int(miss.sum()),
+        "spread_auroc": auroc(np.round(f * (1 - f), 12)),
+    }
     forecasts = {"": fc}
     if row.ends is not None:
         forecasts["_ended"] = held = ended(fc, row.ends)

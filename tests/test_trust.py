@@ -1,6 +1,8 @@
 """The trust check where the data's episodes end before the horizon (issue 33): a forecast
 is read up to where the data say an episode ends, as a real run is padded there."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -78,30 +80,35 @@ def test_data_that_run_to_the_horizon_keep_no_ends(trained, data):
     assert trust(model, fc, 0.02).ended is None
 
 
-def test_risk_ranks_even_odds_and_off_data_forecasts_first(falling):
-    """`Trust.risk`: an even-odds forecast outranks a sure one; leaving the data raises it,
-    and a sure forecast far off the data keeps some risk, more than a sure one on it."""
+def test_risk_ranks_even_odds_first_and_adds_an_ensembles_disagreement(falling):
+    """`Trust.risk`: f (1 - f), the same for f and 1 - f whether or not the forecast leaves
+    the data; an ensemble's disagreement raises it."""
     data, model = falling
     rest = np.repeat(data.obs[:1, :1], data.horizon + 1, 1)  # [1, T+1, S] at rest, on the data
     far = rest.copy()
     far[:, 5:, 2] = 100 * np.abs(data.obs[..., 2]).max()
     N = 10
-    # instances: sure on the data, even on the data, sure off it, even off it
-    obs = np.stack([np.repeat(x, N, 0) for x in (rest, rest, far, far)])  # [4, N, T+1, S]
-    marked = np.zeros((4, N), bool)
-    marked[[1, 3], : N // 2] = True
+    # instances: sure, even, 30% and 70% on the data; sure and even off it
+    obs = np.stack([np.repeat(x, N, 0) for x in (rest,) * 4 + (far,) * 2])  # [6, N, T+1, S]
+    marked = np.zeros((6, N), bool)
+    marked[1, :5] = marked[2, :3] = marked[3, :7] = marked[5, :5] = True
     obs[marked, 0, 0] += 1e-3  # the criterion's mark: a start nudged right
 
     def nudged(obs, actions):
         return obs[..., 0, 0] > rest[0, 0, 0] + 5e-4
 
-    t = trust(model, _forecast(obs), 0.04, nudged)
-    assert t.probability.tolist() == [0.0, 0.5, 0.0, 0.5]
-    assert t.score[0] < 1 < t.score[2]
-    risk = t.risk
-    shrunk = (N * 0 + 0.5) / (N + 1)
-    assert risk[0] == pytest.approx(shrunk * (1 - shrunk))
-    assert risk[1] == pytest.approx(0.25)  # f~ = 1/2 exactly
-    assert risk[3] == pytest.approx(0.25 * t.score[3])
-    assert risk[1] > risk[0] and risk[3] > risk[1] and risk[2] > risk[0]
-    assert trust(model, _forecast(obs), 0.04).risk is None  # no criterion, no risk
+    fc = _forecast(obs)
+    t = trust(model, fc, 0.04, nudged)
+    assert t.probability.tolist() == [0.0, 0.5, 0.3, 0.7, 0.0, 0.5]
+    assert t.score[0] < 1 < t.score[4]
+    assert t.risk.tolist() == pytest.approx([0.0, 0.25, 0.21, 0.21, 0.0, 0.25])
+    assert t.risk[2] == t.risk[3]  # exactly: a ranking with no float tie-break
+    assert trust(model, fc, 0.04).risk is None  # no criterion, no risk
+    # two members, one sure of a fall where the other says 60%: disagreement adds to the risk
+    members = np.zeros((6, N), np.int64)
+    members[:, N // 2 :] = 1
+    split = obs.copy()
+    split[0, N // 2 : N // 2 + 3, 0, 0] += 1e-3  # instance 0: member 1 succeeds 3 of 5
+    t2 = trust(model, replace(fc, obs=split, members=members), 0.04, nudged)
+    assert t2.disagreement[0] > 0.1
+    assert t2.risk[0] == pytest.approx(0.3 * 0.7 + t2.disagreement[0])

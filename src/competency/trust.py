@@ -25,14 +25,15 @@ docs/results/ensembles-trust.md). Given a criterion and an ensemble's forecast, 
 also measures how far the members' own probabilities of it spread beyond what their
 sampling alone gives, and a spread above `DISAGREE` is low trust too.
 
-Neither says which forecasts are most likely wrong by much. Given a criterion, `Trust.risk`
-ranks them: a model's error moves a probability ``f`` most where ``f`` is near 1/2 (an
-error ``e`` in its log-odds moves it by about ``f (1 - f) e``), and the error grows where
-the forecast leaves the data; so ``risk = f~ (1 - f~) max(1, score)`` (``f~`` shrunk
-towards 1/2 by half a forecast, so a forecast of 0 or 1 off the data keeps some risk),
-plus the members' disagreement for an ensemble. It is a ranking, not a probability, and
-it does not warn: an even-odds forecast on the data is often right, and a warning on every
-one would mean nothing.
+Neither says well which forecasts are most likely wrong by much. Given a criterion,
+`Trust.risk` ranks them: a model's error moves a probability ``f`` most where ``f`` is near
+1/2 (an error ``e`` in its log-odds moves it by about ``f (1 - f) e``), so ``risk = f (1 -
+f)``, plus the members' disagreement for an ensemble. The distance from the data is left
+out of it because it made the ranking worse where it was measured: on Walker2d every
+forecast leaves the data, by amounts that say nothing of its error, and on CartPole the
+forecasts from starts far off the data were right (docs/results/models.md, the trust check
+at R = 50). It is a ranking, not a probability, and it does not warn: an even-odds
+forecast is often right, and a warning on every one would mean nothing.
 """
 
 from __future__ import annotations
@@ -117,8 +118,6 @@ class Trust:
     to the horizon, or the model keeps no support)."""
     probability: np.ndarray | None = None
     """The forecast probability of the criterion (None without a criterion)."""
-    samples: int = 0
-    """How many forecasts of each instance the probability counts."""
 
     @property
     def disagree(self) -> np.ndarray:
@@ -135,15 +134,12 @@ class Trust:
     @property
     def risk(self) -> np.ndarray | None:
         """``[B]`` how likely each forecast is to be far from the truth, as a ranking (higher:
-        likelier): ``f~ (1 - f~) max(1, score)`` with ``f~ = (N f + 1/2) / (N + 1)``, plus
-        `disagreement` for an ensemble (the module's docstring says why); None without a
-        criterion."""
+        likelier): ``f (1 - f)``, plus `disagreement` for an ensemble (the module's docstring
+        says why); None without a criterion."""
         if self.probability is None:
             return None
-        n = self.samples
-        f = (n * self.probability + 0.5) / (n + 1)
-        away = np.fmax(1.0, self.score)  # nan (no support kept): 1
-        risk = f * (1 - f) * away
+        f = self.probability
+        risk = np.round(f * (1 - f), 12)  # rounded, so that f and 1 - f tie exactly
         return risk if self.disagreement is None else risk + self.disagreement
 
     def warning(self, b: int) -> str:
@@ -172,7 +168,7 @@ def trust(
     leave the data of a model trained by this version's `train`, which keeps its data's
     support, and, given a ``criterion``, the forecasts' probability of it (for `Trust.risk`)
     and, of an ensemble's forecast, how far its members disagree about it."""
-    B, N = fc.obs.shape[:2]
+    B = fc.obs.shape[0]
     disagreement, members, f = None, 1, None
     if criterion is not None:
         f = probability(fc, criterion)
@@ -186,9 +182,9 @@ def trust(
                 "competency 0.4): retrain it to see where its forecasts leave the data"
             )
         nowhere = np.full(B, np.nan), np.full(B, np.inf)
-        return Trust(*nowhere, disagreement, members, probability=f, samples=N)
+        return Trust(*nowhere, disagreement, members, probability=f)
     score, leaves_at, ended = _distance(_owner(model), fc, dt)
-    return Trust(score, leaves_at, disagreement, members, ended, probability=f, samples=N)
+    return Trust(score, leaves_at, disagreement, members, ended, probability=f)
 
 
 def _distance(
