@@ -138,8 +138,7 @@ def markdown(result: dict[str, Any]) -> str:
             "out (- where none miss); warned: the share of instances the low-trust warning "
             "flags, and how many of those miss; ended: the share of the checked forecasts "
             "that trust sees end, and that the env's own rule ends; risk: the AUROC of "
-            "`Trust.risk`, f (1 - f) shrunk and grown by how far the forecast leaves the data "
-            "(plus an ensemble's disagreement); spread: of the forecast's own f (1 - f); "
+            "`Trust.risk`, the forecast's own f (1 - f) (earlier runs: spread, the same); "
             "disagreement: of an ensemble's members'. Held at the "
             "end: the trust of the same forecasts held from the state at which the env's rule "
             "would end the episode (`ended`), as a real run is padded (the outcomes are the "
@@ -147,7 +146,7 @@ def markdown(result: dict[str, Any]) -> str:
             "",
         ]
         header = ["row", "seed", "model", "misses", "trust AUROC", "warned", "warned misses"]
-        header += ["ended: trust / rule", "risk AUROC", "spread AUROC", "disagreement AUROC"]
+        header += ["ended: trust / rule", "risk AUROC", "disagreement AUROC"]
         header += ["held: AUROC", "held: warned", "held: warned misses"]
 
         def share(x: float | None) -> str:
@@ -158,8 +157,8 @@ def markdown(result: dict[str, Any]) -> str:
 
         def more(s: dict[str, Any]) -> list[str]:
             ended = f"{share(s.get('trust_ended'))} / {share(s.get('rule_ended'))}"
-            aurocs = [s.get(k) for k in ("risk_auroc", "spread_auroc", "disagree_auroc")]
-            return [ended] + [value(a) for a in aurocs]
+            risk = s.get("risk_auroc", s.get("spread_auroc"))  # an earlier run's name of it
+            return [ended, value(risk), value(s.get("disagree_auroc"))]
 
         def cells(s: dict[str, Any], suffix: str) -> list[str]:
             if f"warned{suffix}" not in s:

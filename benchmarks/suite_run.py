@@ -271,8 +271,8 @@ def trust_check(
     score for picking them out (None where none or all miss), the share of instances the
     low-trust warning flags, and how many of the flagged miss; the share of the checked
     forecasts that trust sees end (``trust_ended``, from the data) and that the env's own
-    rule ends (``rule_ended``); the AUROC of `competency.trust.Trust.risk` (``risk_auroc``),
-    of the forecast's own spread ``f (1 - f)`` and of an ensemble's members' disagreement."""
+    rule ends (``rule_ended``); the AUROC of `competency.trust.Trust.risk` (``risk_auroc``,
+    the forecast's own spread ``f (1 - f)``) and of an ensemble's members' disagreement."""
     from sklearn.metrics import roc_auc_score
 
     def auroc(score: np.ndarray | None) -> float | None:
@@ -282,10 +282,7 @@ def trust_check(
     # seconds a step, for `Trust.leaves_at` alone (MountainCar has none: there, steps)
     dt = float(getattr(row.make_env().unwrapped, "dt", 1.0))
     miss = np.abs(f - q) > MISS
-    out: dict[str, Any] = {
-        "misses": int(miss.sum()),
-        "spread_auroc": auroc(np.round(f * (1 - f), 12)),
-    }
+    out: dict[str, Any] = {"misses": int(miss.sum())}
     forecasts = {"": fc}
     if row.ends is not None:
         forecasts["_ended"] = held = ended(fc, row.ends)

@@ -10,8 +10,8 @@ comes from R real re-runs from its state; a forecast *misses* where its probabil
 than ``--miss`` from the re-runs' frequency. Per model of ``--models`` (an ensemble is
 ``<kind>-x<E>``) it prints the AUROC, with its bootstrap 95% interval, of
 `competency.trust.trust`'s score (how far the
-forecasts leave the data), of its `Trust.risk` and of the forecast's own spread f (1 - f)
-for picking out the misses, per set and on both together, and
+forecasts leave the data) and of its `Trust.risk` (the forecast's own f (1 - f)) for
+picking out the misses, per set and on both together, and
 for an ensemble also that of the members' disagreement (the epistemic std of p) and of the
 two ranks' mean, and how many instances the low-trust warning flags (the forecast leaves
 the data, or the members disagree beyond `competency.trust.DISAGREE`) and how many of
@@ -128,15 +128,12 @@ def main() -> None:
                 "miss": np.abs(u.probability - p_true) > args.miss,
                 "trust": t.score,
                 "risk": t.risk,
-                "spread": np.round(u.probability * (1 - u.probability), 12),
                 "disagreement": np.sqrt(u.epistemic),
                 "low": t.low,
             }
         both = {k: np.concatenate([scores["in"][k], scores["out"][k]]) for k in scores["in"]}
         scores["both"] = both
-        kinds = ["trust", "risk", "spread"] + (
-            ["disagreement", "combined"] if fc.members is not None else []
-        )
+        kinds = ["trust", "risk"] + (["disagreement", "combined"] if fc.members is not None else [])
         row: dict[str, dict[str, float | int | list[float] | None]] = {}
         for key, s in scores.items():
             s["combined"] = rankdata(s["trust"]) + rankdata(s["disagreement"])

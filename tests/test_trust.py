@@ -80,9 +80,9 @@ def test_data_that_run_to_the_horizon_keep_no_ends(trained, data):
     assert trust(model, fc, 0.02).ended is None
 
 
-def test_risk_ranks_even_odds_first_and_adds_an_ensembles_disagreement(falling):
-    """`Trust.risk`: f (1 - f), the same for f and 1 - f whether or not the forecast leaves
-    the data; an ensemble's disagreement raises it."""
+def test_risk_ranks_even_odds_first_on_or_off_the_data(falling):
+    """`Trust.risk`: f (1 - f), the same for f and 1 - f, whether or not the forecast leaves
+    the data or an ensemble's members disagree."""
     data, model = falling
     rest = np.repeat(data.obs[:1, :1], data.horizon + 1, 1)  # [1, T+1, S] at rest, on the data
     far = rest.copy()
@@ -104,11 +104,12 @@ def test_risk_ranks_even_odds_first_and_adds_an_ensembles_disagreement(falling):
     assert t.risk.tolist() == pytest.approx([0.0, 0.25, 0.21, 0.21, 0.0, 0.25])
     assert t.risk[2] == t.risk[3]  # exactly: a ranking with no float tie-break
     assert trust(model, fc, 0.04).risk is None  # no criterion, no risk
-    # two members, one sure of a fall where the other says 60%: disagreement adds to the risk
+    # two members, one sure of a fall where the other says 60%: the pooled 30% is the risk
     members = np.zeros((6, N), np.int64)
     members[:, N // 2 :] = 1
     split = obs.copy()
     split[0, N // 2 : N // 2 + 3, 0, 0] += 1e-3  # instance 0: member 1 succeeds 3 of 5
     t2 = trust(model, replace(fc, obs=split, members=members), 0.04, nudged)
     assert t2.disagreement[0] > 0.1
-    assert t2.risk[0] == pytest.approx(0.3 * 0.7 + t2.disagreement[0])
+    assert t2.probability[0] == pytest.approx(0.3)
+    assert t2.risk[0] == pytest.approx(0.3 * 0.7)

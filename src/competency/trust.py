@@ -28,12 +28,13 @@ sampling alone gives, and a spread above `DISAGREE` is low trust too.
 Neither says well which forecasts are most likely wrong by much. Given a criterion,
 `Trust.risk` ranks them: a model's error moves a probability ``f`` most where ``f`` is near
 1/2 (an error ``e`` in its log-odds moves it by about ``f (1 - f) e``), so ``risk = f (1 -
-f)``, plus the members' disagreement for an ensemble. The distance from the data is left
-out of it because it made the ranking worse where it was measured: on Walker2d every
-forecast leaves the data, by amounts that say nothing of its error, and on CartPole the
-forecasts from starts far off the data were right (docs/results/models.md, the trust check
-at R = 50). It is a ranking, not a probability, and it does not warn: an even-odds
-forecast is often right, and a warning on every one would mean nothing.
+f)``, of an ensemble's pooled forecast. Both the distance from the data and the members'
+disagreement were tried in it and made the ranking worse wherever it was measured: on
+Walker2d every forecast leaves the data, by amounts that say nothing of its error; on
+CartPole the forecasts from starts far off the data were right; and on the falling rows
+an ensemble's members agree where they miss (docs/results/models.md, the trust check at
+R = 50). It is a ranking, not a probability, and it does not warn: an even-odds forecast
+is often right, and a warning on every one would mean nothing.
 """
 
 from __future__ import annotations
@@ -134,13 +135,12 @@ class Trust:
     @property
     def risk(self) -> np.ndarray | None:
         """``[B]`` how likely each forecast is to be far from the truth, as a ranking (higher:
-        likelier): ``f (1 - f)``, plus `disagreement` for an ensemble (the module's docstring
-        says why); None without a criterion."""
+        likelier): ``f (1 - f)`` (the module's docstring says why nothing else is in it);
+        None without a criterion."""
         if self.probability is None:
             return None
         f = self.probability
-        risk = np.round(f * (1 - f), 12)  # rounded, so that f and 1 - f tie exactly
-        return risk if self.disagreement is None else risk + self.disagreement
+        return np.round(f * (1 - f), 12)  # rounded, so that f and 1 - f tie exactly
 
     def warning(self, b: int) -> str:
         """``"low trust: the forecast leaves the training data at t = 1.2 s"`` and/or ``"the
