@@ -1,5 +1,6 @@
 """The trust check where the data's episodes end before the horizon (issue 33): a forecast
-is read up to where the data say an episode ends, as a real run is padded there."""
+is read up to where the data say an episode ends, as a real run is padded there; and
+`Trust.risk`, the ranking of the forecasts likeliest to miss."""
 
 from dataclasses import replace
 
