@@ -29,11 +29,12 @@ Neither says well which forecasts are most likely wrong by much. Given a criteri
 `Trust.risk` ranks them: a model's error moves a probability ``f`` most where ``f`` is near
 1/2 (an error ``e`` in its log-odds moves it by about ``f (1 - f) e``), so ``risk = f (1 -
 f)``, of an ensemble's pooled forecast. Both the distance from the data and the members'
-disagreement were tried in it and made the ranking worse wherever it was measured: on
-Walker2d every forecast leaves the data, by amounts that say nothing of its error; on
-CartPole the forecasts from starts far off the data were right; and on the falling rows
-an ensemble's members agree where they miss (docs/results/models.md, the trust check at
-R = 50). It is a ranking, not a probability, and it does not warn: an even-odds forecast
+disagreement were tried in it and made the ranking worse in those runs: on Walker2d every
+forecast leaves the data, by amounts that say nothing of its error; on CartPole trained on
+3,000 episodes the forecasts from starts far off the data were right; and on the falling
+rows an ensemble's members agree where they miss (docs/results/models.md, the trust check
+at R = 50). Where data are scarce the disagreement does pick out misses, and `low` warns
+of it. It is a ranking, not a probability, and it does not warn: an even-odds forecast
 is often right, and a warning on every one would mean nothing.
 """
 
