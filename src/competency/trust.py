@@ -171,11 +171,11 @@ def trust(
     and, of an ensemble's forecast, how far its members disagree about it."""
     B = fc.obs.shape[0]
     disagreement, members, f = None, 1, None
-    if criterion is not None:
+    if criterion is not None and fc.members is not None:
+        u = uncertainty(fc, criterion)  # its pooled probability too: the criterion read once
+        disagreement, members, f = np.sqrt(u.beyond_sampling), u.members.shape[1], u.probability
+    elif criterion is not None:
         f = probability(fc, criterion)
-        if fc.members is not None:
-            u = uncertainty(fc, criterion)
-            disagreement, members = np.sqrt(u.beyond_sampling), u.members.shape[1]
     if not has_support(model):
         if disagreement is None:
             raise InputError(
