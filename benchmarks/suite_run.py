@@ -22,7 +22,7 @@ from competency.evaluate import (
     oracle_seeds,
     real_successes,
 )
-from competency.experiment import ends_early
+from competency.experiment import ends_early, may_end_early
 from competency.trust import SAMPLES as TRUST_SAMPLES
 from competency.trust import trust
 from suite_rows import NoisyController, Row
@@ -243,7 +243,7 @@ class DataSpec:
         """The row's training data (seed 0)."""
         if self.auto:
             random = cp.collect(row.make_env, sizes.episodes, sizes.collect_horizon, seed=0)
-            if np.all(random.lengths == sizes.collect_horizon):
+            if not may_end_early(random.lengths, sizes.collect_horizon):
                 return random
             agent = cp.collect(
                 row.make_env, sizes.episodes, sizes.collect_horizon, seed=0,

@@ -166,6 +166,12 @@ Brier against the re-runs from 0.58, 0.17, 0.22 and 0.34 to 0.12, 0.13, 0.15 and
 episodes are collected and their data, keys and results are as before."""
 
 
+def may_end_early(random: np.ndarray, horizon: int) -> bool:
+    """Whether any random-action episode of lengths ``random [E]`` ended before ``horizon``:
+    only then are the agent's episodes collected to compare (`ends_early`)."""
+    return bool(np.any(random < horizon))
+
+
 def ends_early(random: np.ndarray, agent: np.ndarray) -> bool:
     """Whether random-action episodes of lengths ``random [E]`` end early beside the
     agent's ``agent [E']`` (`EARLY`)."""
@@ -252,7 +258,7 @@ def prepare(
     if checkpoints is None and given.data == "auto":
         random_lengths = load_trajectories(data()[0], env_id=task.env_id).lengths
     agent_data = given.data == "agent" or (
-        random_lengths is not None and bool(np.any(random_lengths < preset.collect_horizon))
+        random_lengths is not None and may_end_early(random_lengths, preset.collect_horizon)
     )
     jobs: dict[str, Job] = {}  # by artefact: <kind>.pt, planner.pt
     if checkpoints is None and not agent_data:
