@@ -359,6 +359,10 @@ def run_row(
             model = cp.make_model(kind, data, seed=seed)
             result = cp.train(model, data, epochs=sizes.epochs, seed=seed, progress=False)
             t_train = time.perf_counter() - t0
+            t0 = time.perf_counter()  # as the library's training stage does after training
+            collector = policy if "agent" in data.meta else None
+            dispersion = cp.fit_dispersion(model, data, collector, seed=seed)
+            t_fit = time.perf_counter() - t0
             t0 = time.perf_counter()
             fc = cp.forecast(
                 model, policy, truth["s0"], row.horizon, sizes.samples, seed, params=truth["params"]
@@ -370,6 +374,9 @@ def run_row(
             s.update(trust_check(model, fc, row, f, k / R))
             s.update(
                 train_seconds=t_train,
+                noise_scale=dispersion.scale if dispersion.gaps else None,
+                noise_gaps={str(k): v for k, v in dispersion.gaps.items()},
+                noise_fit_seconds=t_fit,
                 forecast_seconds=t_forecast,
                 epochs_run=len(result.history),
                 best_epoch=result.best_epoch,
@@ -377,7 +384,8 @@ def run_row(
             model_scores[kind] = s
             log(
                 f"[{row.name}] seed {seed} {kind}: trained {len(result.history)} epochs in "
-                f"{t_train:.1f} s, forecast {t_forecast:.1f} s; Brier {s['brier_reruns']:.4f} "
+                f"{t_train:.1f} s, noise scale {dispersion.scale:g} in {t_fit:.1f} s, forecast "
+                f"{t_forecast:.1f} s; Brier {s['brier_reruns']:.4f} "
                 f"(oracle {summary['oracle']:.4f})"
             )
         diffs = {

@@ -1,6 +1,7 @@
 """Robots that fall (issue 33): data collected with the agent in the loop, mixtures with
 random actions, and the suite's terminating MuJoCo rows."""
 
+import dataclasses
 import hashlib
 import subprocess
 import sys
@@ -11,7 +12,9 @@ import pytest
 import torch
 
 import competency as cp
+from competency.dispersion import SCALES, SURE, fit_dispersion, scale_of, set_noise_scale
 from competency.errors import InputError
+from competency.models import load_model
 from competency.tasks import get_task
 
 
@@ -310,3 +313,121 @@ def test_a_collection_stage_shipped_to_a_worker_keeps_its_envs_id(tmp_path, tiny
     cloudpickle.loads(cloudpickle.dumps(write))(tmp_path / "data.npz")
     data = load_trajectories(tmp_path / "data.npz", env_id=ENV)  # refused for another id
     assert name == "invpend-law/data.npz" and data.n_episodes == tiny.n_episodes
+
+
+# ---------------------------------------------------------------------------------------
+# The forecasts' noise fitted to how the data's episodes end (competency.dispersion)
+
+
+@pytest.fixture(scope="module")
+def falling():
+    """InvertedPendulum-v5 under its linear law with exploration noise: episodes that end."""
+    data = cp.collect(gym.make(ENV, reset_noise_scale=0.2), 40, 20, seed=0, policy=Law(), noise=1.0)
+    assert (data.lengths < 20).mean() > 0.1
+    return data
+
+
+def _trained(kind, data, seed=0):
+    model = cp.make_model(kind, data, seed=seed)
+    cp.train(model, data, epochs=1, seed=seed, progress=False)
+    return model
+
+
+@pytest.mark.parametrize("kind", ["mlp", "rvae"])
+def test_the_scale_multiplies_every_draw_of_a_step(falling, kind):
+    """One step from the same states with the same stream: the draws' deviations from the
+    deterministic step are the scale times those of the model as trained."""
+    model = _trained(kind, falling)
+    s0 = torch.as_tensor(falling.obs[:16, 0])
+    a = torch.zeros(16, 1)
+
+    def deviation():
+        g = torch.Generator().manual_seed(3)
+        state = model.init_state(s0, torch.Generator().manual_seed(4))
+        mean = model.step(state, a, None)[1]
+        return model.step(state, a, g)[1] - mean
+
+    as_trained = deviation()
+    set_noise_scale(model, 1.0)
+    assert torch.equal(deviation(), as_trained)  # a scale of 1 changes no bit
+    set_noise_scale(model, 0.5)
+    if kind == "mlp":
+        torch.testing.assert_close(deviation(), 0.5 * as_trained, rtol=1e-4, atol=1e-6)
+    else:  # the step latent moves the decoder's mean too, but the draws shrink
+        assert deviation().abs().mean() < 0.7 * as_trained.abs().mean()
+    set_noise_scale(model, None)
+    assert model.noise_scale is None and torch.equal(deviation(), as_trained)
+
+
+def test_the_fit_keeps_the_scale_whose_forecasts_end_as_the_episodes_did(falling, tmp_path):
+    model = _trained("mlp", falling)
+    fit = fit_dispersion(model, falling, Law(), seed=0)
+    assert fit.reason == "" and set(fit.gaps) == set(SCALES)
+    best = min(fit.gaps, key=fit.gaps.get)
+    # the smallest gap's scale, where resampled episodes say it beats the model as trained
+    assert fit.scale == (best if fit.beats >= SURE else 1.0) and scale_of(model) == fit.scale
+    assert 0 <= fit.beats <= 1
+    assert all(0 <= g <= 1 for g in fit.gaps.values())
+    # the same seed gives the same fit; the checkpoint keeps the scale
+    again = _trained("mlp", falling)
+    assert fit_dispersion(again, falling, Law(), seed=0) == fit
+    model.save(tmp_path / "m.pt")
+    loaded = load_model(tmp_path / "m.pt")
+    assert float(loaded.noise_scale) == fit.scale
+    s0 = falling.obs[:4, 0]
+    a, b = (cp.forecast(m, Law(), s0, 10, 5, seed=1) for m in (model, loaded))
+    assert np.array_equal(a.obs, b.obs)
+
+
+def test_an_ensemble_gets_one_scale_in_every_member(falling):
+    model = cp.make_model("mlp-x2", falling, seed=0)
+    cp.train(model, falling, epochs=1, seed=0, progress=False)
+    fit = fit_dispersion(model, falling, Law(), seed=0, scales=(0.5, 1.0))
+    assert [float(m.noise_scale) for m in model.members] == [fit.scale] * 2
+
+
+def test_data_that_never_end_leave_the_model_as_trained():
+    data = cp.collect("Pendulum-v1", 8, 10, seed=0)
+    model = _trained("mlp", data)
+    fit = fit_dispersion(model, data)
+    assert fit.reason == "no episode of the data ended before the horizon" and not fit.gaps
+    assert model.noise_scale is None and np.isnan(fit.scale)
+    rnn = _trained("rnn", data)
+    assert fit_dispersion(rnn, data).reason == "the rnn model draws no noise"
+
+
+def test_bad_fits_are_one_line_errors(falling):
+    model = _trained("mlp", falling)
+    with pytest.raises(InputError, match="collected by the agent 'law': give that policy"):
+        fit_dispersion(model, falling)
+    random = cp.collect(gym.make(ENV), 8, 10, seed=0)
+    with pytest.raises(InputError, match="random actions, not an agent's: give no policy"):
+        fit_dispersion(_trained("mlp", random), random, Law())
+    with pytest.raises(InputError, match="finite, > 0 and hold 1"):
+        fit_dispersion(model, falling, Law(), scales=(0.0, 1.0))
+    with pytest.raises(InputError, match="samples must be >= 1"):
+        fit_dispersion(model, falling, Law(), samples=0)
+
+
+def test_random_action_data_are_fitted_under_random_actions():
+    random = cp.collect(gym.make(ENV, reset_noise_scale=0.2), 24, 12, seed=0)
+    model = _trained("mlp", random)
+    fit = fit_dispersion(model, random, scales=(0.5, 1.0, 2.0))
+    assert fit.reason == "" and len(fit.gaps) == 3 and scale_of(model) == fit.scale
+
+
+def test_the_training_stage_fits_a_falling_tasks_models_and_not_the_papers(tmp_path, tiny):
+    from competency.experiment import prepare
+    from competency.stages import Stages
+
+    stages = Stages(tmp_path, log=lambda line: None)
+    # starts spread so wide that the law drops the pole from some (15% of the agent's episodes)
+    wide = dataclasses.replace(
+        FALLING_TASK, name="invpend-wide", env_kwargs={"reset_noise_scale": 0.3}
+    )
+    falls = prepare(wide, tiny, stages, kinds=("mlp", "rnn"))
+    assert falls.data_file == "agent-data.npz"
+    assert float(falls.models["mlp"].noise_scale) in SCALES
+    assert falls.models["rnn"].noise_scale is None  # deterministic: nothing to scale
+    paper = prepare("cartpole-stochastic", tiny, stages, kinds=("mlp",))
+    assert paper.models["mlp"].noise_scale is None  # its episodes run to the horizon

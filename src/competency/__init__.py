@@ -30,6 +30,7 @@ if TYPE_CHECKING:  # what the table below imports on first use, spelled for type
     from competency.calibration import calibrate, load_calibration, real_runs, runs_needed
     from competency.compare import compare
     from competency.data import collect, load_trajectories, save_trajectories
+    from competency.dispersion import fit_dispersion
     from competency.envs import register_envs as register_envs
     from competency.forecast import forecast
     from competency.maps import competency_map
@@ -60,6 +61,7 @@ _LAZY = {
         ["calibrate", "load_calibration", "real_runs", "runs_needed"], "competency.calibration"
     ),
     **dict.fromkeys(["collect", "load_trajectories", "save_trajectories"], "competency.data"),
+    "fit_dispersion": "competency.dispersion",
     "register_envs": "competency.envs",
     "forecast": "competency.forecast",
     **dict.fromkeys(
@@ -180,6 +182,7 @@ __all__ = [
     "collect",
     "compare",
     "competency_map",
+    "fit_dispersion",
     "forecast",
     "get_task",
     "load_calibration",

@@ -26,6 +26,7 @@ from competency import native
 from competency import seeds as streams
 from competency.calibration import Calibration, calibrated_text
 from competency.data import AGENT_NOISE, collect, load_trajectories, save_trajectories
+from competency.dispersion import fit_dispersion
 from competency.errors import FileFormatError, unknown
 from competency.evaluate import Evaluation, ground_truth, outcome_samples, score_probabilities
 from competency.forecast import forecast
@@ -214,6 +215,7 @@ def prepare(
         config: Any,
         settings: TrainConfig,
         on: tuple[Path, str],
+        collector: Policy | None = None,
     ) -> Job:
         data_path, data_key = on
         key = {
@@ -235,10 +237,11 @@ def prepare(
             seed=model_seed,
             device=device,
             key=digest(key),
+            collector=collector,
         )
         return f"{task.name}/{name}.pt", key, make
 
-    def kind_jobs(on: tuple[Path, str]) -> dict[str, Job]:
+    def kind_jobs(on: tuple[Path, str], collector: Policy | None = None) -> dict[str, Job]:
         return {
             kind: training(
                 name=kind,
@@ -247,6 +250,7 @@ def prepare(
                 config=preset.model_config(kind),
                 settings=preset.train,
                 on=on,
+                collector=collector,
             )
             for kind in kinds
         }
@@ -309,7 +313,7 @@ def prepare(
                     )
             else:  # the agent's episodes last no longer than random ones
                 on = data()
-            more = kind_jobs(on)
+            more = kind_jobs(on, policy if data_file == "agent-data.npz" else None)
             trained |= dict(zip(more, stages.run_all(list(more.values())), strict=True))
     models, model_keys, files = {}, {}, {}
     if checkpoints is None:
@@ -387,8 +391,11 @@ def _train(
     seed: int,
     device: torch.device,
     key: str,
+    collector: Policy | None = None,
 ) -> None:
-    """Train one model of a training stage (``key``: its key's digest) and save it."""
+    """Train one model of a training stage (``key``: its key's digest), fit its forecasts'
+    noise where the data's episodes end (`fit_dispersion`, under the agent that collected
+    them, ``collector``, or random actions), and save it."""
     trajectories = load_trajectories(data_path, env_id=env_id)
     model = make_model(kind, trajectories, config, seed=seed)
     # a killed training resumes only if it trained exactly this stage
@@ -403,6 +410,7 @@ def _train(
         run(state_path=state, resume=state.exists())
     except FileFormatError:  # a damaged state, or one a run beside this one finished and removed
         run(state_path=state, resume=False)
+    fit_dispersion(model, trajectories, collector, seed=seed, progress=True)
     model.save(path)
     state.unlink(missing_ok=True)
 

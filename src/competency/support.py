@@ -81,12 +81,24 @@ def attach_support(model: torch.nn.Module, data: Trajectories, seed: int = 0) ->
         model.register_buffer("support_ends", bounds)
 
 
+def end_steps(model: torch.nn.Module, obs: Tensor) -> Tensor:
+    """``[...]`` the first step ``t >= 1`` at which states ``obs [..., T+1, S]`` lie beyond
+    the range where the data's episodes end (``support_ends``, `attach_support`), ``T + 1``
+    where none does: where a run or a forecast ends as the data's episodes did."""
+    bounds = model.support_ends
+    x = normalised(model, obs.to(bounds.device))
+    done = ((x < bounds[0]) | (x > bounds[1])).any(-1)  # [..., T+1]
+    done[..., 0] = False  # a start is never an end
+    first = done.to(torch.uint8).argmax(-1)
+    return torch.where(done.any(-1), first, torch.full_like(first, done.shape[-1]))
+
+
 def make_room_for_support(model: torch.nn.Module, tensors: dict[str, Tensor]) -> None:
-    """Register the support buffers a checkpoint's ``tensors`` hold (``support``,
-    ``support_ends``, or ``members.<i>.support`` of an ensemble) on ``model``, so that they
-    load with it."""
+    """Register the buffers that training adds and a checkpoint's ``tensors`` hold (the
+    support's, ``support_ends``, the fitted noise scale ``dispersion``, or
+    ``members.<i>.support`` of an ensemble) on ``model``, so that they load with it."""
     for key, value in tensors.items():
         path, _, name = key.rpartition(".")
-        if name in ("support", "support_radius", "support_ends"):
+        if name in ("support", "support_radius", "support_ends", "dispersion"):
             owner = model.get_submodule(path) if path else model
             owner.register_buffer(name, torch.empty_like(value))

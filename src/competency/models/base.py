@@ -249,6 +249,13 @@ class WorldModel(nn.Module, ABC):
         """How many models stand behind this one (an `Ensemble`'s E)."""
         return 1
 
+    @property
+    def noise_scale(self) -> Tensor | None:
+        """The factor on the std of every draw a forecast's step makes, fitted where the
+        data's episodes end (`competency.dispersion.fit_dispersion`, buffer ``dispersion``,
+        saved with the weights); None: not fitted, the draws as trained."""
+        return self._buffers.get("dispersion")
+
     @abstractmethod
     def init_state(self, s0: Tensor, generator: torch.Generator | None = None) -> Any:
         """The model's state for starting states ``s0 [K, S]``; a model with a latent drawn

@@ -44,6 +44,7 @@ class ProbabilisticMLP(WorldModel):
     ) -> tuple[Tensor, Tensor]:
         mean, std = gaussian_head(self.net(self.norm.inputs(state, a)), self.config.min_std)
         if generator is not None:  # None: deterministic mode, the mean
+            std = std if self.noise_scale is None else std * self.noise_scale
             mean = mean + std * torch.randn(mean.shape, generator=generator, device=a.device)
         s_next = self.norm.next_state(state, mean)
         return s_next, s_next

@@ -329,15 +329,20 @@ class RecurrentVAE(WorldModel):
     ) -> tuple[LatentState, Tensor]:
         K, Z = len(a), self.config.step_latent
         x = self.norm.inputs(state.s, a)  # [K, S+A]
+        scale = self.noise_scale  # both draws of a step, z_t's and the decoder's
         if self.step_prior is not None:
             mu, log_std = self._step_prior(x, state.c)
+            if scale is not None:
+                log_std = log_std + scale.log()
             z = mu if generator is None else reparameterise(mu, log_std, generator)
         elif generator is None:
             z = x.new_zeros(K, Z)
         else:
             z = torch.randn(K, Z, generator=generator, device=a.device)
+            z = z if scale is None else z * scale
         mean, std, still = self._decode(torch.cat([x, state.c, z], -1))
         if generator is not None:
+            std = std if scale is None else std * scale
             mean = mean + std * torch.randn(mean.shape, generator=generator, device=a.device)
         s_next = self.norm.next_state(state.s, mean)
         if still is not None:

@@ -109,13 +109,16 @@ class PaperRVAE(WorldModel):
     ) -> tuple[RecurrentState, Tensor]:
         K = len(a)
         x = self.norm.inputs(state.s, a)  # [K, S+A]
+        scale = self.noise_scale  # both draws of a step, z_t's and the decoder's
         if generator is None:  # deterministic mode: the prior's mode and the decoder's mean
             z = x.new_zeros(K, self.config.latent)
         else:
             z = torch.randn(K, self.config.latent, generator=generator, device=a.device)
+            z = z if scale is None else z * scale
         xz = torch.cat([x, z], -1)
         h = gru_step(self.decoder, xz, state.h)
         mean, std = self._head(h, xz)
+        std = std if scale is None else std * scale
         delta = (
             mean
             if generator is None
