@@ -376,6 +376,7 @@ def run_row(
                 train_seconds=t_train,
                 noise_scale=dispersion.scale if dispersion.gaps else None,
                 noise_gaps={str(k): v for k, v in dispersion.gaps.items()},
+                noise_beats=dispersion.beats if dispersion.gaps else None,
                 noise_fit_seconds=t_fit,
                 forecast_seconds=t_forecast,
                 epochs_run=len(result.history),

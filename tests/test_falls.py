@@ -431,3 +431,23 @@ def test_the_training_stage_fits_a_falling_tasks_models_and_not_the_papers(tmp_p
     assert falls.models["rnn"].noise_scale is None  # deterministic: nothing to scale
     paper = prepare("cartpole-stochastic", tiny, stages, kinds=("mlp",))
     assert paper.models["mlp"].noise_scale is None  # its episodes run to the horizon
+
+
+def test_cli_train_fits_the_noise_of_random_data_that_end_and_says_why_not_of_an_agents(
+    tmp_path, falling
+):
+    random = cp.collect(gym.make(ENV, reset_noise_scale=0.2), 24, 12, seed=0)
+    for name, data in (("random", random), ("agent", falling)):
+        cp.save_trajectories(data, tmp_path / f"{name}.npz")
+        done = subprocess.run(
+            [sys.executable, "-m", "competency.cli", "train", f"{name}.npz", "--model", "mlp",
+             "--preset", "tiny", "--out", f"{name}.pt"],
+            capture_output=True, text=True, cwd=tmp_path, timeout=300,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        noise_scale = load_model(tmp_path / f"{name}.pt").noise_scale
+        if name == "random":
+            assert "forecasts' noise scale" in done.stdout and float(noise_scale) in SCALES
+        else:
+            assert "the agent 'law' that collected them is needed" in done.stdout
+            assert noise_scale is None

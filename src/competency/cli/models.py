@@ -5,13 +5,17 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from competency.cli import options as opt
 from competency.cli.calibrate import calibration_of
 from competency.errors import InputError, unknown
+
+if TYPE_CHECKING:
+    from competency.models import WorldModel
+    from competency.types import Trajectories
 
 _say = opt.say
 
@@ -76,6 +80,7 @@ def train_cmd(
     result = train(
         m, episodes, p.train, epochs=epochs, seed=seed, device=dev, state_path=state, resume=resume
     )
+    fitted = _fit_noise(m, episodes, seed)
     path = m.save(out)
     state.unlink(missing_ok=True)
     _say(
@@ -83,6 +88,28 @@ def train_cmd(
         f"{time.perf_counter() - t0:.1f} s (best validation loss {result.best_val:.4f}"
         f" at epoch {result.best_epoch}) -> {path}"
     )
+    if fitted:
+        _say(fitted)
+
+
+def _fit_noise(model: WorldModel, episodes: Trajectories, seed: int) -> str:
+    """Fit the forecasts' noise of random-action data whose episodes end (`fit_dispersion`);
+    the line to say about it ("" where there is nothing to say)."""
+    from competency.dispersion import fit_dispersion
+
+    if "agent" in episodes.meta:  # the agent that collected them is not in the file
+        if (episodes.lengths < episodes.horizon).any():
+            return (
+                f"the forecasts' noise is not fitted: the data's episodes end, and the agent "
+                f"{episodes.meta['agent']!r} that collected them is needed to fit it "
+                "(competency evaluate and reproduce fit it; cp.fit_dispersion(model, data, "
+                "policy))"
+            )
+        return ""
+    fit = fit_dispersion(model, episodes, seed=seed)
+    if fit.reason:
+        return ""
+    return f"forecasts' noise scale {fit.scale:g} (fitted to how the data's episodes end)"
 
 
 def assess(
