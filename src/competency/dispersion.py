@@ -3,10 +3,11 @@
 A forecast draws a step's noise from the model at every step, and a model fitted one step
 at a time can draw a little too much: the excess is small in one step and compounds over
 a forecast. Where the world ends an episode (a robot that falls), compounded noise is
-falls: on Hopper-v5 with a hidden actuator noise the RVAE drew each step's change about
-6% wider than the real steps vary, its torso's angular velocity spread 24% wider over a
-forecast than the real runs' did, and its forecasts stayed up 32% of the time where the
-re-runs did 42% (docs/results/models.md, robots that fall).
+falls: on Hopper-v5 with a hidden actuator noise the RVAE drew each step's change of the
+joints' and the torso's velocities 3-6% wider than the real steps vary, over a forecast
+the torso's angular velocity spread 24% wider than in the real runs, and its forecasts
+stayed up 32% of the time where the re-runs did 42% (docs/results/models.md, the
+forecasts' noise).
 
 `fit_dispersion` corrects it with the data the model was trained on, and no real run more:
 it forecasts the data's own episodes from their starts under the policy that collected
