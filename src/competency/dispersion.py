@@ -14,10 +14,11 @@ it forecasts the data's own episodes from their starts under the policy that col
 them (random actions, or the agent with its exploration noise, as `competency.collect`
 drew them) at a few scales of the model's noise, and keeps the scale at which the
 forecasts end as often and as soon as the episodes did: the smallest root-mean-square
-gap between the two survival curves (the share still running at each step). An end is
-where a state lies beyond the range of the states the data's episodes ended at
-(`competency.support.end_steps`), the same for the forecasts and the data. Data whose
-episodes all run to the horizon show nothing to fit, and their model is left as it is.
+gap between the two survival curves (the share still running at each step). A forecast
+ends at its first state beyond the range of the states the data's episodes ended at
+(`competency.support.end_steps`, which a forecast that falls crosses within a few steps),
+an episode where the env ended it. Data whose episodes all run to the horizon show nothing
+to fit, and their model is left as it is.
 
 The scale multiplies the std of every draw of a step (the RVAE's step latent and its
 decoder's Gaussian; the probabilistic MLP's Gaussian), not the episode latent, whose
@@ -44,7 +45,7 @@ from competency.support import end_steps
 from competency.types import Trajectories, task_only
 
 SCALES = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.5)
-"""The noise scales tried. On the suite's falling rows the RVAE's fits lay at 0.7-1.0."""
+"""The noise scales tried. On the suite's falling rows the RVAE kept 0.8-1, the MLP 0.5-1.5."""
 SAMPLES = 4
 """Forecasts of each of the data's episodes, at each scale (the same draws, scaled)."""
 RESAMPLES, SURE = 200, 0.9
