@@ -216,6 +216,7 @@ def prepare(
         settings: TrainConfig,
         on: tuple[Path, str],
         collector: Policy | None = None,
+        fit_noise: bool = True,
     ) -> Job:
         data_path, data_key = on
         key = {
@@ -238,10 +239,13 @@ def prepare(
             device=device,
             key=digest(key),
             collector=collector,
+            fit_noise=fit_noise,
         )
         return f"{task.name}/{name}.pt", key, make
 
-    def kind_jobs(on: tuple[Path, str], collector: Policy | None = None) -> dict[str, Job]:
+    def kind_jobs(
+        on: tuple[Path, str], collector: Policy | None = None, fit_noise: bool = True
+    ) -> dict[str, Job]:
         return {
             kind: training(
                 name=kind,
@@ -251,6 +255,7 @@ def prepare(
                 settings=preset.train,
                 on=on,
                 collector=collector,
+                fit_noise=fit_noise,
             )
             for kind in kinds
         }
@@ -313,7 +318,10 @@ def prepare(
                     )
             else:  # the agent's episodes last no longer than random ones
                 on = data()
-            more = kind_jobs(on, policy if data_file == "agent-data.npz" else None)
+            # a planning agent's forecasts of the data's episodes would cost the fit 36 times
+            # what collecting them did: its models keep their noise as trained
+            by_agent = data_file == "agent-data.npz"
+            more = kind_jobs(on, policy if by_agent else None, fit_noise=not (by_agent and plans))
             trained |= dict(zip(more, stages.run_all(list(more.values())), strict=True))
     models, model_keys, files = {}, {}, {}
     if checkpoints is None:
@@ -392,10 +400,11 @@ def _train(
     device: torch.device,
     key: str,
     collector: Policy | None = None,
+    fit_noise: bool = True,
 ) -> None:
     """Train one model of a training stage (``key``: its key's digest), fit its forecasts'
     noise where the data's episodes end (`fit_dispersion`, under the agent that collected
-    them, ``collector``, or random actions), and save it."""
+    them, ``collector``, or random actions; not without ``fit_noise``), and save it."""
     trajectories = load_trajectories(data_path, env_id=env_id)
     model = make_model(kind, trajectories, config, seed=seed)
     # a killed training resumes only if it trained exactly this stage
@@ -410,7 +419,8 @@ def _train(
         run(state_path=state, resume=state.exists())
     except FileFormatError:  # a damaged state, or one a run beside this one finished and removed
         run(state_path=state, resume=False)
-    fit_dispersion(model, trajectories, collector, seed=seed, progress=True)
+    if fit_noise:
+        fit_dispersion(model, trajectories, collector, seed=seed, progress=True)
     model.save(path)
     state.unlink(missing_ok=True)
 
