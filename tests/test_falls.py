@@ -405,8 +405,10 @@ def test_bad_fits_are_one_line_errors(falling):
         fit_dispersion(_trained("mlp", random), random, Law())
     with pytest.raises(InputError, match="finite, > 0 and hold 1"):
         fit_dispersion(model, falling, Law(), scales=(0.0, 1.0))
-    with pytest.raises(InputError, match="samples must be >= 1"):
+    with pytest.raises(InputError, match="samples and episodes must be >= 1"):
         fit_dispersion(model, falling, Law(), samples=0)
+    with pytest.raises(InputError, match="samples and episodes must be >= 1"):
+        fit_dispersion(model, falling, Law(), episodes=0)
 
 
 def test_random_action_data_are_fitted_under_random_actions():
@@ -451,3 +453,17 @@ def test_cli_train_fits_the_noise_of_random_data_that_end_and_says_why_not_of_an
         else:
             assert "the agent 'law' that collected them is needed" in done.stdout
             assert noise_scale is None
+
+
+def test_mixed_data_are_fitted_part_by_part_and_a_cap_forecasts_fewer_episodes(falling):
+    mixed = cp.collect(
+        gym.make(ENV, reset_noise_scale=0.2), 30, 20, 0, policy=Law(), noise=1.0, mix=0.5
+    )
+    model = _trained("mlp", mixed)
+    fit = fit_dispersion(model, mixed, Law(), seed=0, scales=(0.5, 1.0))
+    assert fit.reason == "" and len(fit.gaps) == 2
+    # at most `episodes` of them are forecast: the same data, fewer episodes, other gaps
+    capped = fit_dispersion(model, mixed, Law(), seed=0, scales=(0.5, 1.0), episodes=8)
+    assert capped.gaps != fit.gaps
+    # a cap above the data's size forecasts them all: the same fit
+    assert fit_dispersion(model, mixed, Law(), seed=0, scales=(0.5, 1.0), episodes=30) == fit

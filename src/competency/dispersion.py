@@ -48,6 +48,9 @@ SCALES = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.5)
 """The noise scales tried. On the suite's falling rows the RVAE kept 0.8-1, the MLP 0.5-1.5."""
 SAMPLES = 4
 """Forecasts of each of the data's episodes, at each scale (the same draws, scaled)."""
+EPISODES = 1000
+"""At most this many of the data's episodes are forecast, so that the fit's cost is bounded
+(the suite's rows have 800)."""
 RESAMPLES, SURE = 200, 0.9
 """A scale other than 1 is kept only where its gap is below the model's as trained in this
 share of this many resamples of the episodes: where the noise barely moves the ends (a
@@ -140,6 +143,7 @@ def fit_dispersion(
     seed: int = 0,
     scales: tuple[float, ...] = SCALES,
     samples: int = SAMPLES,
+    episodes: int = EPISODES,
     progress: bool = False,
 ) -> Dispersion:
     """Fit the scale of ``model``'s noise so that its forecasts of ``data``'s episodes end
@@ -154,6 +158,7 @@ def fit_dispersion(
         seed: fixes the forecasts' draws (the same at every scale).
         scales: the scales tried.
         samples: forecasts of each episode at each scale.
+        episodes: at most this many of the data's episodes are forecast (drawn by ``seed``).
         progress: show a line per scale tried, with its gap.
 
     Returns:
@@ -171,8 +176,8 @@ def fit_dispersion(
         raise InputError("the data took random actions, not an agent's: give no policy")
     if 1.0 not in scales or not all(math.isfinite(x) and x > 0 for x in scales):
         raise InputError(f"the noise scales must be finite, > 0 and hold 1, got {scales}")
-    if samples < 1:
-        raise InputError(f"samples must be >= 1, got {samples}")
+    if samples < 1 or episodes < 1:
+        raise InputError(f"samples and episodes must be >= 1, got {samples} and {episodes}")
     owner = _members(model)[0]
     info = model.info
     low, high = (torch.tensor(b, dtype=torch.float32) for b in (info.action_low, info.action_high))
@@ -188,17 +193,21 @@ def fit_dispersion(
     if skip:
         return Dispersion(scale_of(model), {}, skip)
     E, T = data.n_episodes, data.horizon
+    rng = np.random.default_rng(seed)
+    used = np.arange(E) if E <= episodes else np.sort(rng.choice(E, episodes, replace=False))
     n_random = int(round(float(data.meta.get("mix", 0.0)) * E)) if by_agent else E
-    collectors = [(slice(0, n_random), _Uniform(low, high))] if n_random else []
-    if n_random < E:  # the agent's episodes follow the random ones, as collect orders them
+    parts = [(used[used < n_random], _Uniform(low, high))]
+    if by_agent:  # the agent's episodes follow the random ones, as collect orders them
         noise = float(data.meta.get("noise", 0.0))
-        collectors.append((slice(n_random, E), _Explored(policy, noise, low, high)))
+        parts.append((used[used >= n_random], _Explored(policy, noise, low, high)))
+    collectors = [(part, collector) for part, collector in parts if len(part)]
+    used = np.concatenate([part for part, _ in collectors])
     # the episodes' own ends (the env's rule); a forecast's, where it goes beyond the range
     # the data ended at, which a forecast that falls reaches within a few steps
-    ended = np.where(data.lengths < T, data.lengths, T + 1)
+    ended = np.where(data.lengths[used] < T, data.lengths[used], T + 1)
     steps = np.arange(1, T + 1)
-    ran = (ended[:, None] > steps).astype(float)  # [E, T] each episode still running
-    curves = {}  # scale -> [E, T] the share of each episode's forecasts still running
+    ran = (ended[:, None] > steps).astype(float)  # [n, T] each episode still running
+    curves = {}  # scale -> [n, T] the share of each episode's forecasts still running
     bar = progress_bar(
         "fitting the forecasts' noise", len(scales), progress, unit="scales", each=True
     )
@@ -210,7 +219,8 @@ def fit_dispersion(
     gaps = {scale: float(_gaps(c, ran)[0]) for scale, c in curves.items()}
     best = min(gaps, key=gaps.__getitem__)
     # resampled episodes: how often the best scale's gap is below the model's as trained
-    weights = np.random.default_rng(seed).multinomial(E, np.full(E, 1 / E), RESAMPLES)
+    n = len(used)
+    weights = rng.multinomial(n, np.full(n, 1 / n), RESAMPLES)
     beats = float(np.mean(_gaps(curves[best], ran, weights) < _gaps(curves[1.0], ran, weights)))
     kept = best if best == 1.0 or beats >= SURE else 1.0
     set_noise_scale(model, kept)
@@ -220,14 +230,15 @@ def fit_dispersion(
 def _forecast_ends(
     model: WorldModel,
     data: Trajectories,
-    collectors: list[tuple[slice, Any]],
+    collectors: list[tuple[np.ndarray, Any]],
     *,
     scale: float,
     seed: int,
     samples: int,
 ) -> np.ndarray:
-    """``[E, samples]`` the step at which each of ``model``'s forecasts of ``data``'s
-    episodes at noise ``scale`` ends (`end_steps`; ``T + 1``: it runs to the horizon)."""
+    """``[n, samples]`` the step at which each of ``model``'s forecasts of the ``n`` episodes
+    of ``collectors`` (the data's, each part with the policy that collected it) at noise
+    ``scale`` ends (`end_steps`; ``T + 1``: it runs to the horizon)."""
     set_noise_scale(model, scale)
     owner, T, params = _members(model)[0], data.horizon, task_only(data.params)
     ends = []
