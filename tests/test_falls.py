@@ -409,6 +409,9 @@ def test_bad_fits_are_one_line_errors(falling):
         fit_dispersion(model, falling, Law(), samples=0)
     with pytest.raises(InputError, match="samples and episodes must be >= 1"):
         fit_dispersion(model, falling, Law(), episodes=0)
+    other = cp.collect("Pendulum-v1", 4, 5, seed=0)
+    with pytest.raises(InputError, match="dims 3/1, the mlp model 4/1: not its training data"):
+        fit_dispersion(model, other)
 
 
 def test_random_action_data_are_fitted_under_random_actions():

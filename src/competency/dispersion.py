@@ -166,6 +166,11 @@ def fit_dispersion(
         data's episodes all ran to the horizon, the model draws no noise, or it keeps no
         record of where the data's episodes end).
     """
+    if data.state_dim != model.state_dim or data.action_dim != model.action_dim:
+        raise InputError(
+            f"the data have state/action dims {data.state_dim}/{data.action_dim}, the "
+            f"{model.name} model {model.state_dim}/{model.action_dim}: not its training data"
+        )
     by_agent = "agent" in data.meta
     if by_agent and policy is None:
         raise InputError(
