@@ -65,7 +65,7 @@ class Dispersion:
     """What `fit_dispersion` found: the scale it kept and each scale's gap."""
 
     scale: float
-    """The noise scale now in the model (1: as trained; nan: nothing was fitted)."""
+    """The noise scale now in the model (1: as trained; nan: none is, nothing was fitted)."""
     gaps: dict[float, float]
     """Scale -> root-mean-square gap between the forecasts' and the data's survival curves
     (empty where nothing was fitted)."""
