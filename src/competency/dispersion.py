@@ -40,7 +40,7 @@ from competency.agent import Policy, bind_policy
 from competency.errors import InputError
 from competency.forecast import forecast
 from competency.models.base import WorldModel
-from competency.models.ensemble import Ensemble
+from competency.models.ensemble import members_of
 from competency.support import end_steps
 from competency.types import Trajectories, task_only
 
@@ -120,14 +120,10 @@ class _Explored:
         return (inner, generator), torch.maximum(torch.minimum(a, high), low)
 
 
-def _members(model: WorldModel) -> list[WorldModel]:
-    return list(model.members) if isinstance(model, Ensemble) else [model]
-
-
 def set_noise_scale(model: WorldModel, scale: float | None) -> None:
     """Put ``scale`` on every draw of ``model``'s steps (each member's, of an ensemble);
     None removes it."""
-    for m in _members(model):
+    for m in members_of(model):
         if scale is None:
             m._buffers.pop("dispersion", None)
         else:
@@ -183,7 +179,7 @@ def fit_dispersion(
         raise InputError(f"the noise scales must be finite, > 0 and hold 1, got {scales}")
     if samples < 1 or episodes < 1:
         raise InputError(f"samples and episodes must be >= 1, got {samples} and {episodes}")
-    owner = _members(model)[0]
+    owner = members_of(model)[0]
     info = model.info
     low, high = (torch.tensor(b, dtype=torch.float32) for b in (info.action_low, info.action_high))
     skip = ""
@@ -216,12 +212,13 @@ def fit_dispersion(
     bar = progress_bar(
         "fitting the forecasts' noise", len(scales), progress, unit="scales", each=True
     )
+    gaps: dict[float, float] = {}
     with bar as advance:
         for scale in scales:
             ends = _forecast_ends(model, data, collectors, scale=scale, seed=seed, samples=samples)
             curves[scale] = (ends[..., None] > steps).mean(1)
-            advance(f"scale {scale:g}: survival gap {_gaps(curves[scale], ran)[0]:.4f}")
-    gaps = {scale: float(_gaps(c, ran)[0]) for scale, c in curves.items()}
+            gaps[scale] = float(_gaps(curves[scale], ran)[0])
+            advance(f"scale {scale:g}: survival gap {gaps[scale]:.4f}")
     best = min(gaps, key=gaps.__getitem__)
     # resampled episodes: how often the best scale's gap is below the model's as trained
     n = len(used)
@@ -245,7 +242,7 @@ def _forecast_ends(
     of ``collectors`` (the data's, each part with the policy that collected it) at noise
     ``scale`` ends (`end_steps`; ``T + 1``: it runs to the horizon)."""
     set_noise_scale(model, scale)
-    owner, T, params = _members(model)[0], data.horizon, task_only(data.params)
+    owner, T, params = members_of(model)[0], data.horizon, task_only(data.params)
     ends = []
     for part, collector in collectors:
         starts = data.obs[part, 0]
@@ -266,5 +263,5 @@ def _gaps(curves: np.ndarray, ran: np.ndarray, weights: np.ndarray | None = None
 
 def scale_of(model: WorldModel) -> float:
     """The noise scale in ``model`` (its first member's), nan where none was fitted."""
-    scale = _members(model)[0].noise_scale
+    scale = members_of(model)[0].noise_scale
     return math.nan if scale is None else float(scale)

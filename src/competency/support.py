@@ -86,9 +86,15 @@ def end_steps(model: torch.nn.Module, obs: Tensor) -> Tensor:
     the range where the data's episodes end (``support_ends``, `attach_support`), ``T + 1``
     where none does: where a run or a forecast ends as the data's episodes did."""
     bounds = model.support_ends
-    x = normalised(model, obs.to(bounds.device))
-    done = ((x < bounds[0]) | (x > bounds[1])).any(-1)  # [..., T+1]
-    done[..., 0] = False  # a start is never an end
+    return first_end(bounds, normalised(model, obs.to(bounds.device)))
+
+
+def first_end(bounds: Tensor, states: Tensor) -> Tensor:
+    """``[...]`` the index of the first of the normalised ``states [..., C, S]`` beyond
+    ``bounds [2, S]`` (`support_ends`), ``C`` where none is; the first, a start, is never
+    an end."""
+    done = ((states < bounds[0]) | (states > bounds[1])).any(-1)  # [..., C]
+    done[..., 0] = False
     first = done.to(torch.uint8).argmax(-1)
     return torch.where(done.any(-1), first, torch.full_like(first, done.shape[-1]))
 

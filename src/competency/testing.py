@@ -42,7 +42,7 @@ from competency.models.base import (
     init_model_state,
     map_state_s,
 )
-from competency.models.ensemble import Ensemble
+from competency.models.ensemble import members_of
 from competency.outcomes import Criterion, Outcome, parse_standard
 from competency.policies.base import from_callable
 from competency.rollout import rollout
@@ -255,7 +255,7 @@ def _check_loss(model: WorldModel, who: str, data: Trajectories, seed: int) -> t
     )
     g = torch.Generator(device=model.device).manual_seed(seed)
     # on a copy: a loss in training mode and fit_prior may change what they run on
-    model = copy.deepcopy(model.members[0] if isinstance(model, Ensemble) else model).train()
+    model = copy.deepcopy(members_of(model)[0]).train()
     out = _call(f"{who} WorldModel.loss", model.loss, batch, 1.0, g)
     if type(out) not in (tuple, list) or len(out) != 2:
         raise ContractError(

@@ -44,12 +44,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch import Tensor
 
 from competency.errors import InputError
-from competency.models.ensemble import Ensemble
+from competency.models.ensemble import members_of
 from competency.outcomes import Criterion, CriterionFn, probability, uncertainty
-from competency.support import NEIGHBOURS, knn, transitions
+from competency.support import NEIGHBOURS, first_end, knn, transitions
 from competency.types import Forecast
 
 DISAGREE = 0.15
@@ -62,7 +61,7 @@ steps: enough to see a forecast leave the data, at a small share of the forecast
 
 def _owner(model: torch.nn.Module) -> torch.nn.Module:
     """The model that holds the support: an ensemble's first member (all hold the same)."""
-    return model.members[0] if isinstance(model, Ensemble) else model
+    return members_of(model)[0]
 
 
 def has_support(model: torch.nn.Module) -> bool:
@@ -206,20 +205,11 @@ def _distance(
     r = (d / owner.support_radius.clamp_min(1e-12)).reshape(B, n, C).cpu().numpy()
     ended = None
     if "support_ends" in owner._buffers:
-        live = _ends_at(owner.support_ends, points[..., :S]) > np.arange(C)  # [B, n, C]
+        ends = first_end(owner.support_ends, points[..., :S]).cpu().numpy()  # [B, n]
+        live = ends[..., None] > np.arange(C)  # [B, n, C]
         ended = (~live[..., -1]).mean(-1)
         r = np.where(live, r, 0.0)  # what follows an end is padding, as in a real run
     score = r.max(-1).mean(-1)
     left = np.maximum.accumulate(r > 1, axis=-1).mean(1) >= 0.5  # [B, C]
     first = np.where(left.any(-1), steps[np.argmax(left, -1)] * dt, np.inf)
     return score, first, ended
-
-
-def _ends_at(bounds: Tensor, states: Tensor) -> np.ndarray:
-    """``[B, n, 1]`` the first of the ``C`` checks of ``states [B, n, C, S]`` (normalised)
-    that lies beyond ``bounds [2, S]`` (``C`` where none does); the first check, a
-    forecast's start, is never an end."""
-    C = states.shape[2]
-    done = ((states < bounds[0]) | (states > bounds[1])).any(-1).cpu().numpy()  # [B, n, C]
-    done[..., 0] = False
-    return np.where(done.any(-1), done.argmax(-1), C)[..., None]

@@ -169,3 +169,9 @@ class Ensemble(WorldModel):
             "ensemble": self.n_members,
             "bootstrap": self.bootstrap,
         }
+
+
+def members_of(model: WorldModel) -> list[WorldModel]:
+    """The models that step as ``model``: an `Ensemble`'s members, or the model alone (the
+    first holds what every member holds alike: the normaliser, the data's support)."""
+    return list(model.members) if isinstance(model, Ensemble) else [model]
