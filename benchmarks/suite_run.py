@@ -22,7 +22,7 @@ from competency.evaluate import (
     oracle_seeds,
     real_successes,
 )
-from competency.experiment import ends_early, may_end_early
+from competency.experiment import agent_episodes, ends_early, may_end_early
 from competency.trust import SAMPLES as TRUST_SAMPLES
 from competency.trust import trust
 from suite_rows import NoisyController, Row
@@ -240,22 +240,30 @@ class DataSpec:
         return f"the row's agent with exploration noise {self.noise:g} (x half range){mixed}"
 
     def collect(self, row: Row, sizes: Sizes) -> cp.Trajectories:
-        """The row's training data (seed 0)."""
+        """The row's training data (seed 0): random-action episodes of
+        ``sizes.collect_horizon`` steps, the agent's of the row's horizon (as
+        `competency.experiment.prepare` collects a task's)."""
         if self.auto:
             random = cp.collect(row.make_env, sizes.episodes, sizes.collect_horizon, seed=0)
             if not may_end_early(random.lengths, sizes.collect_horizon):
                 return random
             agent = cp.collect(
-                row.make_env, sizes.episodes, sizes.collect_horizon, seed=0,
+                row.make_env, self.agent_episodes(row, sizes), row.horizon, seed=0,
                 policy=row.policy(), noise=AGENT_NOISE,
             )  # fmt: skip
-            return agent if ends_early(random.lengths, agent.lengths) else random
+            early = ends_early(random.lengths, agent.lengths, sizes.collect_horizon)
+            return agent if early else random
         if not self.agent:
             return cp.collect(row.make_env, sizes.episodes, sizes.collect_horizon, seed=0)
         return cp.collect(
-            row.make_env, sizes.episodes, sizes.collect_horizon, seed=0, policy=row.policy(),
-            noise=self.noise, mix=self.mix,
+            row.make_env, self.agent_episodes(row, sizes), row.horizon, seed=0,
+            policy=row.policy(), noise=self.noise, mix=self.mix,
         )  # fmt: skip
+
+    @staticmethod
+    def agent_episodes(row: Row, sizes: Sizes) -> int:
+        """The agent's episodes of the row's horizon beside ``sizes.episodes`` random ones."""
+        return agent_episodes(sizes.episodes, sizes.collect_horizon, row.horizon)
 
 
 MISS = 0.3
@@ -336,7 +344,7 @@ def run_row(
     data = spec.collect(row, sizes)
     timing["collect"] = time.perf_counter() - t0
     log(
-        f"[{row.name}] collected {sizes.episodes} x {sizes.collect_horizon} steps of "
+        f"[{row.name}] collected {data.n_episodes} x {data.horizon} steps of "
         f"{spec.text()}: {data.meta['policy']} (mean episode {data.lengths.mean():.0f} steps): "
         f"{timing['collect']:.1f} s"
     )

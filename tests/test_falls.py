@@ -124,6 +124,9 @@ def test_cli_collects_with_an_agent_and_noise(tmp_path):
     assert done.returncode == 0, done.stderr
     data = cp.load_trajectories(out)
     assert data.meta["agent"] and data.meta["noise"] == 0.2 and data.n_episodes > 1
+    assert (
+        data.horizon == get_task("cartpole-deterministic").horizon
+    )  # the task's, not the preset's
     for bad in (["--agent", "nobody"], ["--agent", "lqr", "--noise", "-1"], ["--noise", "0.1"]):
         done = _cli("--variant", "cartpole-deterministic", "--preset", "tiny", *bad,
                     "--out", str(tmp_path / "x.npz"), tmp_path=tmp_path)  # fmt: skip
@@ -244,20 +247,23 @@ def test_models_train_on_the_agents_episodes_where_random_ones_end_early(tmp_pat
     from competency.experiment import Given, prepare
     from competency.stages import Stages
 
+    task = dataclasses.replace(FALLING_TASK, horizon=30)  # longer than the preset's episodes
     stages = Stages(tmp_path, log=lambda line: None)
-    setup = prepare(FALLING_TASK, tiny, stages, kinds=("mlp",))
+    setup = prepare(task, tiny, stages, kinds=("mlp",))
     random = load_trajectories(tmp_path / "invpend-law" / "data.npz")
     agent = load_trajectories(tmp_path / "invpend-law" / "agent-data.npz")
     # random actions drop the pole within a few steps; the law holds it up for longer
     assert random.lengths.mean() < 0.5 * agent.lengths.mean()
     assert agent.meta["agent"] == "law" and agent.meta["noise"] == cp.data.AGENT_NOISE
+    # random episodes are the preset's length, the agent's run to the task's horizon
+    assert random.horizon == tiny.collect_horizon and agent.horizon == 30
     assert setup.data_file == "agent-data.npz"
     assert setup.data.startswith("the agent law's episodes with exploration noise 0.1")
-    said = f"lasted {random.lengths.mean():.1f} steps on average, the agent's "
-    assert said + f"{agent.lengths.mean():.1f})" in setup.data
+    said = f"lasted {random.lengths.mean():.1f} of {tiny.collect_horizon} steps on average, "
+    assert said + f"the agent's {agent.lengths.mean():.1f} of 30)" in setup.data
     # the model trained on the agent's episodes, not on the random ones
     redo = Stages(tmp_path, log=lambda line: None)
-    again = prepare(FALLING_TASK, tiny, redo, kinds=("mlp",), given=Given(data="random"))
+    again = prepare(task, tiny, redo, kinds=("mlp",), given=Given(data="random"))
     assert again.data == "random actions" and "invpend-law/mlp.pt" in redo.ran
     assert again.data_file == "data.npz"
     assert again.model_keys["mlp"] != setup.model_keys["mlp"]
@@ -294,11 +300,23 @@ def test_random_episodes_end_early_only_beside_an_agent_that_lasts_longer():
     from competency.experiment import EARLY, ends_early
 
     horizon = np.full(10, 20)
-    assert not ends_early(horizon, horizon)  # no end (or a time limit that cuts both alike)
-    assert ends_early(np.full(10, 5), horizon)
-    assert not ends_early(horizon, np.full(10, 5))  # the agent ends first: it succeeds early
-    assert ends_early(np.full(10, 20 * EARLY - 1), horizon)
-    assert not ends_early(np.full(10, 20 * EARLY), horizon)
+    assert not ends_early(horizon, horizon, 20)  # no end (or a time limit that cuts both alike)
+    assert ends_early(np.full(10, 5), horizon, 20)
+    assert not ends_early(horizon, np.full(10, 5), 20)  # the agent ends first: it succeeds early
+    assert ends_early(np.full(10, 20 * EARLY - 1), horizon, 20)
+    assert not ends_early(np.full(10, 20 * EARLY), horizon, 20)
+    # the agent's episodes run to the task's horizon; compared within the random ones' 20 steps
+    assert not ends_early(horizon, np.full(10, 60), 20)
+    assert ends_early(np.full(10, 20 * EARLY - 1), np.full(10, 60), 20)
+
+
+def test_the_agents_episodes_cover_the_task_within_a_few_times_the_random_steps():
+    from competency.experiment import AGENT_STEPS, agent_episodes
+
+    assert agent_episodes(800, 40, 60) == 800  # as many as the random episodes
+    assert agent_episodes(800, 40, 80) == 800
+    assert agent_episodes(6000, 20, 1000) == 6000 * 20 * AGENT_STEPS // 1000  # a long task
+    assert agent_episodes(2, 1, 1000) == 1
 
 
 def test_a_collection_stage_shipped_to_a_worker_keeps_its_envs_id(tmp_path, tiny):

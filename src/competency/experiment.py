@@ -173,10 +173,29 @@ def may_end_early(random: np.ndarray, horizon: int) -> bool:
     return bool(np.any(random < horizon))
 
 
-def ends_early(random: np.ndarray, agent: np.ndarray) -> bool:
-    """Whether random-action episodes of lengths ``random [E]`` end early beside the
-    agent's ``agent [E']`` (`EARLY`)."""
-    return float(np.mean(random)) < EARLY * float(np.mean(agent))
+AGENT_STEPS = 3
+"""The agent's episodes run to the task's horizon, not the collection horizon of the
+random-action data: they then cover every step a forecast makes, and the noise fit
+(`competency.dispersion`) sees the data's survival over all of them. As many are collected
+as random-action episodes, up to this many times the random data's steps, which bounds the
+cost on a long task. On the suite's Hopper with a hidden noise, 800 of the agent's episodes
+of 60 steps took the RVAE's Brier against the re-runs from 0.148-0.156 (800 x 40) to
+0.143-0.146, where 533 x 60 (the random data's steps) gave 0.151-0.154
+(docs/results/models.md, robots that fall)."""
+
+
+def agent_episodes(episodes: int, collect_horizon: int, horizon: int) -> int:
+    """How many of the agent's episodes of ``horizon`` steps to collect beside ``episodes``
+    random-action ones of ``collect_horizon``: as many, within `AGENT_STEPS` times their
+    steps."""
+    return max(1, min(episodes, AGENT_STEPS * episodes * collect_horizon // horizon))
+
+
+def ends_early(random: np.ndarray, agent: np.ndarray, horizon: int) -> bool:
+    """Whether random-action episodes of lengths ``random [E]`` (of ``horizon`` steps) end
+    early beside the agent's ``agent [E']`` (`EARLY`), each agent episode counted up to
+    ``horizon`` steps, as the agent's run to the task's (`agent_horizon`)."""
+    return float(np.mean(random)) < EARLY * float(np.mean(np.minimum(agent, horizon)))
 
 
 def _env(task: Task) -> dict[str, Any]:
@@ -308,13 +327,16 @@ def prepare(
         if agent_data:
             (found,) = stages.run_all([_collection(task, preset, seed, policy=policy, key=key)])
             lengths = load_trajectories(found[0], env_id=task.env_id).lengths
-            if random_lengths is None or ends_early(random_lengths, lengths):
+            if random_lengths is None or ends_early(
+                random_lengths, lengths, preset.collect_horizon
+            ):
                 on, data_file = found, "agent-data.npz"
                 said = f"the agent {agent}'s episodes with exploration noise {AGENT_NOISE:g}"
                 if random_lengths is not None:
                     said += (
-                        f" (random-action episodes lasted {np.mean(random_lengths):.1f} "
-                        f"steps on average, the agent's {np.mean(lengths):.1f})"
+                        f" (random-action episodes lasted {np.mean(random_lengths):.1f} of "
+                        f"{preset.collect_horizon} steps on average, the agent's "
+                        f"{np.mean(lengths):.1f} of {task.horizon})"
                     )
             else:  # the agent's episodes last no longer than random ones
                 on = data()
@@ -347,11 +369,14 @@ def _collection(
     """The stage of the task's random-action data (``data.npz``), or with ``policy`` of the
     agent's episodes with `AGENT_NOISE` (``agent-data.npz``; ``key``: the agent's,
     `Setup.key`), at the preset's sizes."""
+    n, horizon = preset.n_episodes, preset.collect_horizon
+    if policy is not None:  # the agent's episodes cover the task's whole horizon
+        n, horizon = agent_episodes(n, horizon, task.horizon), task.horizon
     config = {
         "stage": "collect",
         **_env(task),
-        "episodes": preset.n_episodes,
-        "horizon": preset.collect_horizon,
+        "episodes": n,
+        "horizon": horizon,
         "seed": seed,
     }
     if policy is not None:
@@ -361,8 +386,8 @@ def _collection(
         # the factory, not an env: a pickled Gymnasium env (a Ray task's) loses its spec and
         # with it its id, and MuJoCo envs their reset_noise_scale
         env=task.make_env,
-        n=preset.n_episodes,
-        horizon=preset.collect_horizon,
+        n=n,
+        horizon=horizon,
         seed=seed,
         name=task.name,
         policy=policy,

@@ -19,8 +19,16 @@ def collect(
     task: opt.TaskRef = None,
     out: Annotated[Path, typer.Option(help="Data file to write (.npz).")] = Path("data.npz"),
     preset: opt.TaskPreset = None,
-    episodes: Annotated[int | None, typer.Option(help="Episodes (default: preset's).")] = None,
-    horizon: Annotated[int | None, typer.Option(help="Steps per episode.")] = None,
+    episodes: Annotated[
+        int | None,
+        typer.Option(help="Episodes (default: the preset's; with --agent, fewer on a long task)."),
+    ] = None,
+    horizon: Annotated[
+        int | None,
+        typer.Option(
+            help="Steps per episode (default: the preset's; with --agent, the task's horizon)."
+        ),
+    ] = None,
     minari: Annotated[
         str | None, typer.Option(help="Write a local Minari dataset of this id instead.")
     ] = None,
@@ -55,8 +63,14 @@ def collect(
 
     inputs.seed_everything(seed)
     the_task, p = inputs.task(variant, task), get_preset(preset)
-    episodes = p.n_episodes if episodes is None else episodes
-    horizon = p.collect_horizon if horizon is None else horizon
+    if horizon is None:  # an agent's episodes cover what its forecasts must: the whole task
+        horizon = p.collect_horizon if agent is None else the_task.horizon
+    if episodes is None:
+        from competency.experiment import agent_episodes
+
+        episodes = p.n_episodes
+        if agent is not None:
+            episodes = agent_episodes(p.n_episodes, p.collect_horizon, horizon)
     t0 = time.perf_counter()
     if agent is not None:
         from competency.experiment import Given, prepare
