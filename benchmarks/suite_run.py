@@ -359,16 +359,20 @@ def run_row(
         f"starts {summary['uncertain']:.0%}, oracle {summary['oracle']:.4f}"
     )
     policy = row.policy()
+    # as the library's training stage: the agent's episodes run to the row's horizon for the
+    # noise fit, the models train on their first collect_horizon steps
+    by_agent = "agent" in data.meta
+    train_on = data.head(sizes.collect_horizon) if by_agent else data
     runs: list[dict[str, Any]] = []
     for seed in seeds:
         probabilities, model_scores = {}, {}
         for kind in kinds:
             t0 = time.perf_counter()
-            model = cp.make_model(kind, data, seed=seed)
-            result = cp.train(model, data, epochs=sizes.epochs, seed=seed, progress=False)
+            model = cp.make_model(kind, train_on, seed=seed)
+            result = cp.train(model, train_on, epochs=sizes.epochs, seed=seed, progress=False)
             t_train = time.perf_counter() - t0
             t0 = time.perf_counter()  # as the library's training stage does after training
-            collector = policy if "agent" in data.meta else None
+            collector = policy if by_agent else None
             dispersion = cp.fit_dispersion(model, data, collector, seed=seed)
             t_fit = time.perf_counter() - t0
             t0 = time.perf_counter()

@@ -261,6 +261,16 @@ def test_models_train_on_the_agents_episodes_where_random_ones_end_early(tmp_pat
     assert setup.data.startswith("the agent law's episodes with exploration noise 0.1")
     said = f"lasted {random.lengths.mean():.1f} of {tiny.collect_horizon} steps on average, "
     assert said + f"the agent's {agent.lengths.mean():.1f} of 30)" in setup.data
+    # the models train on the agent's episodes' first 20 steps, as random data's are long
+    from competency.models.base import Normaliser
+
+    norm = Normaliser(agent.state_dim, agent.action_dim)
+    norm.fit(agent.head(tiny.collect_horizon))
+    trained = load_model(tmp_path / "invpend-law" / "mlp.pt").state_dict()
+    (key,) = [k for k in trained if k.endswith("s_mean")]
+    assert torch.equal(trained[key], norm.s_mean)
+    norm.fit(agent)  # not on all 30 steps of them
+    assert not torch.allclose(trained[key], norm.s_mean)
     # the model trained on the agent's episodes, not on the random ones
     redo = Stages(tmp_path, log=lambda line: None)
     again = prepare(task, tiny, redo, kinds=("mlp",), given=Given(data="random"))
@@ -317,6 +327,16 @@ def test_the_agents_episodes_cover_the_task_within_a_few_times_the_random_steps(
     assert agent_episodes(800, 40, 80) == 800
     assert agent_episodes(6000, 20, 1000) == 6000 * 20 * AGENT_STEPS // 1000  # a long task
     assert agent_episodes(2, 1, 1000) == 1
+
+
+def test_an_episodes_first_steps_are_what_a_shorter_collection_records():
+    long, short = cp.collect(ENV, 6, 30, seed=0), cp.collect(ENV, 6, 4, seed=0)
+    head = long.head(4)
+    assert np.array_equal(head.obs, short.obs) and np.array_equal(head.actions, short.actions)
+    assert np.array_equal(head.lengths, short.lengths) and head.lengths.max() == 4
+    assert long.head(30) is long and long.head(99) is long
+    with pytest.raises(InputError, match="must be >= 1, got 0"):
+        long.head(0)
 
 
 def test_a_collection_stage_shipped_to_a_worker_keeps_its_envs_id(tmp_path, tiny):

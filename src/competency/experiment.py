@@ -175,13 +175,15 @@ def may_end_early(random: np.ndarray, horizon: int) -> bool:
 
 AGENT_STEPS = 3
 """The agent's episodes run to the task's horizon, not the collection horizon of the
-random-action data: they then cover every step a forecast makes, and the noise fit
-(`competency.dispersion`) sees the data's survival over all of them. As many are collected
-as random-action episodes, up to this many times the random data's steps, which bounds the
-cost on a long task. On the suite's Hopper with a hidden noise, 800 of the agent's episodes
-of 60 steps took the RVAE's Brier against the re-runs from 0.148-0.156 (800 x 40) to
-0.143-0.146, where 533 x 60 (the random data's steps) gave 0.151-0.154
-(docs/results/models.md, robots that fall)."""
+random-action data, so that the noise fit (`competency.dispersion`) compares the data's
+survival with the forecasts' over every step a forecast makes; the models train on each
+episode's first collection-horizon steps, as on random-action data. As many episodes are
+collected as random-action ones, up to this many times the random data's steps, which
+bounds the cost on a long task. Measured on the suite's falling rows
+(docs/results/models.md, robots that fall): fitted over 60 steps instead of 40, Hopper with
+a hidden noise kept 0.7 instead of 0.8-0.9; trained on the whole 80-step episodes, every
+model of Walker2d forecast falls too often (the MLP's Brier against the re-runs 0.1867 ->
+0.2988, its mean forecast 0.44 against the re-runs' 0.70)."""
 
 
 def agent_episodes(episodes: int, collect_horizon: int, horizon: int) -> int:
@@ -236,6 +238,7 @@ def prepare(
         on: tuple[Path, str],
         collector: Policy | None = None,
         fit_noise: bool = True,
+        window: int | None = None,
     ) -> Job:
         data_path, data_key = on
         key = {
@@ -247,6 +250,8 @@ def prepare(
             "seed": model_seed,
             "device": device.type,  # another device trains other weights
         }
+        if window is not None:  # the key of random-action data's models is as before
+            key["window"] = window
         make = partial(
             _train,
             env_id=task.env_id,
@@ -259,11 +264,15 @@ def prepare(
             key=digest(key),
             collector=collector,
             fit_noise=fit_noise,
+            window=window,
         )
         return f"{task.name}/{name}.pt", key, make
 
     def kind_jobs(
-        on: tuple[Path, str], collector: Policy | None = None, fit_noise: bool = True
+        on: tuple[Path, str],
+        collector: Policy | None = None,
+        fit_noise: bool = True,
+        window: int | None = None,
     ) -> dict[str, Job]:
         return {
             kind: training(
@@ -275,6 +284,7 @@ def prepare(
                 on=on,
                 collector=collector,
                 fit_noise=fit_noise,
+                window=window,
             )
             for kind in kinds
         }
@@ -343,7 +353,12 @@ def prepare(
             # a planning agent's forecasts of the data's episodes would cost the fit 36 times
             # what collecting them did: its models keep their noise as trained
             by_agent = data_file == "agent-data.npz"
-            more = kind_jobs(on, policy if by_agent else None, fit_noise=not (by_agent and plans))
+            more = kind_jobs(
+                on,
+                policy if by_agent else None,
+                fit_noise=not (by_agent and plans),
+                window=preset.collect_horizon if by_agent else None,
+            )
             trained |= dict(zip(more, stages.run_all(list(more.values())), strict=True))
     models, model_keys, files = {}, {}, {}
     if checkpoints is None:
@@ -426,11 +441,14 @@ def _train(
     key: str,
     collector: Policy | None = None,
     fit_noise: bool = True,
+    window: int | None = None,
 ) -> None:
-    """Train one model of a training stage (``key``: its key's digest), fit its forecasts'
-    noise where the data's episodes end (`fit_dispersion`, under the agent that collected
-    them, ``collector``, or random actions; not without ``fit_noise``), and save it."""
-    trajectories = load_trajectories(data_path, env_id=env_id)
+    """Train one model of a training stage (``key``: its key's digest) on the data's
+    episodes, or on their first ``window`` steps (the agent's: `AGENT_STEPS`), fit its noise
+    where the whole episodes end (`fit_dispersion`, under the agent that collected them,
+    ``collector``, or random actions; not without ``fit_noise``), and save it."""
+    episodes = load_trajectories(data_path, env_id=env_id)
+    trajectories = episodes if window is None else episodes.head(window)
     model = make_model(kind, trajectories, config, seed=seed)
     # a killed training resumes only if it trained exactly this stage
     state = path.with_name(f"{path.name}.{key}.train-state")
@@ -445,7 +463,7 @@ def _train(
     except FileFormatError:  # a damaged state, or one a run beside this one finished and removed
         run(state_path=state, resume=False)
     if fit_noise:
-        fit_dispersion(model, trajectories, collector, seed=seed, progress=True)
+        fit_dispersion(model, episodes, collector, seed=seed, progress=True)
     model.save(path)
     state.unlink(missing_ok=True)
 

@@ -147,6 +147,21 @@ class Trajectories(_Dims):
             {k: v[index] for k, v in self.params.items()},
         )
 
+    def head(self, steps: int) -> Trajectories:
+        """Each episode's first ``steps`` steps (all of it where it is no longer), same
+        meta: the episodes as a collection of ``steps`` steps would have recorded them."""
+        if steps >= self.horizon:
+            return self
+        if steps < 1:
+            raise InputError(f"the first steps of an episode must be >= 1, got {steps}")
+        return Trajectories(
+            self.obs[:, : steps + 1],
+            self.actions[:, :steps],
+            np.minimum(self.lengths, steps),
+            self.meta,
+            self.params,
+        )
+
 
 @dataclass(frozen=True)
 class Forecast(_Dims):
