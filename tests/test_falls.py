@@ -124,9 +124,16 @@ def test_cli_collects_with_an_agent_and_noise(tmp_path):
     assert done.returncode == 0, done.stderr
     data = cp.load_trajectories(out)
     assert data.meta["agent"] and data.meta["noise"] == 0.2 and data.n_episodes > 1
-    assert (
-        data.horizon == get_task("cartpole-deterministic").horizon
-    )  # the task's, not the preset's
+    horizon = get_task("cartpole-deterministic").horizon
+    assert data.horizon == horizon  # the task's, not the preset's
+    # train, as evaluate's training stage, trains on the episodes' first steps
+    done = subprocess.run(
+        [sys.executable, "-m", "competency.cli", "train", str(out), "--model", "mlp",
+         "--preset", "tiny", "--out", str(tmp_path / "mlp.pt")],
+        capture_output=True, text=True, cwd=tmp_path, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert f"trained mlp on each episode's first 20 of {horizon} steps for" in done.stdout
     for bad in (["--agent", "nobody"], ["--agent", "lqr", "--noise", "-1"], ["--noise", "0.1"]):
         done = _cli("--variant", "cartpole-deterministic", "--preset", "tiny", *bad,
                     "--out", str(tmp_path / "x.npz"), tmp_path=tmp_path)  # fmt: skip

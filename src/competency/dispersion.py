@@ -18,7 +18,11 @@ gap between the two survival curves (the share still running at each step). A fo
 ends at its first state beyond the range of the states the data's episodes ended at
 (`competency.support.end_steps`, which a forecast that falls crosses within a few steps),
 an episode where the env ended it. Data whose episodes all run to the horizon show nothing
-to fit, and their model is left as it is.
+to fit, and their model is left as it is. The episodes should run as long as the forecasts
+will: the excess compounds over steps that shorter episodes never reach, and fitted on 40
+of a 60-step forecast the scale came out too large (Hopper with a hidden noise: 0.8 and 0.9
+where 0.7 and 0.6 served the re-runs best), so the agent's episodes are collected to the
+task's horizon (`competency.experiment.AGENT_STEPS`).
 
 The scale multiplies the std of every draw of a step (the RVAE's step latent and its
 decoder's Gaussian; the probabilistic MLP's Gaussian), not the episode latent, whose
@@ -45,7 +49,7 @@ from competency.support import end_steps
 from competency.types import Trajectories, task_only
 
 SCALES = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.5)
-"""The noise scales tried. On the suite's falling rows the RVAE kept 0.8-1, the MLP 0.5-1.5."""
+"""The noise scales tried. On the suite's falling rows the RVAE kept 0.5-1, the MLP 0.5-1.5."""
 SAMPLES = 4
 """Forecasts of each of the data's episodes, at each scale (the same draws, scaled)."""
 EPISODES = 1000

@@ -69,8 +69,14 @@ def train_cmd(
     episodes = load_data(data)
     own = episodes.meta.get("variant") not in opt.VARIANTS
     p = get_preset(opt.preset_for(preset, own_task=own))
+    train_on, window = episodes, ""
+    if "agent" in episodes.meta and episodes.horizon > p.collect_horizon:
+        # as the training stage of evaluate: an agent's episodes of the task's horizon train
+        # on their first steps (competency.experiment.AGENT_STEPS says why)
+        train_on = episodes.head(p.collect_horizon)
+        window = f" on each episode's first {p.collect_horizon} of {episodes.horizon} steps"
     m = make_model(
-        model, episodes, p.model_config(model), seed=seed, ensemble=ensemble, bootstrap=bootstrap
+        model, train_on, p.model_config(model), seed=seed, ensemble=ensemble, bootstrap=bootstrap
     )
     out = out or Path(f"{model}.pt")
     state = out.with_name(out.name + ".train-state")
@@ -78,13 +84,13 @@ def train_cmd(
         raise InputError(f"nothing to resume: {state} does not exist")
     t0, dev = time.perf_counter(), inputs.device(device)
     result = train(
-        m, episodes, p.train, epochs=epochs, seed=seed, device=dev, state_path=state, resume=resume
+        m, train_on, p.train, epochs=epochs, seed=seed, device=dev, state_path=state, resume=resume
     )
     fitted = _fit_noise(m, episodes, seed)
     path = m.save(out)
     state.unlink(missing_ok=True)
     _say(
-        f"trained {m.name} for {len(result.history)} epochs in "
+        f"trained {m.name}{window} for {len(result.history)} epochs in "
         f"{time.perf_counter() - t0:.1f} s (best validation loss {result.best_val:.4f}"
         f" at epoch {result.best_epoch}) -> {path}"
     )
