@@ -327,8 +327,14 @@ def test_random_episodes_end_early_only_beside_an_agent_that_lasts_longer():
     assert ends_early(np.full(10, 20 * EARLY - 1), np.full(10, 60), 20)
 
 
-def test_the_agents_episodes_cover_the_task_within_a_few_times_the_random_steps():
-    from competency.experiment import AGENT_STEPS, agent_episodes
+def test_the_agents_episodes_cover_the_task_within_a_few_times_the_random_steps(tiny):
+    from competency.experiment import AGENT_STEPS, _collection, agent_episodes
+
+    task = dataclasses.replace(FALLING_TASK, horizon=30)
+    _, whole, _ = _collection(task, tiny, 0, policy=Law(), key="k", whole=True)
+    _, short, _ = _collection(task, tiny, 0, policy=Law(), key="k")  # a planning agent's
+    assert (whole["horizon"], whole["episodes"]) == (30, tiny.n_episodes)
+    assert (short["horizon"], short["episodes"]) == (tiny.collect_horizon, tiny.n_episodes)
 
     assert agent_episodes(800, 40, 60) == 800  # as many as the random episodes
     assert agent_episodes(800, 40, 80) == 800

@@ -196,7 +196,7 @@ def agent_episodes(episodes: int, collect_horizon: int, horizon: int) -> int:
 def ends_early(random: np.ndarray, agent: np.ndarray, horizon: int) -> bool:
     """Whether random-action episodes of lengths ``random [E]`` (of ``horizon`` steps) end
     early beside the agent's ``agent [E']`` (`EARLY`), each agent episode counted up to
-    ``horizon`` steps, as the agent's run to the task's (`agent_horizon`)."""
+    ``horizon`` steps (the agent's run to the task's: `AGENT_STEPS`)."""
     return float(np.mean(random)) < EARLY * float(np.mean(np.minimum(agent, horizon)))
 
 
@@ -335,7 +335,10 @@ def prepare(
     if checkpoints is None:
         said, data_file = "random actions", "data.npz"
         if agent_data:
-            (found,) = stages.run_all([_collection(task, preset, seed, policy=policy, key=key)])
+            # a planning agent's episodes stay at the collection horizon: its models are not
+            # fitted (below), and planning every step of the task's would cost more for nothing
+            collection = _collection(task, preset, seed, policy=policy, key=key, whole=not plans)
+            (found,) = stages.run_all([collection])
             lengths = load_trajectories(found[0], env_id=task.env_id).lengths
             if random_lengths is None or ends_early(
                 random_lengths, lengths, preset.collect_horizon
@@ -357,7 +360,7 @@ def prepare(
                 on,
                 policy if by_agent else None,
                 fit_noise=not (by_agent and plans),
-                window=preset.collect_horizon if by_agent else None,
+                window=preset.collect_horizon if by_agent and not plans else None,
             )
             trained |= dict(zip(more, stages.run_all(list(more.values())), strict=True))
     models, model_keys, files = {}, {}, {}
@@ -379,13 +382,19 @@ def prepare(
 
 
 def _collection(
-    task: Task, preset: Preset, seed: int, policy: Policy | None = None, key: str | None = None
+    task: Task,
+    preset: Preset,
+    seed: int,
+    policy: Policy | None = None,
+    key: str | None = None,
+    whole: bool = False,
 ) -> Job:
     """The stage of the task's random-action data (``data.npz``), or with ``policy`` of the
     agent's episodes with `AGENT_NOISE` (``agent-data.npz``; ``key``: the agent's,
-    `Setup.key`), at the preset's sizes."""
+    `Setup.key`), at the preset's sizes; ``whole``: the agent's to the task's horizon
+    (`AGENT_STEPS`)."""
     n, horizon = preset.n_episodes, preset.collect_horizon
-    if policy is not None:  # the agent's episodes cover the task's whole horizon
+    if policy is not None and whole:
         n, horizon = agent_episodes(n, horizon, task.horizon), task.horizon
     config = {
         "stage": "collect",

@@ -63,13 +63,18 @@ def collect(
 
     inputs.seed_everything(seed)
     the_task, p = inputs.task(variant, task), get_preset(preset)
-    if horizon is None:  # an agent's episodes cover what its forecasts must: the whole task
-        horizon = p.collect_horizon if agent is None else the_task.horizon
+    from competency.tasks import PLANNING_AGENTS
+
+    # an agent's episodes cover what its forecasts must, the whole task, as evaluate's do
+    # (a planning agent's stay at the preset's: competency.experiment.AGENT_STEPS)
+    whole = agent is not None and agent not in PLANNING_AGENTS
+    if horizon is None:
+        horizon = the_task.horizon if whole else p.collect_horizon
     if episodes is None:
         from competency.experiment import agent_episodes
 
         episodes = p.n_episodes
-        if agent is not None:
+        if whole:
             episodes = agent_episodes(p.n_episodes, p.collect_horizon, horizon)
     t0 = time.perf_counter()
     if agent is not None:
