@@ -735,8 +735,9 @@ def calibrate(
         task: what the agent is asked to do; its success criterion is calibrated.
         policy: the agent, as it ran the real runs.
         runs: the real runs (`real_runs`, `runs_of`, `load_runs`).
-        agent, checkpoint_sha256: recorded, so that only the same agent's assessments with
-            the same checkpoint use the calibration.
+        agent: recorded, so that only the same agent's assessments use the calibration.
+        checkpoint_sha256: recorded, so that only assessments with the same checkpoint use
+            the calibration.
     """
     K = len(runs.outcomes)
     if K == 0:

@@ -162,8 +162,9 @@ def competency_map(
 
     Args:
         grid: cells per side, G.
-        x_range, y_range: the grid's extent (default: the 1st to 99th percentile of 1000
-            starts of the task's start distribution).
+        x_range: the grid's extent along ``x_dim`` (default: the 1st to 99th percentile
+            of 1000 starts of the task's start distribution).
+        y_range: the same along ``y_dim``.
         state: ``[S]`` the other dimensions' values; default: each cell's drawn from the
             start distribution (with its task parameters), so the map averages over them.
         n_samples: forecasts per cell, N.
