@@ -268,7 +268,7 @@ def test_models_train_on_the_agents_episodes_where_random_ones_end_early(tmp_pat
     assert setup.data.startswith("the agent law's episodes with exploration noise 0.1")
     said = f"lasted {random.lengths.mean():.1f} of {tiny.collect_horizon} steps on average, "
     assert said + f"the agent's {agent.lengths.mean():.1f} of 30)" in setup.data
-    # the models train on the agent's episodes' first 20 steps, as random data's are long
+    # the models train on the agent's episodes' first 20 steps, as long as the random ones
     from competency.models.base import Normaliser
 
     norm = Normaliser(agent.state_dim, agent.action_dim)
