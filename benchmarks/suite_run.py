@@ -22,7 +22,7 @@ from competency.evaluate import (
     oracle_seeds,
     real_successes,
 )
-from competency.experiment import agent_episodes, ends_early, may_end_early
+from competency.experiment import ends_early, may_end_early
 from competency.trust import SAMPLES as TRUST_SAMPLES
 from competency.trust import trust
 from suite_rows import NoisyController, Row
@@ -248,22 +248,17 @@ class DataSpec:
             if not may_end_early(random.lengths, sizes.collect_horizon):
                 return random
             agent = cp.collect(
-                row.make_env, self.agent_episodes(row, sizes), row.horizon, seed=0,
-                policy=row.policy(), noise=AGENT_NOISE,
+                row.make_env, sizes.episodes, row.horizon, seed=0, policy=row.policy(),
+                noise=AGENT_NOISE,
             )  # fmt: skip
             early = ends_early(random.lengths, agent.lengths, sizes.collect_horizon)
             return agent if early else random
         if not self.agent:
             return cp.collect(row.make_env, sizes.episodes, sizes.collect_horizon, seed=0)
         return cp.collect(
-            row.make_env, self.agent_episodes(row, sizes), row.horizon, seed=0,
-            policy=row.policy(), noise=self.noise, mix=self.mix,
+            row.make_env, sizes.episodes, row.horizon, seed=0, policy=row.policy(),
+            noise=self.noise, mix=self.mix,
         )  # fmt: skip
-
-    @staticmethod
-    def agent_episodes(row: Row, sizes: Sizes) -> int:
-        """The agent's episodes of the row's horizon beside ``sizes.episodes`` random ones."""
-        return agent_episodes(sizes.episodes, sizes.collect_horizon, row.horizon)
 
 
 MISS = 0.3

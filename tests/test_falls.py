@@ -327,19 +327,14 @@ def test_random_episodes_end_early_only_beside_an_agent_that_lasts_longer():
     assert ends_early(np.full(10, 20 * EARLY - 1), np.full(10, 60), 20)
 
 
-def test_the_agents_episodes_cover_the_task_within_a_few_times_the_random_steps(tiny):
-    from competency.experiment import AGENT_STEPS, _collection, agent_episodes
+def test_a_learning_agents_episodes_cover_the_task_and_a_planning_ones_do_not(tiny):
+    from competency.experiment import _collection
 
     task = dataclasses.replace(FALLING_TASK, horizon=30)
     _, whole, _ = _collection(task, tiny, 0, policy=Law(), key="k", whole=True)
     _, short, _ = _collection(task, tiny, 0, policy=Law(), key="k")  # a planning agent's
     assert (whole["horizon"], whole["episodes"]) == (30, tiny.n_episodes)
     assert (short["horizon"], short["episodes"]) == (tiny.collect_horizon, tiny.n_episodes)
-
-    assert agent_episodes(800, 40, 60) == 800  # as many as the random episodes
-    assert agent_episodes(800, 40, 80) == 800
-    assert agent_episodes(6000, 20, 1000) == 6000 * 20 * AGENT_STEPS // 1000  # a long task
-    assert agent_episodes(2, 1, 1000) == 1
 
 
 def test_an_episodes_first_steps_are_what_a_shorter_collection_records():

@@ -22,7 +22,7 @@ to fit, and their model is left as it is. The episodes should run as long as the
 will: the excess compounds over steps that shorter episodes never reach, and fitted on 40
 of a 60-step forecast the scale came out too large (Hopper with a hidden noise: 0.8 and 0.9
 where 0.7 and 0.6 served the re-runs best), so the agent's episodes are collected to the
-task's horizon (`competency.experiment.AGENT_STEPS`).
+task's horizon (`competency.experiment.prepare`).
 
 The scale multiplies the std of every draw of a step (the RVAE's step latent and its
 decoder's Gaussian; the probabilistic MLP's Gaussian), not the episode latent, whose

@@ -173,30 +173,10 @@ def may_end_early(random: np.ndarray, horizon: int) -> bool:
     return bool(np.any(random < horizon))
 
 
-AGENT_STEPS = 3
-"""The agent's episodes run to the task's horizon, not the collection horizon of the
-random-action data, so that the noise fit (`competency.dispersion`) compares the data's
-survival with the forecasts' over every step a forecast makes; the models train on each
-episode's first collection-horizon steps, as on random-action data. As many episodes are
-collected as random-action ones, up to this many times the random data's steps, which
-bounds the cost on a long task. Measured on the suite's falling rows
-(docs/results/models.md, robots that fall): fitted over 60 steps instead of 40, Hopper with
-a hidden noise kept 0.7 instead of 0.8-0.9; trained on the whole 80-step episodes, every
-model of Walker2d forecast falls too often (the MLP's Brier against the re-runs 0.1867 ->
-0.2988, its mean forecast 0.44 against the re-runs' 0.70)."""
-
-
-def agent_episodes(episodes: int, collect_horizon: int, horizon: int) -> int:
-    """How many of the agent's episodes of ``horizon`` steps to collect beside ``episodes``
-    random-action ones of ``collect_horizon``: as many, within `AGENT_STEPS` times their
-    steps."""
-    return max(1, min(episodes, AGENT_STEPS * episodes * collect_horizon // horizon))
-
-
 def ends_early(random: np.ndarray, agent: np.ndarray, horizon: int) -> bool:
     """Whether random-action episodes of lengths ``random [E]`` (of ``horizon`` steps) end
     early beside the agent's ``agent [E']`` (`EARLY`), each agent episode counted up to
-    ``horizon`` steps (the agent's run to the task's: `AGENT_STEPS`)."""
+    ``horizon`` steps (the agent's run to the task's: `_collection`)."""
     return float(np.mean(random)) < EARLY * float(np.mean(np.minimum(agent, horizon)))
 
 
@@ -391,15 +371,24 @@ def _collection(
 ) -> Job:
     """The stage of the task's random-action data (``data.npz``), or with ``policy`` of the
     agent's episodes with `AGENT_NOISE` (``agent-data.npz``; ``key``: the agent's,
-    `Setup.key`), at the preset's sizes; ``whole``: the agent's to the task's horizon
-    (`AGENT_STEPS`)."""
-    n, horizon = preset.n_episodes, preset.collect_horizon
-    if policy is not None and whole:
-        n, horizon = agent_episodes(n, horizon, task.horizon), task.horizon
+    `Setup.key`), at the preset's sizes; ``whole``: the agent's to the task's horizon.
+
+    The agent's episodes run to the task's horizon, not the collection horizon of the
+    random-action data, so that the noise fit (`competency.dispersion`) compares the data's
+    survival with the forecasts' over every step a forecast makes; the models train on each
+    episode's first collection-horizon steps (`_train`'s ``window``), so their training data
+    are what a collection of the preset's horizon would have given. Measured on the suite's
+    falling rows (docs/results/models.md, the agent's episodes to the task's horizon):
+    fitted over 60 steps instead of 40, Hopper with a hidden noise kept 0.7 instead of 0.8-0.9;
+    trained on the whole 80-step episodes, every model of Walker2d forecast falls too often
+    (the MLP's Brier against the re-runs 0.1867 -> 0.2988, its mean forecast 0.44 against the
+    re-runs' 0.70). A planning agent's stay at the collection horizon (``whole`` False): its
+    models are not fitted, and planning every step of the task would cost more for nothing."""
+    horizon = task.horizon if policy is not None and whole else preset.collect_horizon
     config = {
         "stage": "collect",
         **_env(task),
-        "episodes": n,
+        "episodes": preset.n_episodes,
         "horizon": horizon,
         "seed": seed,
     }
@@ -410,7 +399,7 @@ def _collection(
         # the factory, not an env: a pickled Gymnasium env (a Ray task's) loses its spec and
         # with it its id, and MuJoCo envs their reset_noise_scale
         env=task.make_env,
-        n=n,
+        n=preset.n_episodes,
         horizon=horizon,
         seed=seed,
         name=task.name,
@@ -453,7 +442,7 @@ def _train(
     window: int | None = None,
 ) -> None:
     """Train one model of a training stage (``key``: its key's digest) on the data's
-    episodes, or on their first ``window`` steps (the agent's: `AGENT_STEPS`), fit its noise
+    episodes, or on their first ``window`` steps (the agent's: `_collection`), fit its noise
     where the whole episodes end (`fit_dispersion`, under the agent that collected them,
     ``collector``, or random actions; not without ``fit_noise``), and save it."""
     episodes = load_trajectories(data_path, env_id=env_id)

@@ -21,7 +21,7 @@ def collect(
     preset: opt.TaskPreset = None,
     episodes: Annotated[
         int | None,
-        typer.Option(help="Episodes (default: the preset's; with --agent, fewer on a long task)."),
+        typer.Option(help="Episodes (default: the preset's)."),
     ] = None,
     horizon: Annotated[
         int | None,
@@ -66,16 +66,11 @@ def collect(
     from competency.tasks import PLANNING_AGENTS
 
     # an agent's episodes cover what its forecasts must, the whole task, as evaluate's do
-    # (a planning agent's stay at the preset's: competency.experiment.AGENT_STEPS)
+    # (a planning agent's stay at the preset's horizon: competency.experiment._collection)
     whole = agent is not None and agent not in PLANNING_AGENTS
     if horizon is None:
         horizon = the_task.horizon if whole else p.collect_horizon
-    if episodes is None:
-        from competency.experiment import agent_episodes
-
-        episodes = p.n_episodes
-        if whole:
-            episodes = agent_episodes(p.n_episodes, p.collect_horizon, horizon)
+    episodes = p.n_episodes if episodes is None else episodes
     t0 = time.perf_counter()
     if agent is not None:
         from competency.experiment import Given, prepare

@@ -72,7 +72,7 @@ def train_cmd(
     train_on, window = episodes, ""
     if "agent" in episodes.meta and episodes.horizon > p.collect_horizon:
         # as the training stage of evaluate: an agent's episodes of the task's horizon train
-        # on their first steps (competency.experiment.AGENT_STEPS says why)
+        # on their first steps (competency.experiment._collection says why)
         train_on = episodes.head(p.collect_horizon)
         window = f" on each episode's first {p.collect_horizon} of {episodes.horizon} steps"
     m = make_model(
