@@ -319,7 +319,8 @@ def prepare(
             # fitted (below), and planning every step of the task's would cost more for nothing
             collection = _collection(task, preset, seed, policy=policy, key=key, whole=not plans)
             (found,) = stages.run_all([collection])
-            lengths = load_trajectories(found[0], env_id=task.env_id).lengths
+            episodes = load_trajectories(found[0], env_id=task.env_id)
+            lengths = episodes.lengths
             if random_lengths is None or ends_early(
                 random_lengths, lengths, preset.collect_horizon
             ):
@@ -329,7 +330,7 @@ def prepare(
                     said += (
                         f" (random-action episodes lasted {np.mean(random_lengths):.1f} of "
                         f"{preset.collect_horizon} steps on average, the agent's "
-                        f"{np.mean(lengths):.1f} of {task.horizon})"
+                        f"{np.mean(lengths):.1f} of {episodes.horizon})"
                     )
             else:  # the agent's episodes last no longer than random ones
                 on = data()
