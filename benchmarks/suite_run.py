@@ -355,9 +355,9 @@ def run_row(
     )
     policy = row.policy()
     # as the library's training stage: the agent's episodes run to the row's horizon for the
-    # noise fit, the models train on their first collect_horizon steps
+    # noise fit, the models train on their first collect_horizon steps (all of random ones)
     by_agent = "agent" in data.meta
-    train_on = data.head(sizes.collect_horizon) if by_agent else data
+    train_on = data.head(sizes.collect_horizon)
     runs: list[dict[str, Any]] = []
     for seed in seeds:
         probabilities, model_scores = {}, {}

@@ -341,7 +341,8 @@ def prepare(
                 on,
                 policy if by_agent else None,
                 fit_noise=not (by_agent and plans),
-                window=preset.collect_horizon if by_agent and not plans else None,
+                # a planning agent's episodes are that long already (`_collection`)
+                window=preset.collect_horizon if by_agent else None,
             )
             trained |= dict(zip(more, stages.run_all(list(more.values())), strict=True))
     models, model_keys, files = {}, {}, {}

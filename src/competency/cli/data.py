@@ -19,10 +19,7 @@ def collect(
     task: opt.TaskRef = None,
     out: Annotated[Path, typer.Option(help="Data file to write (.npz).")] = Path("data.npz"),
     preset: opt.TaskPreset = None,
-    episodes: Annotated[
-        int | None,
-        typer.Option(help="Episodes (default: the preset's)."),
-    ] = None,
+    episodes: Annotated[int | None, typer.Option(help="Episodes (default: preset's).")] = None,
     horizon: Annotated[
         int | None,
         typer.Option(
